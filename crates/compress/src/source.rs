@@ -53,10 +53,9 @@ impl TransportSource for DenseSource {
         let l = self.lights;
         for (k, &p) in pixels.iter().enumerate() {
             let p = p as usize;
-            let row = self
-                .t
-                .get(p * l..(p + 1) * l)
-                .ok_or_else(|| format!("pixel {p} outside the {}×{} image", self.width, self.height))?;
+            let row = self.t.get(p * l..(p + 1) * l).ok_or_else(|| {
+                format!("pixel {p} outside the {}×{} image", self.width, self.height)
+            })?;
             out[k * l..(k + 1) * l].copy_from_slice(row);
         }
         Ok(())

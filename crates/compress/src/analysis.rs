@@ -1,0 +1,1 @@
+//! Analysis data for `relight analyze` (DESIGN §5.6).

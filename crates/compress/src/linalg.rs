@@ -1,0 +1,180 @@
+//! Block factorisation in f64: the singular value decomposition of a projected block
+//! `X_i = T_i V_g` (p × N) and the truncation rule of DESIGN §5.4.
+//!
+//! Linear algebra comes from [`faer`]: a maintained pure-Rust crate with a blocked, parallel
+//! f64 matmul, a divide-and-conquer SVD and a self-adjoint eigensolver whose accuracy matches
+//! LAPACK's, no system BLAS to link, and a Rayon backend that composes with the tile
+//! parallelism here.
+//!
+//! Two routes, chosen by block shape ([`FactorPath::Auto`]):
+//! - **Gram** (wide blocks, `p ≤ N`): eigenvectors `U` of the `p × p` Gram matrix `X Xᵀ`, then
+//!   `W = Uᵀ X`. `U` is square and orthonormal to machine precision, so the discarded energy
+//!   `‖X‖² − ‖W_{<n}‖²` is the sum of the squared row norms of the dropped rows of `W`; the
+//!   singular values are taken as those row norms, not as `√λ`, so they stay accurate even
+//!   where the Gram matrix squares the condition number (entries spanning 10¹⁰).
+//! - **SVD** (tall blocks, `p > N`): faer's thin SVD. Recovering `U = X V Σ⁻¹` from the smaller
+//!   `N × N` Gram matrix would lose orthogonality for small singular values, so it is not used.
+
+use faer::{Accum, Mat, MatRef, Par, Side};
+
+use crate::CompressError;
+
+/// Which factorisation route a block takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FactorPath {
+    /// Gram/eigen when `p ≤ N`, thin SVD otherwise (the default).
+    #[default]
+    Auto,
+    /// Always the eigen decomposition of `X Xᵀ` (any shape; cost `p²N + p³`).
+    Gram,
+    /// Always faer's thin SVD.
+    Svd,
+}
+
+/// The full spectrum of one block: `X = U diag(σ) Vᵀ` with `W = Uᵀ X = diag(σ) Vᵀ`.
+#[derive(Clone, Debug)]
+pub struct Spectrum {
+    /// `p × m` orthonormal columns, `m = min(p, N)` (Gram route: `m = p`), in the order of
+    /// `sigma`.
+    pub u: Mat<f64>,
+    /// Singular values, descending.
+    pub sigma: Vec<f64>,
+    /// `tails[n] = Σ_{k ≥ n} σ_k²`: the squared Frobenius error of keeping `n` vectors
+    /// (`tails.len() = sigma.len() + 1`, last entry 0).
+    pub tails: Vec<f64>,
+}
+
+impl Spectrum {
+    /// Smallest `n` whose squared truncation error `tails[n]` is at most `budget` (eq. 2 with
+    /// the DESIGN §5.4 budget); 0 for an all-zero block.
+    pub fn smallest_n(&self, budget: f64) -> usize {
+        smallest_n(&self.tails, budget)
+    }
+
+    /// `‖X‖²_F`.
+    pub fn energy(&self) -> f64 {
+        self.tails[0]
+    }
+
+    /// `W_n = U_nᵀ X` (n × N): the coefficients of the first `n` vectors, the optimal ones for
+    /// the given `U_n` whatever the rounding of the decomposition.
+    pub fn coefficients(&self, x: MatRef<'_, f64>, n: usize) -> Mat<f64> {
+        let un = self.u.as_ref().subcols(0, n);
+        let mut w = Mat::<f64>::zeros(n, x.ncols());
+        if n > 0 {
+            faer::linalg::matmul::matmul(w.as_mut(), Accum::Replace, un.transpose(), x, 1.0, par());
+        }
+        w
+    }
+}
+
+/// Smallest `n` with `tails[n] ≤ budget`; `tails` is non-increasing and ends with 0.
+pub fn smallest_n(tails: &[f64], budget: f64) -> usize {
+    tails
+        .iter()
+        .position(|&t| t <= budget)
+        .unwrap_or(tails.len().saturating_sub(1))
+}
+
+/// Suffix sums of squares: `tails[n] = Σ_{k ≥ n} σ_k²`, accumulated from the small end.
+pub fn tails_of(sigma: &[f64]) -> Vec<f64> {
+    let mut tails = vec![0.0; sigma.len() + 1];
+    for k in (0..sigma.len()).rev() {
+        tails[k] = tails[k + 1] + sigma[k] * sigma[k];
+    }
+    tails
+}
+
+pub(crate) fn par() -> Par {
+    faer::get_global_parallelism()
+}
+
+/// `A · B` in f64.
+pub(crate) fn matmul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
+    let mut c = Mat::<f64>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(c.as_mut(), Accum::Replace, a, b, 1.0, par());
+    c
+}
+
+/// The spectrum of `x` (p × N) by the route `path` picks for its shape.
+pub fn factor(x: MatRef<'_, f64>, path: FactorPath) -> Result<Spectrum, CompressError> {
+    let (p, n) = (x.nrows(), x.ncols());
+    if p == 0 || n == 0 {
+        return Ok(Spectrum {
+            u: Mat::zeros(p, 0),
+            sigma: Vec::new(),
+            tails: vec![0.0],
+        });
+    }
+    let gram = match path {
+        FactorPath::Auto => p <= n,
+        FactorPath::Gram => true,
+        FactorPath::Svd => false,
+    };
+    if x.norm_max() == 0.0 {
+        // Exact zero block: any orthonormal basis, all singular values 0.
+        let m = if gram { p } else { p.min(n) };
+        let u = Mat::from_fn(p, m, |i, j| if i == j { 1.0 } else { 0.0 });
+        return Ok(Spectrum {
+            u,
+            sigma: vec![0.0; m],
+            tails: vec![0.0; m + 1],
+        });
+    }
+    if gram { factor_gram(x) } else { factor_svd(x) }
+}
+
+fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
+    let p = x.nrows();
+    // Scale to unit max entry so the Gram matrix neither overflows nor underflows.
+    let scale = x.norm_max();
+    let xs = Mat::from_fn(p, x.ncols(), |i, j| x[(i, j)] / scale);
+    let g = matmul(xs.as_ref(), xs.as_ref().transpose());
+    let evd = g
+        .self_adjoint_eigen(Side::Lower)
+        .map_err(|_| CompressError::Factorization {
+            what: "Gram eigen decomposition",
+        })?;
+    let vecs = evd.U();
+    // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones).
+    let w = matmul(vecs.transpose(), x);
+    let norms: Vec<f64> = (0..p).map(|k| w.row(k).norm_l2()).collect();
+    let mut order: Vec<usize> = (0..p).collect();
+    order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    let u = Mat::from_fn(p, p, |i, j| vecs[(i, order[j])]);
+    let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
+    let tails = tails_of(&sigma);
+    Ok(Spectrum { u, sigma, tails })
+}
+
+fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
+    let scale = x.norm_max();
+    let xs = Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)] / scale);
+    let svd = xs
+        .thin_svd()
+        .map_err(|_| CompressError::Factorization { what: "thin SVD" })?;
+    let s = svd.S().column_vector();
+    let sigma: Vec<f64> = (0..s.nrows()).map(|k| s[k].max(0.0) * scale).collect();
+    let tails = tails_of(&sigma);
+    Ok(Spectrum {
+        u: svd.U().to_owned(),
+        sigma,
+        tails,
+    })
+}
+
+/// Copies rows `rows` of `x` into a new matrix.
+pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
+    Mat::from_fn(rows.len(), x.ncols(), |i, j| x[(rows[i], j)])
+}
+
+/// Row-major f32 copy of the first `k` columns of `m`.
+pub(crate) fn to_f32_rows(m: MatRef<'_, f64>, k: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(m.nrows() * k);
+    for i in 0..m.nrows() {
+        for j in 0..k {
+            out.push(m[(i, j)] as f32);
+        }
+    }
+    out
+}

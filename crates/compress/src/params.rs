@@ -1,0 +1,136 @@
+//! Parameter setting (paper §5.1): the slope `s` of log n versus log p around sample points,
+//! `μ = r^(−s)`, and the optimal patch size `p* = N (rμ − 1)/(1 − μ)` (eq. 27).
+
+use serde::Serialize;
+
+use crate::basis::GlobalBasis;
+use crate::linalg::{FactorPath, factor, gather_rows};
+use crate::rows::{Rect, Timers, active_in, project};
+use crate::{CompressError, TransportSource};
+
+/// Least-squares slope of `ln y` against `ln x` over the points with `x, y > 0`; `None` with
+/// fewer than two distinct abscissae.
+pub fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
+    let pts: Vec<(f64, f64)> = points
+        .iter()
+        .filter(|(x, y)| *x > 0.0 && *y > 0.0)
+        .map(|(x, y)| (x.ln(), y.ln()))
+        .collect();
+    if pts.len() < 2 {
+        return None;
+    }
+    let k = pts.len() as f64;
+    let mx = pts.iter().map(|p| p.0).sum::<f64>() / k;
+    let my = pts.iter().map(|p| p.1).sum::<f64>() / k;
+    let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    if sxx <= 1e-12 {
+        return None;
+    }
+    let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    Some(sxy / sxx)
+}
+
+/// `μ = r^(−s)` (paper §5.1).
+pub fn mu_from_slope(slope: f64, r: f64) -> f64 {
+    r.powf(-slope)
+}
+
+/// `p* = N (rμ − 1)/(1 − μ)` (paper eq. 27); `None` when `μ ≥ 1` (never split) and 0 when
+/// `rμ ≤ 1` (always split down to the smallest block).
+pub fn p_star(n_global: usize, mu: f64, r: f64) -> Option<f64> {
+    if mu >= 1.0 {
+        return None;
+    }
+    Some((n_global as f64 * (r * mu - 1.0) / (1.0 - mu)).max(0.0))
+}
+
+/// The §5.1 estimate, as reported.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct MuEstimate {
+    /// Patch centres used (pixel indices).
+    pub centres: Vec<u32>,
+    /// `(p, n)` for each centre and patch side.
+    pub points: Vec<Vec<(usize, usize)>>,
+    /// Mean over the centres of the fitted log–log slope.
+    pub slope: Option<f64>,
+    /// `μ = 4^(−s)` (quadtree, r = 4).
+    pub mu: Option<f64>,
+    /// `μ = 2^(−s)` (binary CPCA, r = 2).
+    pub mu_binary: Option<f64>,
+    /// `p*` for r = 4.
+    pub p_star: Option<f64>,
+    /// `p*` for r = 2.
+    pub p_star_binary: Option<f64>,
+    /// Predicted CPCA cluster count `P / p*` (r = 2).
+    pub predicted_clusters: Option<usize>,
+}
+
+/// Estimates μ from square patches of sides 2, 4, … up to `max_side` around `centres`, each
+/// truncated to the per-pixel squared budget `tau`.
+pub(crate) fn estimate_mu(
+    source: &dyn TransportSource,
+    basis: &GlobalBasis,
+    centres: &[u32],
+    max_side: usize,
+    tau: f64,
+    active_count: usize,
+    timers: &Timers,
+) -> Result<MuEstimate, CompressError> {
+    let (w, h) = (source.width() as u32, source.height() as u32);
+    let mut est = MuEstimate {
+        centres: centres.to_vec(),
+        ..Default::default()
+    };
+    let mut slopes = Vec::new();
+    let clip = |cx: u32, cy: u32, side: u32| {
+        let x0 = cx.saturating_sub(side / 2).min(w.saturating_sub(side));
+        let y0 = cy.saturating_sub(side / 2).min(h.saturating_sub(side));
+        Rect {
+            x0,
+            y0,
+            w: side.min(w),
+            h: side.min(h),
+        }
+    };
+    for &c in centres {
+        let (cx, cy) = (c % w, c / w);
+        let outer = clip(cx, cy, max_side as u32);
+        let pixels = active_in(source, outer);
+        let (x, _, _) = project(source, &pixels, basis, timers)?;
+        let mut pts = Vec::new();
+        let mut side = 2u32;
+        while side as usize <= max_side {
+            let r = clip(cx, cy, side);
+            let rows: Vec<usize> = pixels
+                .iter()
+                .enumerate()
+                .filter(|&(_, &p)| r.contains(p % w, p / w))
+                .map(|(i, _)| i)
+                .collect();
+            if !rows.is_empty() {
+                let xr = gather_rows(x.as_ref(), &rows);
+                let spec = factor(xr.as_ref(), FactorPath::Auto)?;
+                pts.push((rows.len(), spec.smallest_n(tau * rows.len() as f64)));
+            }
+            side *= 2;
+        }
+        let fp: Vec<(f64, f64)> = pts.iter().map(|&(p, n)| (p as f64, n as f64)).collect();
+        if let Some(s) = loglog_slope(&fp) {
+            slopes.push(s);
+        }
+        est.points.push(pts);
+    }
+    if !slopes.is_empty() {
+        let s = slopes.iter().sum::<f64>() / slopes.len() as f64;
+        est.slope = Some(s);
+        let (m4, m2) = (mu_from_slope(s, 4.0), mu_from_slope(s, 2.0));
+        est.mu = Some(m4);
+        est.mu_binary = Some(m2);
+        est.p_star = p_star(basis.n(), m4, 4.0);
+        est.p_star_binary = p_star(basis.n(), m2, 2.0);
+        est.predicted_clusters = est
+            .p_star_binary
+            .map(|p| ((active_count as f64 / p.max(1.0)).round() as usize).max(1));
+    }
+    Ok(est)
+}

@@ -1,0 +1,522 @@
+//! `compress`: global basis, per-tile projection, the chosen method's blocks, and the exact
+//! final truncation (DESIGN §5).
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use faer::Mat;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::basis::{GlobalBasis, global_basis};
+use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
+use crate::linalg::FactorPath;
+use crate::params::{MuEstimate, estimate_mu};
+use crate::rows::{Rect, TileData, Timers, project_tile, tiles};
+use crate::tree::{BlockCtx, TreeStats, fixed_blocks, quadtree, single_leaf};
+use crate::{
+    CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource, cpca,
+};
+
+/// Wall and thread-summed times of a compression, in seconds.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Seconds {
+    /// Sampling rows and fitting `V_g` (wall).
+    pub global_basis: f64,
+    /// The §5.1 μ estimate (wall).
+    pub mu_estimate: f64,
+    /// The pass over all tiles (wall), including rows, projection and per-tile blocks.
+    pub tiles: f64,
+    /// Inside the source's `rows` (summed over threads: the bake when the source traces).
+    pub rows: f64,
+    /// `X = T V_g` (summed over threads).
+    pub projection: f64,
+    /// Block factorisations of the quadtree / fixed blocks (summed over threads).
+    pub blocks: f64,
+    /// CPCA clustering and cluster factorisation (wall).
+    pub clustering: f64,
+    /// Final truncation and assembly (wall).
+    pub finalize: f64,
+    /// Everything (wall).
+    pub total: f64,
+}
+
+/// What a compression did and achieved; serialised into `relight bake --json`.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CompressReport {
+    /// Method (`adaptive`, `global`, `blocks:B`, `cpca:K`, `cpca-adaptive`).
+    pub method: String,
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Lights `l`.
+    pub lights: usize,
+    /// Active pixels `P`.
+    pub active_pixels: usize,
+    /// Tolerance ε.
+    pub tolerance: f64,
+    /// Energy fraction the global basis was fitted to.
+    pub energy: f64,
+    /// Global basis count `N`.
+    #[serde(rename = "N")]
+    pub n_global: usize,
+    /// Rows in the global-basis sample.
+    pub sample_rows: usize,
+    /// `[rows, N]` for nested stratified sub-samples (¼, ½, all): N should be stable.
+    pub n_by_sample: Vec<[usize; 2]>,
+    /// Timings.
+    pub seconds: Seconds,
+    /// The §5.1 parameter estimate (μ, p*, predicted clusters).
+    pub estimate: MuEstimate,
+    /// Mean μ over the splits the quadtree / binary CPCA evaluated.
+    pub mu_measured: Option<f64>,
+    /// Splits evaluated.
+    pub splits_tried: usize,
+    /// Splits taken (`d > 0`).
+    pub splits_taken: usize,
+    /// Blocks (clusters) in the model.
+    pub blocks: usize,
+    /// Mean `n_i` over blocks.
+    pub mean_n: f64,
+    /// Largest `n_i`.
+    pub max_n: usize,
+    /// `Σ n_i N`: the global-to-local term of the cost.
+    pub cost_global_term: u64,
+    /// `Σ n_i p_i`: the local-to-pixel term of the cost.
+    pub cost_pixel_term: u64,
+    /// `Σ n_i (N + p_i)`.
+    pub cost_total: u64,
+    /// `cost_total / P`.
+    pub cost_per_pixel: f64,
+    /// `N`: what global PCA costs per pixel, for comparison.
+    pub global_pca_cost_per_pixel: f64,
+    /// `‖T‖_F`.
+    pub norm_t: f64,
+    /// `‖T (I − V_g V_gᵀ)‖_F`.
+    pub global_loss: f64,
+    /// Block truncation loss `(Σ_i Σ_{k ≥ n_i} σ_ik²)^½`.
+    pub block_loss: f64,
+    /// Achieved `‖T − T̃‖_F / ‖T‖_F` (exact, up to the f32 rounding of the stored factors).
+    pub rel_error: f64,
+    /// The sample's estimate of `‖T‖_F`.
+    pub norm_t_estimate: f64,
+    /// The sample's estimate of the global loss.
+    pub global_loss_estimate: f64,
+    /// Whether the streamed pass had to be repeated with the exact budget.
+    pub second_pass: bool,
+}
+
+/// Compresses the transport matrix of `source` (DESIGN §5).
+///
+/// The error guarantee `‖T − T̃‖_F ≤ ε ‖T‖_F` is exact in f64 for the stored basis; the f32
+/// rounding of `U_i` and `W_i` adds about 1e-7 relative. Errors: invalid settings, a source
+/// failure, a non-finite entry, no active pixel, or (when `energy` is given, or the sample
+/// misses most of T) a global loss that leaves no budget for the blocks.
+pub fn compress(
+    source: &dyn TransportSource,
+    settings: &CompressSettings,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(Model, CompressReport), CompressError> {
+    let t_start = Instant::now();
+    settings.validate()?;
+    let (width, height, l) = (source.width(), source.height(), source.lights());
+    let cube = ((l / 6) as f64).sqrt().round() as usize;
+    if l == 0 || 6 * cube * cube != l {
+        return Err(CompressError::Settings(format!(
+            "{l} lights is not a cubemap size 6·R²"
+        )));
+    }
+    let mask: Vec<u8> = (0..width * height)
+        .map(|p| u8::from(source.active(p)))
+        .collect();
+    let active: Vec<u32> = (0..width * height)
+        .filter(|&p| mask[p] != 0)
+        .map(|p| p as u32)
+        .collect();
+    if active.is_empty() {
+        return Err(CompressError::NoActivePixels);
+    }
+    let big_p = active.len();
+    let eps2 = settings.tolerance * settings.tolerance;
+    let energy = settings.energy_fraction();
+
+    // 1. Global basis.
+    progress(Progress {
+        stage: "global basis",
+        done: 0,
+        total: 1,
+    });
+    let t0 = Instant::now();
+    let basis = global_basis(source, &active, settings.sample_rows, energy, settings.seed)?;
+    let n_global = basis.n();
+    let mut report = CompressReport {
+        method: settings.method.to_string(),
+        width,
+        height,
+        lights: l,
+        active_pixels: big_p,
+        tolerance: settings.tolerance,
+        energy,
+        n_global,
+        sample_rows: basis.sample.len(),
+        n_by_sample: basis.n_by_sample.clone(),
+        norm_t_estimate: basis.norm2_est.sqrt(),
+        global_loss_estimate: basis.loss2_est.sqrt(),
+        global_pca_cost_per_pixel: n_global as f64,
+        ..Default::default()
+    };
+    report.seconds.global_basis = t0.elapsed().as_secs_f64();
+    progress(Progress {
+        stage: "global basis",
+        done: 1,
+        total: 1,
+    });
+    let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
+    if settings.energy.is_some() && budget_est < -1e-12 * basis.norm2_est {
+        return Err(no_budget(
+            basis.loss2_est,
+            basis.norm2_est,
+            settings.tolerance,
+        ));
+    }
+    let tau_est = budget_est.max(0.0) / big_p as f64;
+    let timers = Timers::default();
+
+    // 2. μ estimate (§5.1).
+    let t0 = Instant::now();
+    if settings.mu_centres > 0 {
+        progress(Progress {
+            stage: "mu estimate",
+            done: 0,
+            total: 1,
+        });
+        let step = (basis.sample.len() / settings.mu_centres).max(1);
+        let centres: Vec<u32> = basis
+            .sample
+            .iter()
+            .skip(step / 2)
+            .step_by(step)
+            .take(settings.mu_centres)
+            .copied()
+            .collect();
+        let max_side = settings.tile.clamp(2, 32);
+        report.estimate = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers)?;
+        progress(Progress {
+            stage: "mu estimate",
+            done: 1,
+            total: 1,
+        });
+    }
+    report.seconds.mu_estimate = t0.elapsed().as_secs_f64();
+
+    let ctx = BlockCtx {
+        n_global,
+        tau: tau_est,
+        tau_keep: tau_est * KEEP,
+        min_block: settings.min_block,
+        path: FactorPath::Auto,
+    };
+    let (leaves, sums, stats) = match settings.method {
+        Method::Adaptive | Method::Blocks(_) => {
+            let pass = |ctx: &BlockCtx| streamed(source, settings, &basis, ctx, &timers, progress);
+            let t0 = Instant::now();
+            let (leaves, sums, stats) = pass(&ctx)?;
+            report.seconds.tiles = t0.elapsed().as_secs_f64();
+            let budget = exact_budget(&sums, eps2, settings.tolerance)?;
+            if choose_tau(&leaves, budget).is_some() {
+                (leaves, sums, stats)
+            } else {
+                // The sample overestimated the budget: repeat with the exact one, which
+                // `choose_tau` then meets by construction.
+                report.second_pass = true;
+                let tau = budget / big_p as f64;
+                let exact = BlockCtx {
+                    tau,
+                    tau_keep: tau,
+                    ..ctx
+                };
+                let t0 = Instant::now();
+                let out = pass(&exact)?;
+                report.seconds.tiles += t0.elapsed().as_secs_f64();
+                out
+            }
+        }
+        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
+            let t0 = Instant::now();
+            let all = project_all(source, settings.tile, &basis, &timers, progress)?;
+            report.seconds.tiles = t0.elapsed().as_secs_f64();
+            let budget = exact_budget(&all.sums, eps2, settings.tolerance)?;
+            let tau = budget / big_p as f64;
+            let exact = BlockCtx {
+                tau,
+                tau_keep: tau,
+                ..ctx
+            };
+            let t0 = Instant::now();
+            progress(Progress {
+                stage: "clustering",
+                done: 0,
+                total: 1,
+            });
+            let full = Rect {
+                x0: 0,
+                y0: 0,
+                w: width as u32,
+                h: height as u32,
+            };
+            let (leaves, stats) = match settings.method {
+                Method::Global => (
+                    vec![single_leaf(
+                        full,
+                        all.pixels.clone(),
+                        all.x.as_ref(),
+                        &exact,
+                    )?],
+                    TreeStats::default(),
+                ),
+                Method::Cpca(k) => (
+                    cpca::cpca(
+                        all.x.as_ref(),
+                        &all.pixels,
+                        width as u32,
+                        k,
+                        settings.cpca_iterations,
+                        &exact,
+                        settings.seed,
+                    )?,
+                    TreeStats::default(),
+                ),
+                _ => cpca::cpca_adaptive(
+                    all.x.as_ref(),
+                    &all.pixels,
+                    width as u32,
+                    settings.cpca_initial,
+                    settings.cpca_iterations,
+                    &exact,
+                    settings.seed,
+                )?,
+            };
+            progress(Progress {
+                stage: "clustering",
+                done: 1,
+                total: 1,
+            });
+            report.seconds.clustering = t0.elapsed().as_secs_f64();
+            (leaves, all.sums, stats)
+        }
+    };
+
+    // 3. Exact truncation to the budget.
+    let t0 = Instant::now();
+    progress(Progress {
+        stage: "finalize",
+        done: 0,
+        total: 1,
+    });
+    let budget = exact_budget(&sums, eps2, settings.tolerance)?;
+    let tau = choose_tau(&leaves, budget).ok_or(CompressError::Factorization {
+        what: "budget allocation (internal: the exact pass cannot meet its budget)",
+    })?;
+    let a = assemble(&leaves, tau, n_global);
+    report.seconds.finalize = t0.elapsed().as_secs_f64();
+    progress(Progress {
+        stage: "finalize",
+        done: 1,
+        total: 1,
+    });
+
+    let norm_t = sums.norm2.sqrt();
+    let rel_error = if sums.norm2 > 0.0 {
+        ((sums.loss2 + a.loss2) / sums.norm2).sqrt()
+    } else {
+        0.0
+    };
+    let error = ErrorStats {
+        norm_t,
+        global_loss: sums.loss2.sqrt(),
+        block_loss: a.loss2.sqrt(),
+        rel_error,
+    };
+    let model = Model {
+        width: width as u32,
+        height: height as u32,
+        cube: cube as u32,
+        n_global: n_global as u32,
+        tolerance: settings.tolerance,
+        method: settings.method.to_string(),
+        error,
+        meta_json: String::new(),
+        basis: basis.to_f32(),
+        blocks: a.blocks,
+        pixels: a.pixels,
+        u: a.u,
+        w: a.w,
+        sigma: a.sigma,
+        albedo: Vec::new(),
+        mask,
+        normal: Vec::new(),
+    };
+
+    report.seconds.rows = Timers::secs(&timers.rows);
+    report.seconds.projection = Timers::secs(&timers.projection);
+    report.seconds.blocks = Timers::secs(&timers.blocks);
+    report.mu_measured = (stats.mu_count > 0).then(|| stats.mu_sum / stats.mu_count as f64);
+    report.splits_tried = stats.splits_tried;
+    report.splits_taken = stats.splits_taken;
+    report.blocks = model.blocks.len();
+    report.mean_n =
+        model.blocks.iter().map(|b| b.n as f64).sum::<f64>() / model.blocks.len().max(1) as f64;
+    report.max_n = model.blocks.iter().map(|b| b.n as usize).max().unwrap_or(0);
+    report.cost_global_term = model
+        .blocks
+        .iter()
+        .map(|b| b.n as u64 * n_global as u64)
+        .sum();
+    report.cost_pixel_term = model.blocks.iter().map(|b| b.n as u64 * b.p as u64).sum();
+    report.cost_total = model.cost_total();
+    report.cost_per_pixel = model.cost_per_pixel();
+    report.norm_t = norm_t;
+    report.global_loss = error.global_loss;
+    report.block_loss = error.block_loss;
+    report.rel_error = rel_error;
+    report.seconds.total = t_start.elapsed().as_secs_f64();
+    Ok((model, report))
+}
+
+/// Exact sums over all active rows.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Sums {
+    pub norm2: f64,
+    pub loss2: f64,
+}
+
+fn no_budget(loss2: f64, norm2: f64, tolerance: f64) -> CompressError {
+    CompressError::NoBlockBudget {
+        global_rel: (loss2 / norm2.max(f64::MIN_POSITIVE)).sqrt(),
+        tolerance,
+    }
+}
+
+/// `ε² ‖T‖² − ‖T (I − V Vᵀ)‖²`, refusing when the global loss alone exceeds the tolerance (up to
+/// 1e-12 of ‖T‖², f64 rounding of the sums).
+fn exact_budget(s: &Sums, eps2: f64, tolerance: f64) -> Result<f64, CompressError> {
+    let b = eps2 * s.norm2 - s.loss2;
+    if b < -1e-12 * s.norm2 {
+        return Err(no_budget(s.loss2, s.norm2, tolerance));
+    }
+    Ok(b.max(0.0))
+}
+
+type Streamed = (Vec<Leaf>, Sums, TreeStats);
+
+/// The bounded-memory pass of the adaptive and fixed-block methods: tiles in parallel, each
+/// projected and factored, only its leaves kept.
+fn streamed(
+    source: &dyn TransportSource,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    ctx: &BlockCtx,
+    timers: &Timers,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Streamed, CompressError> {
+    let tile = match settings.method {
+        Method::Blocks(b) => b * settings.tile.div_ceil(b),
+        _ => settings.tile,
+    };
+    let rects = tiles(source.width(), source.height(), tile);
+    let done = AtomicUsize::new(0);
+    let total = rects.len();
+    let width = source.width() as u32;
+    progress(Progress {
+        stage: "tiles",
+        done: 0,
+        total,
+    });
+    let per_tile: Vec<(Vec<Leaf>, Sums, TreeStats)> = rects
+        .par_iter()
+        .map(|&rect| {
+            let td = project_tile(source, rect, basis, timers)?;
+            let t0 = Instant::now();
+            let (leaves, stats) = match settings.method {
+                Method::Blocks(b) => (fixed_blocks(&td, width, b, ctx)?, TreeStats::default()),
+                _ => quadtree(&td, width, ctx)?,
+            };
+            Timers::add(&timers.blocks, t0);
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(Progress {
+                stage: "tiles",
+                done: d,
+                total,
+            });
+            Ok((
+                leaves,
+                Sums {
+                    norm2: td.norm2,
+                    loss2: td.loss2,
+                },
+                stats,
+            ))
+        })
+        .collect::<Result<_, CompressError>>()?;
+    let mut leaves = Vec::new();
+    let mut sums = Sums::default();
+    let mut stats = TreeStats::default();
+    for (l, s, st) in per_tile {
+        leaves.extend(l);
+        sums.norm2 += s.norm2;
+        sums.loss2 += s.loss2;
+        stats.merge(&st);
+    }
+    Ok((leaves, sums, stats))
+}
+
+/// Every active row projected: `X` (P × N) with its pixels, for the clustering methods.
+pub(crate) struct Projected {
+    pub pixels: Vec<u32>,
+    pub x: Mat<f64>,
+    pub sums: Sums,
+}
+
+pub(crate) fn project_all(
+    source: &dyn TransportSource,
+    tile: usize,
+    basis: &GlobalBasis,
+    timers: &Timers,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Projected, CompressError> {
+    let rects = tiles(source.width(), source.height(), tile);
+    let done = AtomicUsize::new(0);
+    let total = rects.len();
+    progress(Progress {
+        stage: "tiles",
+        done: 0,
+        total,
+    });
+    let parts: Vec<TileData> = rects
+        .par_iter()
+        .map(|&rect| {
+            let td = project_tile(source, rect, basis, timers)?;
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(Progress {
+                stage: "tiles",
+                done: d,
+                total,
+            });
+            Ok(td)
+        })
+        .collect::<Result<_, CompressError>>()?;
+    let p: usize = parts.iter().map(|t| t.pixels.len()).sum();
+    let mut x = Mat::<f64>::zeros(p, basis.n());
+    let mut pixels = Vec::with_capacity(p);
+    let mut sums = Sums::default();
+    for t in parts {
+        x.as_mut()
+            .subrows_mut(pixels.len(), t.pixels.len())
+            .copy_from(t.x.as_ref());
+        pixels.extend_from_slice(&t.pixels);
+        sums.norm2 += t.norm2;
+        sums.loss2 += t.loss2;
+    }
+    Ok(Projected { pixels, x, sums })
+}

@@ -1,0 +1,170 @@
+//! Fetching transport rows tile by tile and projecting them onto the global basis:
+//! `X = T_tile V_g` (DESIGN §5.2), with the exact norms the error budget needs.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use faer::{Mat, MatRef};
+
+use crate::basis::{GlobalBasis, quad_form_rows};
+use crate::linalg::matmul;
+use crate::{CompressError, TransportSource};
+
+/// Rows fetched and projected per source call: bounds the f32/f64 buffers of one tile.
+const CHUNK: usize = 256;
+
+/// An axis-aligned pixel rectangle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub(crate) struct Rect {
+    pub x0: u32,
+    pub y0: u32,
+    pub w: u32,
+    pub h: u32,
+}
+
+impl Rect {
+    pub(crate) fn contains(&self, x: u32, y: u32) -> bool {
+        x >= self.x0 && x < self.x0 + self.w && y >= self.y0 && y < self.y0 + self.h
+    }
+}
+
+/// Fetches the rows of `pixels` and rejects non-finite entries.
+pub(crate) fn fetch_rows(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+) -> Result<Vec<f32>, CompressError> {
+    let l = source.lights();
+    let mut out = vec![0.0f32; pixels.len() * l];
+    if pixels.is_empty() {
+        return Ok(out);
+    }
+    source
+        .rows(pixels, &mut out)
+        .map_err(|e| CompressError::Source {
+            pixel: pixels[0],
+            source: e,
+        })?;
+    if let Some(pos) = out.iter().position(|v| !v.is_finite()) {
+        return Err(CompressError::NonFinite {
+            pixel: pixels[pos / l],
+            light: pos % l,
+            value: out[pos],
+        });
+    }
+    Ok(out)
+}
+
+/// Thread-summed stage timers (nanoseconds).
+#[derive(Default)]
+pub(crate) struct Timers {
+    pub rows: AtomicU64,
+    pub projection: AtomicU64,
+    pub blocks: AtomicU64,
+}
+
+impl Timers {
+    pub(crate) fn add(counter: &AtomicU64, since: Instant) {
+        counter.fetch_add(since.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    }
+
+    pub(crate) fn secs(counter: &AtomicU64) -> f64 {
+        counter.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+}
+
+/// One tile's active pixels and their projected rows.
+pub(crate) struct TileData {
+    /// The tile.
+    pub rect: Rect,
+    /// Active pixels in raster order within the tile.
+    pub pixels: Vec<u32>,
+    /// `X = T V_g`, one row per pixel.
+    pub x: Mat<f64>,
+    /// `‖T_tile‖²_F`.
+    pub norm2: f64,
+    /// `‖T_tile − X V_gᵀ‖²_F`, exact for the stored (rounded) basis.
+    pub loss2: f64,
+}
+
+/// The tiles (row-major grid of `tile × tile` rectangles) covering the image.
+pub(crate) fn tiles(width: usize, height: usize, tile: usize) -> Vec<Rect> {
+    let mut out = Vec::new();
+    for y0 in (0..height).step_by(tile) {
+        for x0 in (0..width).step_by(tile) {
+            out.push(Rect {
+                x0: x0 as u32,
+                y0: y0 as u32,
+                w: tile.min(width - x0) as u32,
+                h: tile.min(height - y0) as u32,
+            });
+        }
+    }
+    out
+}
+
+/// Active pixels of `rect` in raster order.
+pub(crate) fn active_in(source: &dyn TransportSource, rect: Rect) -> Vec<u32> {
+    let width = source.width() as u32;
+    let mut out = Vec::new();
+    for y in rect.y0..rect.y0 + rect.h {
+        for x in rect.x0..rect.x0 + rect.w {
+            let p = y * width + x;
+            if source.active(p as usize) {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// Fetches and projects the rows of `pixels` in chunks; returns `(X, ‖T‖², global loss²)`.
+pub(crate) fn project(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+    basis: &GlobalBasis,
+    timers: &Timers,
+) -> Result<(Mat<f64>, f64, f64), CompressError> {
+    let l = source.lights();
+    let n = basis.n();
+    let mut x = Mat::<f64>::zeros(pixels.len(), n);
+    let mut norm2 = 0.0;
+    for (c, chunk) in pixels.chunks(CHUNK).enumerate() {
+        let t0 = Instant::now();
+        let rows = fetch_rows(source, chunk)?;
+        Timers::add(&timers.rows, t0);
+        let t1 = Instant::now();
+        let t = Mat::from_fn(chunk.len(), l, |i, j| rows[i * l + j] as f64);
+        norm2 += t.squared_norm_l2();
+        let xc = matmul(t.as_ref(), basis.v.as_ref());
+        x.as_mut()
+            .subrows_mut(c * CHUNK, chunk.len())
+            .copy_from(xc.as_ref());
+        Timers::add(&timers.projection, t1);
+    }
+    let loss2 = global_loss2(norm2, x.as_ref(), basis.gram.as_ref());
+    Ok((x, norm2, loss2))
+}
+
+/// `‖T − X Vᵀ‖² = ‖T‖² − 2‖X‖² + Σ x G xᵀ` for `X = T V` and `G = VᵀV` (exact for any `V`).
+pub(crate) fn global_loss2(norm2: f64, x: MatRef<'_, f64>, gram: MatRef<'_, f64>) -> f64 {
+    let x2 = x.squared_norm_l2();
+    (norm2 - 2.0 * x2 + quad_form_rows(x, gram)).max(0.0)
+}
+
+/// Fetches and projects one tile.
+pub(crate) fn project_tile(
+    source: &dyn TransportSource,
+    rect: Rect,
+    basis: &GlobalBasis,
+    timers: &Timers,
+) -> Result<TileData, CompressError> {
+    let pixels = active_in(source, rect);
+    let (x, norm2, loss2) = project(source, &pixels, basis, timers)?;
+    Ok(TileData {
+        rect,
+        pixels,
+        x,
+        norm2,
+        loss2,
+    })
+}

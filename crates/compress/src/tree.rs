@@ -1,0 +1,237 @@
+//! Image-space blocks: the adaptive quadtree driven by the d-metric (paper §4.2, eqs. 19–23)
+//! and the fixed square blocks of Nayar et al. 2004.
+
+use faer::MatRef;
+
+use crate::CompressError;
+use crate::leaf::Leaf;
+use crate::linalg::{FactorPath, Spectrum, factor, gather_rows};
+use crate::rows::{Rect, TileData};
+
+/// Cost of a block, paper eq. (19): `c = n (p + N)` multiply-adds per frame.
+pub fn cost(n: usize, p: usize, n_global: usize) -> f64 {
+    n as f64 * (p + n_global) as f64
+}
+
+/// `μ = Σ n_j / (r n)` (paper eq. 21): how much of the parent's dimensionality each of the `r`
+/// children keeps; `None` for an all-zero parent (`n = 0`).
+pub fn mu(n: usize, n_children: &[usize]) -> Option<f64> {
+    if n == 0 || n_children.is_empty() {
+        return None;
+    }
+    let sum: usize = n_children.iter().sum();
+    Some(sum as f64 / (n_children.len() as f64 * n as f64))
+}
+
+/// The d-metric, paper eq. (23): `d = (1 − μ) n p + (1 − r μ) n N`, the cost saved by splitting
+/// a block of `p` pixels and `n` vectors into `r = n_children.len()` equal children with
+/// `n_j` vectors each. Split when `d > 0`. An all-zero block (`n = 0`) gives `d = 0`: it is never
+/// split and costs nothing.
+pub fn d_metric(n: usize, p: usize, n_children: &[usize], n_global: usize) -> f64 {
+    let Some(mu) = mu(n, n_children) else {
+        return 0.0;
+    };
+    let (n, p, r, big_n) = (n as f64, p as f64, n_children.len() as f64, n_global as f64);
+    (1.0 - mu) * n * p + (1.0 - r * mu) * n * big_n
+}
+
+/// `c − c′` for children of any sizes `(n_j, p_j)` (partially masked blocks): eq. (22) with the
+/// exact child costs. Equals [`d_metric`] when the children have `p / r` pixels each.
+pub fn split_gain(n: usize, p: usize, children: &[(usize, usize)], n_global: usize) -> f64 {
+    cost(n, p, n_global)
+        - children
+            .iter()
+            .map(|&(nj, pj)| cost(nj, pj, n_global))
+            .sum::<f64>()
+}
+
+/// What the quadtree evaluated, for the report.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct TreeStats {
+    pub splits_tried: usize,
+    pub splits_taken: usize,
+    pub mu_sum: f64,
+    pub mu_count: usize,
+}
+
+impl TreeStats {
+    pub(crate) fn merge(&mut self, o: &TreeStats) {
+        self.splits_tried += o.splits_tried;
+        self.splits_taken += o.splits_taken;
+        self.mu_sum += o.mu_sum;
+        self.mu_count += o.mu_count;
+    }
+}
+
+/// Per-pixel budgets and limits shared by every block of a pass.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BlockCtx {
+    pub n_global: usize,
+    /// Per-pixel squared-error budget the split decisions use.
+    pub tau: f64,
+    /// Per-pixel budget whose vectors a leaf keeps (`≤ tau`).
+    pub tau_keep: f64,
+    pub min_block: usize,
+    pub path: FactorPath,
+}
+
+/// Children of `r`: each side of at least `2·min_block` is halved.
+fn quadrants(r: Rect, min_block: usize) -> Vec<Rect> {
+    let split = |len: u32| len as usize >= 2 * min_block;
+    let xs: Vec<(u32, u32)> = if split(r.w) {
+        let a = r.w.div_ceil(2);
+        vec![(r.x0, a), (r.x0 + a, r.w - a)]
+    } else {
+        vec![(r.x0, r.w)]
+    };
+    let ys: Vec<(u32, u32)> = if split(r.h) {
+        let a = r.h.div_ceil(2);
+        vec![(r.y0, a), (r.y0 + a, r.h - a)]
+    } else {
+        vec![(r.y0, r.h)]
+    };
+    if xs.len() == 1 && ys.len() == 1 {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for &(y0, h) in &ys {
+        for &(x0, w) in &xs {
+            out.push(Rect { x0, y0, w, h });
+        }
+    }
+    out
+}
+
+struct Node {
+    rect: Rect,
+    rows: Vec<usize>,
+    spec: Spectrum,
+    x: faer::Mat<f64>,
+}
+
+fn node(
+    tile: &TileData,
+    width: u32,
+    rect: Rect,
+    ctx: &BlockCtx,
+) -> Result<Option<Node>, CompressError> {
+    let rows: Vec<usize> = tile
+        .pixels
+        .iter()
+        .enumerate()
+        .filter(|&(_, &p)| rect.contains(p % width, p / width))
+        .map(|(i, _)| i)
+        .collect();
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    let x = gather_rows(tile.x.as_ref(), &rows);
+    let spec = factor(x.as_ref(), ctx.path)?;
+    Ok(Some(Node {
+        rect,
+        rows,
+        spec,
+        x,
+    }))
+}
+
+fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx) -> Leaf {
+    let p = nd.rows.len();
+    let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
+    let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
+    Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k)
+}
+
+/// Adaptive quadtree over one tile: split top-down while `d > 0` (paper §4.2).
+pub(crate) fn quadtree(
+    tile: &TileData,
+    width: u32,
+    ctx: &BlockCtx,
+) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
+    let mut leaves = Vec::new();
+    let mut stats = TreeStats::default();
+    let Some(root) = node(tile, width, tile.rect, ctx)? else {
+        return Ok((leaves, stats));
+    };
+    let mut stack = vec![root];
+    while let Some(nd) = stack.pop() {
+        let p = nd.rows.len();
+        let n = nd.spec.smallest_n(ctx.tau * p as f64);
+        let kids = if n == 0 {
+            Vec::new()
+        } else {
+            quadrants(nd.rect, ctx.min_block)
+        };
+        if kids.is_empty() {
+            leaves.push(leaf_of(tile, nd, ctx));
+            continue;
+        }
+        let mut children = Vec::new();
+        for r in kids {
+            if let Some(c) = node(tile, width, r, ctx)? {
+                children.push(c);
+            }
+        }
+        let sizes: Vec<(usize, usize)> = children
+            .iter()
+            .map(|c| {
+                (
+                    c.spec.smallest_n(ctx.tau * c.rows.len() as f64),
+                    c.rows.len(),
+                )
+            })
+            .collect();
+        let nj: Vec<usize> = sizes.iter().map(|s| s.0).collect();
+        stats.splits_tried += 1;
+        if let Some(m) = mu(n, &nj) {
+            stats.mu_sum += m;
+            stats.mu_count += 1;
+        }
+        if split_gain(n, p, &sizes, ctx.n_global) > 0.0 {
+            stats.splits_taken += 1;
+            stack.extend(children.into_iter().rev());
+        } else {
+            leaves.push(leaf_of(tile, nd, ctx));
+        }
+    }
+    leaves.sort_by_key(|l| (l.rect.y0, l.rect.x0));
+    Ok((leaves, stats))
+}
+
+/// Fixed `b × b` blocks aligned to the image origin, within one tile (whose side is a
+/// multiple of `b`).
+pub(crate) fn fixed_blocks(
+    tile: &TileData,
+    width: u32,
+    b: usize,
+    ctx: &BlockCtx,
+) -> Result<Vec<Leaf>, CompressError> {
+    let mut leaves = Vec::new();
+    let r = tile.rect;
+    for y0 in (r.y0..r.y0 + r.h).step_by(b) {
+        for x0 in (r.x0..r.x0 + r.w).step_by(b) {
+            let rect = Rect {
+                x0,
+                y0,
+                w: (b as u32).min(r.x0 + r.w - x0),
+                h: (b as u32).min(r.y0 + r.h - y0),
+            };
+            if let Some(nd) = node(tile, width, rect, ctx)? {
+                leaves.push(leaf_of(tile, nd, ctx));
+            }
+        }
+    }
+    Ok(leaves)
+}
+
+/// One leaf over all rows of `x` (global PCA), keeping the vectors for `tau_keep`.
+pub(crate) fn single_leaf(
+    rect: Rect,
+    pixels: Vec<u32>,
+    x: MatRef<'_, f64>,
+    ctx: &BlockCtx,
+) -> Result<Leaf, CompressError> {
+    let spec = factor(x, ctx.path)?;
+    let k = spec.smallest_n(ctx.tau_keep * pixels.len() as f64);
+    Ok(Leaf::new(rect, pixels, x, &spec, k))
+}
