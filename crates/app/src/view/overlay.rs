@@ -1,0 +1,199 @@
+//! Drawings with egui's painter: block boundaries over the image coloured by `n_i`, their
+//! legend, the histogram of block sizes, the dimensionality-versus-area plot and the sun dial.
+
+use eframe::egui::{self, Color32, Pos2, Rect, Stroke, pos2, vec2};
+
+use super::light::LightState;
+use super::stats::{DimPoint, Legend, SizeBar};
+
+/// Width of a block boundary in physical pixels (odd widths would straddle pixel centres).
+const LINE_PX: f32 = 2.0;
+
+fn color(c: [u8; 3]) -> Color32 {
+    Color32::from_rgb(c[0], c[1], c[2])
+}
+
+/// Draws each block's rectangle boundary over `image` (the screen rectangle of the whole model
+/// image), in the legend colour of its `n_i`. Lines are axis-aligned filled rectangles snapped
+/// to physical pixels, so their centre pixels carry the exact palette colour.
+pub(crate) fn draw_blocks(
+    painter: &egui::Painter,
+    image: Rect,
+    stats: &super::stats::ModelStats,
+    blocks: &[compress::Block],
+    pixels_per_point: f32,
+) {
+    let sx = image.width() / stats.width.max(1) as f32;
+    let sy = image.height() / stats.height.max(1) as f32;
+    let t = LINE_PX / pixels_per_point;
+    let snap = |v: f32| (v * pixels_per_point).round() / pixels_per_point;
+    for b in blocks.iter().filter(|b| b.w > 0 && b.h > 0) {
+        let c = color(stats.legend.color(b.n));
+        let x0 = snap(image.min.x + b.x0 as f32 * sx);
+        let y0 = snap(image.min.y + b.y0 as f32 * sy);
+        let x1 = snap(image.min.x + (b.x0 + b.w) as f32 * sx);
+        let y1 = snap(image.min.y + (b.y0 + b.h) as f32 * sy);
+        // Inside the block, so neighbours do not paint over each other.
+        let t = t.min((x1 - x0) / 2.0).min((y1 - y0) / 2.0);
+        for r in [
+            Rect::from_min_max(pos2(x0, y0), pos2(x1, y0 + t)),
+            Rect::from_min_max(pos2(x0, y1 - t), pos2(x1, y1)),
+            Rect::from_min_max(pos2(x0, y0), pos2(x0 + t, y1)),
+            Rect::from_min_max(pos2(x1 - t, y0), pos2(x1, y1)),
+        ] {
+            painter.rect_filled(r, 0.0, c);
+        }
+    }
+}
+
+/// The `n_i` colour legend, one swatch per bin.
+pub(crate) fn legend(ui: &mut egui::Ui, legend: &Legend) {
+    ui.label("overlay colour = n_i, the local bases of the block");
+    ui.horizontal_wrapped(|ui| {
+        for k in 0..legend.bins() {
+            let (rect, _) = ui.allocate_exact_size(vec2(14.0, 14.0), egui::Sense::hover());
+            ui.painter().rect_filled(rect, 2.0, color(super::stats::PALETTE[k]));
+            ui.small(legend.bin_label(k));
+        }
+    });
+}
+
+/// Axes frame for a small plot; returns the inner drawing rectangle.
+fn plot_frame(ui: &mut egui::Ui, height: f32) -> (egui::Painter, Rect) {
+    let width = ui.available_width().clamp(120.0, 320.0);
+    let (rect, _) = ui.allocate_exact_size(vec2(width, height), egui::Sense::hover());
+    let painter = ui.painter_at(rect);
+    painter.rect_filled(rect, 2.0, ui.visuals().extreme_bg_color);
+    let inner = Rect::from_min_max(rect.min + vec2(30.0, 6.0), rect.max - vec2(6.0, 16.0));
+    let axis = Stroke::new(1.0, ui.visuals().weak_text_color());
+    painter.line_segment([inner.left_bottom(), inner.right_bottom()], axis);
+    painter.line_segment([inner.left_bottom(), inner.left_top()], axis);
+    (painter, inner)
+}
+
+/// Histogram of block sizes: bars of block counts (left axis), dots of pixel share.
+pub(crate) fn size_histogram(ui: &mut egui::Ui, bars: &[SizeBar]) {
+    if bars.is_empty() {
+        ui.weak("no blocks");
+        return;
+    }
+    let (painter, inner) = plot_frame(ui, 110.0);
+    let text = ui.visuals().text_color();
+    let font = egui::FontId::proportional(10.0);
+    let max = bars.iter().map(|b| b.blocks).max().unwrap_or(1).max(1) as f32;
+    let slot = inner.width() / bars.len() as f32;
+    for (i, b) in bars.iter().enumerate() {
+        let x = inner.min.x + slot * i as f32;
+        let h = inner.height() * b.blocks as f32 / max;
+        let bar = Rect::from_min_max(
+            pos2(x + slot * 0.15, inner.max.y - h),
+            pos2(x + slot * 0.85, inner.max.y),
+        );
+        painter.rect_filled(bar, 1.0, Color32::from_rgb(90, 140, 220));
+        let share = inner.max.y - inner.height() * b.pixel_fraction as f32;
+        painter.circle_filled(pos2(x + slot * 0.5, share), 2.5, Color32::from_rgb(240, 170, 60));
+        painter.text(
+            pos2(x + slot * 0.5, inner.max.y + 1.0),
+            egui::Align2::CENTER_TOP,
+            format!("{}", b.side),
+            font.clone(),
+            text,
+        );
+    }
+    painter.text(
+        inner.left_top() - vec2(3.0, 0.0),
+        egui::Align2::RIGHT_TOP,
+        format!("{}", max as usize),
+        font,
+        text,
+    );
+    ui.weak("bars: blocks per side (px); dots: share of pixels");
+}
+
+/// `log₂ n` against `log₂ p` for the model's blocks, with the fitted slope.
+pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>) {
+    let pts: Vec<(f32, f32)> = dims
+        .iter()
+        .filter(|d| d.mean_n > 0.0)
+        .map(|d| ((d.area as f32).log2(), (d.mean_n as f32).log2()))
+        .collect();
+    if pts.is_empty() {
+        ui.weak("no blocks with bases");
+        return;
+    }
+    let (painter, inner) = plot_frame(ui, 110.0);
+    let text = ui.visuals().text_color();
+    let font = egui::FontId::proportional(10.0);
+    let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, 0.0f32, f32::MIN);
+    for &(x, y) in &pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let (x1, y1) = (x1.max(x0 + 1.0), y1.max(y0 + 1.0));
+    let map = |x: f32, y: f32| -> Pos2 {
+        pos2(
+            inner.min.x + (x - x0) / (x1 - x0) * inner.width(),
+            inner.max.y - (y - y0) / (y1 - y0) * inner.height(),
+        )
+    };
+    for &(x, y) in &pts {
+        painter.circle_filled(map(x, y), 3.0, Color32::from_rgb(120, 200, 140));
+    }
+    if let Some(s) = slope {
+        // The fit passes through the mean of the points (in log₂, the slope is the same).
+        let (mx, my) = pts
+            .iter()
+            .fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+        let (mx, my) = (mx / pts.len() as f32, my / pts.len() as f32);
+        let line = |x: f32| my + s as f32 * (x - mx);
+        painter.line_segment(
+            [map(x0, line(x0)), map(x1, line(x1))],
+            Stroke::new(1.5, Color32::from_rgb(240, 170, 60)),
+        );
+    }
+    painter.text(
+        pos2(inner.center().x, inner.max.y + 1.0),
+        egui::Align2::CENTER_TOP,
+        format!("log₂ p  {x0:.0} … {x1:.0}"),
+        font.clone(),
+        text,
+    );
+    painter.text(
+        inner.left_top() - vec2(3.0, 0.0),
+        egui::Align2::RIGHT_TOP,
+        format!("{y1:.0}"),
+        font,
+        text,
+    );
+    match slope {
+        Some(s) => ui.label(format!(
+            "slope d log n / d log p = {s:.3} (1 = no locality, 0 = constant)"
+        )),
+        None => ui.weak("slope: needs blocks of two sizes"),
+    };
+}
+
+/// A top-down dial of the sky: the circle is the horizon, the centre the zenith; the dot is
+/// the sun as the environment's yaw has turned it.
+pub(crate) fn sun_dial(ui: &mut egui::Ui, elevation_deg: f32, azimuth_deg: f32, light: &LightState) {
+    let (rect, _) = ui.allocate_exact_size(vec2(90.0, 90.0), egui::Sense::hover());
+    let painter = ui.painter_at(rect);
+    let c = rect.center();
+    let r = rect.width() * 0.45;
+    painter.circle_stroke(c, r, Stroke::new(1.0, ui.visuals().weak_text_color()));
+    let font = egui::FontId::proportional(9.0);
+    let text = ui.visuals().weak_text_color();
+    // Screen up = −Z (azimuth 0), right = +X (azimuth 90).
+    painter.text(c - vec2(0.0, r), egui::Align2::CENTER_TOP, "−Z", font.clone(), text);
+    painter.text(c + vec2(r, 0.0), egui::Align2::RIGHT_CENTER, "+X", font, text);
+    let dir = super::light::sun_direction(elevation_deg, azimuth_deg, light);
+    let horiz = (dir[0] * dir[0] + dir[2] * dir[2]).sqrt();
+    let elev = dir[1].atan2(horiz).to_degrees();
+    let rho = r * (90.0 - elev).clamp(0.0, 100.0) / 90.0;
+    let scale = if horiz > 1e-6 { rho / horiz } else { 0.0 };
+    let p = c + vec2(dir[0] * scale, dir[2] * scale);
+    painter.circle_filled(p, 5.0, Color32::from_rgb(255, 210, 60));
+    ui.weak(format!("sun after rotation: {elev:.0}° above the horizon"));
+}
