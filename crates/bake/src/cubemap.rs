@@ -147,6 +147,20 @@ impl Cubemap {
         face_direction(face, s, t).normalize()
     }
 
+    /// Exact solid angle of the part `[u + a0, u + a1] × [v + b0, v + b1]` of texel `j`
+    /// (fractions of the texel, `0 ≤ a0 < a1 ≤ 1`); the parts of a partition of the texel
+    /// sum to [`Cubemap::solid_angle`].
+    pub fn sub_solid_angle(&self, j: usize, a0: f64, a1: f64, b0: f64, b1: f64) -> f64 {
+        let r2 = self.r * self.r;
+        let v = (j % r2) / self.r;
+        let u = j % self.r;
+        let r = self.r as f64;
+        let s = |a: f64| 2.0 * (u as f64 + a) / r - 1.0;
+        let t = |b: f64| 2.0 * (v as f64 + b) / r - 1.0;
+        corner_area(s(a1), t(b1)) - corner_area(s(a0), t(b1)) - corner_area(s(a1), t(b0))
+            + corner_area(s(a0), t(b0))
+    }
+
     /// Texel containing direction `d`.
     pub fn texel_of(&self, d: DVec3) -> usize {
         let (face, s, t) = direction_to_face(d);
@@ -202,9 +216,32 @@ mod tests {
     }
 
     #[test]
+    fn sub_texel_solid_angles_partition_the_texel() {
+        let c = Cubemap::new(5);
+        for j in [0, 7, 31, 149] {
+            let mut sum = 0.0;
+            for a in 0..3 {
+                for b in 0..2 {
+                    let (a0, a1) = (a as f64 / 3.0, (a + 1) as f64 / 3.0);
+                    let (b0, b1) = (b as f64 / 2.0, (b + 1) as f64 / 2.0);
+                    sum += c.sub_solid_angle(j, a0, a1, b0, b1);
+                }
+            }
+            assert!((sum - c.solid_angle(j)).abs() < 1e-14, "texel {j}");
+        }
+    }
+
+    #[test]
     fn faces_point_where_named() {
         let c = Cubemap::new(1);
-        let axes = [DVec3::X, -DVec3::X, DVec3::Y, -DVec3::Y, DVec3::Z, -DVec3::Z];
+        let axes = [
+            DVec3::X,
+            -DVec3::X,
+            DVec3::Y,
+            -DVec3::Y,
+            DVec3::Z,
+            -DVec3::Z,
+        ];
         for (face, axis) in axes.iter().enumerate() {
             assert!(c.direction(face).dot(*axis) > 0.999_999);
         }

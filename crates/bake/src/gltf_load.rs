@@ -1,0 +1,348 @@
+//! glTF 2.0 loading (`.gltf` + `.bin` + images, or `.glb`) through the `gltf` crate: the whole
+//! node hierarchy with transforms, indexed and non-indexed triangles (lists, strips, fans),
+//! normals (flat where absent), base colour and metallic-roughness factors and textures
+//! (with `KHR_texture_transform`), and the first camera met in the scene's node order.
+//!
+//! Extensions the engine cannot honour (`KHR_lights_punctual` lights, sheen, transmission,
+//! emission, variants, morph targets, skins) are ignored with a warning, never an error.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use glam::{Mat4, Vec2, Vec3};
+use gltf::image::Format;
+
+use crate::camera::CameraSpec;
+use crate::error::BakeError;
+use crate::material::{Material, Texture, TextureRef, UvTransform};
+use crate::scene::{MeshData, Scene};
+
+/// Extensions whose effect on a static bake relight reproduces.
+const HONOURED: &[&str] = &["KHR_texture_transform", "KHR_materials_emissive_strength"];
+
+/// Loads a `.gltf` or `.glb` scene.
+pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
+    let bytes = std::fs::read(path).map_err(|source| BakeError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| BakeError::Gltf {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let base = path.parent().unwrap_or_else(|| Path::new("."));
+    let gltf::Gltf { document, blob } = gltf;
+    let mut blob = blob;
+    let mut buffers = Vec::new();
+    for buffer in document.buffers() {
+        let data = gltf::buffer::Data::from_source_and_blob(buffer.source(), Some(base), &mut blob)
+            .map_err(|e| BakeError::MissingBuffer {
+                path: path.to_path_buf(),
+                index: buffer.index(),
+                message: match buffer.source() {
+                    gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
+                        format!("{}: {e}", base.join(uri).display())
+                    }
+                    _ => e.to_string(),
+                },
+            })?;
+        if data.len() < buffer.length() {
+            return Err(BakeError::MissingBuffer {
+                path: path.to_path_buf(),
+                index: buffer.index(),
+                message: format!("{} bytes, {} declared", data.len(), buffer.length()),
+            });
+        }
+        buffers.push(data);
+    }
+
+    let mut scene = Scene::new();
+    for ext in document.extensions_used() {
+        if !HONOURED.contains(&ext) {
+            scene.warn(format!("glTF extension {ext} is ignored"));
+        }
+    }
+    let mut textures = TextureCache {
+        base,
+        buffers: &buffers,
+        map: HashMap::new(),
+    };
+    for m in document.materials() {
+        let material = convert_material(&m, &document, &mut textures, &mut scene);
+        scene.add_material(material);
+    }
+    let default_material = scene.add_material(Material {
+        name: "glTF default".into(),
+        ..Material::metal_rough([1.0; 3], 1.0, 1.0)
+    });
+
+    let roots: Vec<gltf::Node<'_>> = match document
+        .default_scene()
+        .or_else(|| document.scenes().next())
+    {
+        Some(s) => s.nodes().collect(),
+        None => {
+            let children: std::collections::HashSet<usize> = document
+                .nodes()
+                .flat_map(|n| n.children().map(|c| c.index()).collect::<Vec<_>>())
+                .collect();
+            document
+                .nodes()
+                .filter(|n| !children.contains(&n.index()))
+                .collect()
+        }
+    };
+    let mut camera = None;
+    let mut stack: Vec<(gltf::Node<'_>, Mat4, usize)> = roots
+        .into_iter()
+        .rev()
+        .map(|n| (n, Mat4::IDENTITY, 0))
+        .collect();
+    while let Some((node, parent, depth)) = stack.pop() {
+        let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
+        if camera.is_none()
+            && let Some(cam) = node.camera()
+        {
+            match cam.projection() {
+                gltf::camera::Projection::Perspective(p) => {
+                    camera = Some((world, p.yfov().to_degrees()));
+                }
+                gltf::camera::Projection::Orthographic(_) => {
+                    scene.warn("orthographic camera ignored; framing automatically");
+                }
+            }
+        }
+        if let Some(mesh) = node.mesh() {
+            add_mesh(&mut scene, &mesh, &buffers, world, default_material)?;
+        }
+        if depth < 256 {
+            for child in node.children().collect::<Vec<_>>().into_iter().rev() {
+                stack.push((child, world, depth + 1));
+            }
+        }
+    }
+    if scene.triangle_count() == 0 {
+        return Err(BakeError::NoTriangles {
+            detail: format!(
+                "{} has no triangle primitives ({} degenerate triangles skipped)",
+                path.display(),
+                scene.skipped_degenerate()
+            ),
+        });
+    }
+    if scene.skipped_degenerate() > 0 {
+        let n = scene.skipped_degenerate();
+        scene.warn(format!("{n} degenerate triangles skipped"));
+    }
+    if let (Some((world, fov)), Some((lo, hi))) = (camera, scene.bounds()) {
+        let eye = world.transform_point3(Vec3::ZERO);
+        let forward = world.transform_vector3(-Vec3::Z).normalize_or_zero();
+        let up = world.transform_vector3(Vec3::Y).normalize_or_zero();
+        let centre = 0.5 * (lo + hi);
+        let dist = forward.dot(centre - eye).max(1e-3 * (hi - lo).length());
+        if forward != Vec3::ZERO && eye.is_finite() && fov.is_finite() {
+            scene.set_camera(Some(CameraSpec {
+                eye,
+                target: eye + forward * dist,
+                up,
+                fov_deg: fov,
+            }));
+        }
+    }
+    Ok(scene)
+}
+
+struct TextureCache<'a> {
+    base: &'a Path,
+    buffers: &'a [gltf::buffer::Data],
+    map: HashMap<(usize, bool), Option<usize>>,
+}
+
+impl TextureCache<'_> {
+    fn get(&mut self, image: gltf::Image<'_>, srgb: bool, scene: &mut Scene) -> Option<usize> {
+        let key = (image.index(), srgb);
+        if let Some(t) = self.map.get(&key) {
+            return *t;
+        }
+        let loaded = gltf::image::Data::from_source(image.source(), Some(self.base), self.buffers)
+            .map_err(|e| e.to_string())
+            .and_then(|d| to_texture(&d, srgb).ok_or_else(|| "bad pixel data".to_string()));
+        let t = match loaded {
+            Ok(tex) => Some(scene.add_texture(tex)),
+            Err(e) => {
+                scene.warn(format!(
+                    "image {} cannot be loaded ({e}); using the material factor",
+                    image.index()
+                ));
+                None
+            }
+        };
+        self.map.insert(key, t);
+        t
+    }
+}
+
+fn to_texture(d: &gltf::image::Data, srgb: bool) -> Option<Texture> {
+    let n = d.width as usize * d.height as usize;
+    let (channels, bytes) = match d.format {
+        Format::R8 => (1, 1),
+        Format::R8G8 => (2, 1),
+        Format::R8G8B8 => (3, 1),
+        Format::R8G8B8A8 => (4, 1),
+        Format::R16 => (1, 2),
+        Format::R16G16 => (2, 2),
+        Format::R16G16B16 => (3, 2),
+        Format::R16G16B16A16 => (4, 2),
+        Format::R32G32B32FLOAT => (3, 4),
+        Format::R32G32B32A32FLOAT => (4, 4),
+    };
+    if d.pixels.len() < n * channels * bytes {
+        return None;
+    }
+    let value = |i: usize| -> u8 {
+        let b = &d.pixels[i * bytes..(i + 1) * bytes];
+        match bytes {
+            1 => b[0],
+            2 => (u16::from_ne_bytes([b[0], b[1]]) >> 8) as u8,
+            _ => (f32::from_ne_bytes([b[0], b[1], b[2], b[3]]).clamp(0.0, 1.0) * 255.0 + 0.5) as u8,
+        }
+    };
+    let rgba = (0..n)
+        .map(|p| {
+            let c = |k: usize| value(p * channels + k);
+            match channels {
+                1 => [c(0), c(0), c(0), 255],
+                2 => [c(0), c(0), c(0), c(1)],
+                3 => [c(0), c(1), c(2), 255],
+                _ => [c(0), c(1), c(2), c(3)],
+            }
+        })
+        .collect();
+    Texture::new(d.width, d.height, rgba, srgb)
+}
+
+fn texture_ref(
+    info: Option<gltf::texture::Info<'_>>,
+    srgb: bool,
+    textures: &mut TextureCache<'_>,
+    scene: &mut Scene,
+    material: &str,
+) -> Option<TextureRef> {
+    let info = info?;
+    let tr = info.texture_transform();
+    let set = tr
+        .as_ref()
+        .and_then(|t| t.tex_coord())
+        .unwrap_or(info.tex_coord());
+    if set != 0 {
+        scene.warn(format!(
+            "material {material:?}: texture uses TEXCOORD_{set}; TEXCOORD_0 is used instead"
+        ));
+    }
+    let transform = tr
+        .map(|t| UvTransform {
+            offset: t.offset(),
+            rotation: t.rotation(),
+            scale: t.scale(),
+        })
+        .unwrap_or_default();
+    let texture = textures.get(info.texture().source(), srgb, scene)?;
+    Some(TextureRef { texture, transform })
+}
+
+fn convert_material(
+    m: &gltf::Material<'_>,
+    _doc: &gltf::Document,
+    textures: &mut TextureCache<'_>,
+    scene: &mut Scene,
+) -> Material {
+    let name = m
+        .name()
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("material {}", m.index().unwrap_or(0)));
+    let pbr = m.pbr_metallic_roughness();
+    let f = pbr.base_color_factor();
+    Material {
+        base_color_texture: texture_ref(pbr.base_color_texture(), true, textures, scene, &name),
+        metallic_roughness_texture: texture_ref(
+            pbr.metallic_roughness_texture(),
+            false,
+            textures,
+            scene,
+            &name,
+        ),
+        base_color: [f[0], f[1], f[2]],
+        metallic: pbr.metallic_factor(),
+        roughness: pbr.roughness_factor(),
+        name,
+    }
+}
+
+fn add_mesh(
+    scene: &mut Scene,
+    mesh: &gltf::Mesh<'_>,
+    buffers: &[gltf::buffer::Data],
+    world: Mat4,
+    default_material: u32,
+) -> Result<(), BakeError> {
+    let name = mesh
+        .name()
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("mesh {}", mesh.index()));
+    for prim in mesh.primitives() {
+        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
+        let Some(positions) = reader.read_positions() else {
+            scene.warn(format!("{name}: primitive without positions skipped"));
+            continue;
+        };
+        let positions: Vec<Vec3> = positions.map(Vec3::from_array).collect();
+        let normals: Option<Vec<Vec3>> = reader
+            .read_normals()
+            .map(|n| n.map(Vec3::from_array).collect());
+        let uvs: Option<Vec<Vec2>> = reader
+            .read_tex_coords(0)
+            .map(|t| t.into_f32().map(Vec2::from_array).collect());
+        let raw: Vec<u32> = match reader.read_indices() {
+            Some(ix) => ix.into_u32().collect(),
+            None => (0..positions.len() as u32).collect(),
+        };
+        let indices: Vec<u32> = match prim.mode() {
+            gltf::mesh::Mode::Triangles => raw,
+            gltf::mesh::Mode::TriangleStrip => (2..raw.len())
+                .flat_map(|i| {
+                    if i % 2 == 0 {
+                        [raw[i - 2], raw[i - 1], raw[i]]
+                    } else {
+                        [raw[i - 1], raw[i - 2], raw[i]]
+                    }
+                })
+                .collect(),
+            gltf::mesh::Mode::TriangleFan => (2..raw.len())
+                .flat_map(|i| [raw[0], raw[i - 1], raw[i]])
+                .collect(),
+            mode => {
+                scene.warn(format!(
+                    "{name}: {mode:?} primitive skipped (not triangles)"
+                ));
+                continue;
+            }
+        };
+        let material = prim
+            .material()
+            .index()
+            .map(|i| i as u32)
+            .unwrap_or(default_material);
+        scene.add_mesh(
+            &MeshData {
+                name: &name,
+                positions: &positions,
+                normals: normals.as_deref(),
+                uvs: uvs.as_deref(),
+                indices: Some(&indices),
+                material,
+            },
+            world,
+        )?;
+    }
+    Ok(())
+}
