@@ -15,7 +15,7 @@ use crate::CompressError;
 use crate::leaf::Leaf;
 use crate::linalg::{Spectrum, factor, gather_rows, matmul};
 use crate::rows::Rect;
-use crate::tree::{BlockCtx, TreeStats, mu, split_gain};
+use crate::tree::{BlockCtx, TreeStats, cost, mu};
 
 /// Rows scored per parallel task during reassignment.
 const SCORE_CHUNK: usize = 1024;
@@ -251,7 +251,8 @@ fn split_two(
 }
 
 /// Adaptive binary CPCA (paper §5.2): CPCA with a few clusters, then split each cluster in two
-/// while the d-metric (r = 2) says splitting pays.
+/// while the d-metric (r = 2) says splitting pays, judging each split by its halves' own best
+/// subdivision (bottom-up, as the quadtree does).
 pub(crate) fn cpca_adaptive(
     x: MatRef<'_, f64>,
     pixels: &[u32],
@@ -262,49 +263,67 @@ pub(crate) fn cpca_adaptive(
     seed: u64,
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let rows: Vec<usize> = (0..x.nrows()).collect();
-    let min_size = (ctx.min_block * ctx.min_block).max(1);
-    let mut stack = cluster(x, &rows, initial, iters, ctx, seed)?;
-    let mut done: Vec<Vec<usize>> = Vec::new();
     let mut stats = TreeStats::default();
-    while let Some(c) = stack.pop() {
-        let xc = gather_rows(x, &c);
-        let spec = factor(xc.as_ref(), ctx.path)?;
-        let p = c.len();
-        let n = spec.smallest_n(ctx.tau * p as f64);
-        if n == 0 || p < 2 * min_size {
-            done.push(c);
-            continue;
-        }
-        let local: Vec<usize> = (0..p).collect();
-        let halves = split_two(xc.as_ref(), &local, &spec, n, iters, ctx)?;
-        if halves.len() < 2 || halves.iter().any(|h| h.len() < min_size) {
-            done.push(c);
-            continue;
-        }
-        let mut sizes = Vec::new();
-        for h in &halves {
-            let xh = gather_rows(xc.as_ref(), h);
-            let sh = factor(xh.as_ref(), ctx.path)?;
-            sizes.push((sh.smallest_n(ctx.tau * h.len() as f64), h.len()));
-        }
-        stats.splits_tried += 1;
-        let nj: Vec<usize> = sizes.iter().map(|s| s.0).collect();
-        if let Some(m) = mu(n, &nj) {
-            stats.mu_sum += m;
-            stats.mu_count += 1;
-        }
-        if split_gain(n, p, &sizes, ctx.n_global) > 0.0 {
-            stats.splits_taken += 1;
-            for h in halves {
-                stack.push(h.into_iter().map(|i| c[i]).collect());
-            }
-        } else {
-            done.push(c);
-        }
+    let mut done: Vec<Vec<usize>> = Vec::new();
+    for c in cluster(x, &rows, initial, iters, ctx, seed)? {
+        let (_, parts) = best_split(x, c, iters, ctx, &mut stats)?;
+        done.extend(parts);
     }
     let leaves = done
         .into_par_iter()
         .map(|mut c| leaf_of(x, pixels, &mut c, width, ctx))
         .collect::<Result<Vec<_>, _>>()?;
     Ok((leaves, stats))
+}
+
+/// Best binary subdivision of the cluster `c` (rows of `x`): its cost and its parts.
+fn best_split(
+    x: MatRef<'_, f64>,
+    c: Vec<usize>,
+    iters: usize,
+    ctx: &BlockCtx,
+    stats: &mut TreeStats,
+) -> Result<(f64, Vec<Vec<usize>>), CompressError> {
+    let min_size = (ctx.min_block * ctx.min_block).max(1);
+    let xc = gather_rows(x, &c);
+    let spec = factor(xc.as_ref(), ctx.path)?;
+    let p = c.len();
+    let n = spec.smallest_n(ctx.tau * p as f64);
+    let c_here = cost(n, p, ctx.n_global);
+    if n == 0 || p < 2 * min_size {
+        return Ok((c_here, vec![c]));
+    }
+    let local: Vec<usize> = (0..p).collect();
+    let halves = split_two(xc.as_ref(), &local, &spec, n, iters, ctx)?;
+    drop(xc);
+    if halves.len() < 2 || halves.iter().any(|h| h.len() < min_size) {
+        return Ok((c_here, vec![c]));
+    }
+    let halves: Vec<Vec<usize>> = halves
+        .into_iter()
+        .map(|h| h.into_iter().map(|i| c[i]).collect())
+        .collect();
+    let mut nj = Vec::new();
+    for h in &halves {
+        let xh = gather_rows(x, h);
+        nj.push(factor(xh.as_ref(), ctx.path)?.smallest_n(ctx.tau * h.len() as f64));
+    }
+    stats.splits_tried += 1;
+    if let Some(m) = mu(n, &nj) {
+        stats.mu_sum += m;
+        stats.mu_count += 1;
+    }
+    let mut c_split = 0.0;
+    let mut parts = Vec::new();
+    for h in halves {
+        let (cc, pp) = best_split(x, h, iters, ctx, stats)?;
+        c_split += cc;
+        parts.extend(pp);
+    }
+    if c_here - c_split > 0.0 {
+        stats.splits_taken += 1;
+        Ok((c_split, parts))
+    } else {
+        Ok((c_here, vec![c]))
+    }
 }

@@ -142,60 +142,71 @@ fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx) -> Leaf {
     Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k)
 }
 
-/// Adaptive quadtree over one tile: split top-down while `d > 0` (paper §4.2).
+/// Adaptive quadtree over one tile (paper §4.2). A block is split when `d = c − c′ > 0`, where
+/// `c′` is the cost of its children *after their own best subdivision* (computed bottom-up,
+/// down to `min_block`): with leaf children this is eq. (22) exactly, and looking further
+/// down keeps a split that pays only two levels deeper, so the result is never worse than any
+/// fixed block size the tree contains.
 pub(crate) fn quadtree(
     tile: &TileData,
     width: u32,
     ctx: &BlockCtx,
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
-    let mut leaves = Vec::new();
     let mut stats = TreeStats::default();
     let Some(root) = node(tile, width, tile.rect, ctx)? else {
-        return Ok((leaves, stats));
+        return Ok((Vec::new(), stats));
     };
-    let mut stack = vec![root];
-    while let Some(nd) = stack.pop() {
-        let p = nd.rows.len();
-        let n = nd.spec.smallest_n(ctx.tau * p as f64);
-        let kids = if n == 0 {
-            Vec::new()
-        } else {
-            quadrants(nd.rect, ctx.min_block)
-        };
-        if kids.is_empty() {
-            leaves.push(leaf_of(tile, nd, ctx));
-            continue;
-        }
-        let mut children = Vec::new();
-        for r in kids {
-            if let Some(c) = node(tile, width, r, ctx)? {
-                children.push(c);
-            }
-        }
-        let sizes: Vec<(usize, usize)> = children
-            .iter()
-            .map(|c| {
-                (
-                    c.spec.smallest_n(ctx.tau * c.rows.len() as f64),
-                    c.rows.len(),
-                )
-            })
-            .collect();
-        let nj: Vec<usize> = sizes.iter().map(|s| s.0).collect();
-        stats.splits_tried += 1;
-        if let Some(m) = mu(n, &nj) {
-            stats.mu_sum += m;
-            stats.mu_count += 1;
-        }
-        if split_gain(n, p, &sizes, ctx.n_global) > 0.0 {
-            stats.splits_taken += 1;
-            stack.extend(children.into_iter().rev());
-        } else {
-            leaves.push(leaf_of(tile, nd, ctx));
-        }
-    }
+    let (_, mut leaves) = best_subtree(tile, width, root, ctx, &mut stats)?;
     leaves.sort_by_key(|l| (l.rect.y0, l.rect.x0));
     Ok((leaves, stats))
+}
+
+fn best_subtree(
+    tile: &TileData,
+    width: u32,
+    nd: Node,
+    ctx: &BlockCtx,
+    stats: &mut TreeStats,
+) -> Result<(f64, Vec<Leaf>), CompressError> {
+    let p = nd.rows.len();
+    let n = nd.spec.smallest_n(ctx.tau * p as f64);
+    let c = cost(n, p, ctx.n_global);
+    let kids = if n == 0 {
+        Vec::new()
+    } else {
+        quadrants(nd.rect, ctx.min_block)
+    };
+    let mut children = Vec::new();
+    for r in kids {
+        if let Some(ch) = node(tile, width, r, ctx)? {
+            children.push(ch);
+        }
+    }
+    if children.is_empty() {
+        return Ok((c, vec![leaf_of(tile, nd, ctx)]));
+    }
+    let nj: Vec<usize> = children
+        .iter()
+        .map(|ch| ch.spec.smallest_n(ctx.tau * ch.rows.len() as f64))
+        .collect();
+    stats.splits_tried += 1;
+    if let Some(m) = mu(n, &nj) {
+        stats.mu_sum += m;
+        stats.mu_count += 1;
+    }
+    let mut c_split = 0.0;
+    let mut leaves = Vec::new();
+    for ch in children {
+        let (cc, l) = best_subtree(tile, width, ch, ctx, stats)?;
+        c_split += cc;
+        leaves.extend(l);
+    }
+    if c - c_split > 0.0 {
+        stats.splits_taken += 1;
+        Ok((c_split, leaves))
+    } else {
+        Ok((c, vec![leaf_of(tile, nd, ctx)]))
+    }
 }
 
 /// Fixed `b × b` blocks aligned to the image origin, within one tile (whose side is a
