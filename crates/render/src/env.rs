@@ -1,0 +1,763 @@
+//! Distant lighting: environment maps (lat-long or six-face cross, EXR or HDR), the built-in
+//! procedural sky, and their energy-preserving projection onto the bake's cubemap.
+//!
+//! An [`Environment`] is held as a cubemap of its own ("env cube", [`DEFAULT_ENV_RES`] texels
+//! per face edge, finer than the bake's `R`), each texel carrying the *energy* `L·Δω` that falls
+//! in it. Source pixels reach the env cube, and env texels reach the bake cubemap, by bilinear
+//! splatting of their energy: the four weights sum to one, so every joule arrives somewhere and a
+//! sun smaller than a texel keeps its energy at any rotation (no aliasing).
+//!
+//! # Orientation
+//!
+//! *Lat-long* (equirectangular, width = 2 × height): pixel (row `r`, column `c`) of a `W × H`
+//! image is centred at polar angle `θ = π (r + ½) / H` from +Y and azimuth
+//! `φ = 2π ((c + ½) / W − ½)`, direction `(sin θ sin φ, cos θ, −sin θ cos φ)`. So the top row
+//! faces +Y, the centre column faces −Z, the column at three quarters of the width faces +X and
+//! the left edge faces +Z.
+//!
+//! *Cross* (width : height = 4 : 3, face edge `F = W/4`): a horizontal cross of tiles
+//! (in tile units, column, row) +Y (1, 0); −X (0, 1), +Z (1, 1), +X (2, 1), −Z (3, 1);
+//! −Y (1, 2). Each tile holds its face in the orientation of [`bake::cubemap`]: tile pixel
+//! (`u` right, `v` down) is texel `(face, v, u)`.
+//!
+//! # Rotation
+//!
+//! [`rotation`] turns the environment: the light that came from direction `d` comes from
+//! `R d` afterwards (`L'(ω) = L(Rᵀ ω)`), with `R = R_y(yaw) · R_x(pitch) · R_z(roll)`,
+//! right-handed. A yaw of 90° equals the lat-long file with its columns moved a quarter width
+//! to the left (`new[c] = old[c + W/4]`).
+
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use bake::cubemap::{Cubemap, direction_to_face, face_direction};
+use glam::{DMat3, DVec3};
+
+use crate::error::RenderError;
+
+/// Default env-cube resolution: 128 texels per face edge (0.7° texels), four times the bake's
+/// default `R = 32`.
+pub const DEFAULT_ENV_RES: usize = 128;
+
+/// The rotation applied to the environment, `R_y(yaw) · R_x(pitch) · R_z(roll)` (degrees).
+pub fn rotation(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> DMat3 {
+    DMat3::from_rotation_y(yaw_deg.to_radians())
+        * DMat3::from_rotation_x(pitch_deg.to_radians())
+        * DMat3::from_rotation_z(roll_deg.to_radians())
+}
+
+/// Unit direction of the lat-long point `(x, y) ∈ [0, 1]²` (fractions of width and height).
+pub fn lat_long_direction(x: f64, y: f64) -> DVec3 {
+    let theta = PI * y;
+    let phi = 2.0 * PI * (x - 0.5);
+    DVec3::new(
+        theta.sin() * phi.sin(),
+        theta.cos(),
+        -theta.sin() * phi.cos(),
+    )
+}
+
+/// Bilinear weights of direction `d` over the four texel centres around it, continued across
+/// face edges: a neighbour beyond the face is the texel of the adjacent face that contains the
+/// neighbour's (virtual) centre. The weights sum to one and vary continuously with `d`, so
+/// splatting with them neither loses energy nor aliases at face seams (the clamped
+/// [`Cubemap::bilinear`] would pile a half-texel strip onto each edge texel).
+/// `shaders/cube.wgsl` has the f32 twin.
+pub fn seamless_bilinear(cube: &Cubemap, d: DVec3) -> [(usize, f64); 4] {
+    let (face, s, t) = direction_to_face(d);
+    let r = cube.r() as f64;
+    let ri = cube.r() as i64;
+    let x = (s + 1.0) * 0.5 * r - 0.5;
+    let y = (t + 1.0) * 0.5 * r - 0.5;
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let texel = |u: i64, v: i64| -> usize {
+        if (0..ri).contains(&u) && (0..ri).contains(&v) {
+            cube.index(face, v as usize, u as usize)
+        } else {
+            let s = 2.0 * (u as f64 + 0.5) / r - 1.0;
+            let t = 2.0 * (v as f64 + 0.5) / r - 1.0;
+            cube.texel_of(face_direction(face, s, t))
+        }
+    };
+    [
+        (texel(x0, y0), (1.0 - fx) * (1.0 - fy)),
+        (texel(x0 + 1, y0), fx * (1.0 - fy)),
+        (texel(x0, y0 + 1), (1.0 - fx) * fy),
+        (texel(x0 + 1, y0 + 1), fx * fy),
+    ]
+}
+
+/// A decoded, validated environment image: linear RGB, row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Linear RGB radiance, `rgb[row · width + column]`.
+    pub rgb: Vec<[f32; 3]>,
+}
+
+/// The layout of an environment image, told by its aspect ratio.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EnvLayout {
+    /// Equirectangular, width = 2 × height.
+    LatLong,
+    /// Horizontal cross, width : height = 4 : 3.
+    Cross,
+}
+
+impl EnvImage {
+    /// Checks the values (finite, non-negative) and tells the layout from the aspect ratio.
+    pub fn validate(&self, path: &Path) -> Result<EnvLayout, RenderError> {
+        let bad = |reason: String| RenderError::BadEnvironment {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let (w, h) = (self.width as usize, self.height as usize);
+        if w == 0 || h == 0 || self.rgb.len() != w * h {
+            return Err(bad(format!(
+                "{}×{} image with {} pixels",
+                self.width,
+                self.height,
+                self.rgb.len()
+            )));
+        }
+        for (i, px) in self.rgb.iter().enumerate() {
+            for (c, &v) in px.iter().enumerate() {
+                let what = if v.is_nan() {
+                    "NaN"
+                } else if v.is_infinite() {
+                    "an infinite value"
+                } else if v < 0.0 {
+                    "a negative value"
+                } else {
+                    continue;
+                };
+                return Err(bad(format!(
+                    "{what} ({v}) in channel {c} at row {}, column {}",
+                    i / w,
+                    i % w
+                )));
+            }
+        }
+        if w == 2 * h {
+            Ok(EnvLayout::LatLong)
+        } else if 3 * w == 4 * h && w % 4 == 0 {
+            Ok(EnvLayout::Cross)
+        } else {
+            Err(bad(format!(
+                "{w}×{h} is neither a 2:1 lat-long nor a 4:3 horizontal cross"
+            )))
+        }
+    }
+}
+
+/// Reads an `.exr` (through `exr`) or `.hdr` (through `image`) file into linear RGB.
+///
+/// The values are validated (see [`EnvImage::validate`]).
+pub fn read_env_image(path: &Path) -> Result<EnvImage, RenderError> {
+    let read_err = |reason: String| RenderError::Read {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
+    let img = match ext.as_str() {
+        "exr" => {
+            let image = exr::prelude::read_first_rgba_layer_from_file(
+                path,
+                |res, _| EnvImage {
+                    width: res.width() as u32,
+                    height: res.height() as u32,
+                    rgb: vec![[0.0; 3]; res.width() * res.height()],
+                },
+                |img: &mut EnvImage, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                    let i = pos.y() * img.width as usize + pos.x();
+                    img.rgb[i] = [r, g, b];
+                },
+            )
+            .map_err(|e| read_err(e.to_string()))?;
+            image.layer_data.channel_data.pixels
+        }
+        "hdr" => {
+            let dynimg = image::open(path).map_err(|e| read_err(e.to_string()))?;
+            let rgb = dynimg.into_rgb32f();
+            let (width, height) = rgb.dimensions();
+            EnvImage {
+                width,
+                height,
+                rgb: rgb.pixels().map(|p| p.0).collect(),
+            }
+        }
+        _ => {
+            return Err(read_err(format!(
+                "unknown environment format '.{ext}' (expected .exr or .hdr)"
+            )));
+        }
+    };
+    img.validate(path)?;
+    Ok(img)
+}
+
+/// Reads an environment map file and builds its env cube at [`DEFAULT_ENV_RES`].
+pub fn load_environment(path: &Path) -> Result<Environment, RenderError> {
+    let img = read_env_image(path)?;
+    Environment::from_image(&img, DEFAULT_ENV_RES, path)
+}
+
+/// Distant radiance that can be rotated and projected onto a cubemap.
+#[derive(Clone, Debug)]
+pub struct Environment {
+    cube: Cubemap,
+    /// Energy `L·Δω` per env texel, RGB.
+    energy: Vec<[f64; 3]>,
+    /// Mean radiance per env texel, RGB (`energy / Δω`).
+    radiance: Vec<[f64; 3]>,
+    label: String,
+}
+
+/// Splat accumulator onto a cubemap: energy per texel.
+struct Splat<'a> {
+    cube: &'a Cubemap,
+    acc: Vec<[f64; 3]>,
+}
+
+impl<'a> Splat<'a> {
+    fn new(cube: &'a Cubemap) -> Self {
+        Self {
+            cube,
+            acc: vec![[0.0; 3]; cube.lights()],
+        }
+    }
+
+    fn add(&mut self, d: DVec3, energy: [f64; 3]) {
+        for (j, w) in seamless_bilinear(self.cube, d) {
+            for c in 0..3 {
+                self.acc[j][c] += w * energy[c];
+            }
+        }
+    }
+}
+
+fn scale3(v: [f32; 3], s: f64) -> [f64; 3] {
+    [v[0] as f64 * s, v[1] as f64 * s, v[2] as f64 * s]
+}
+
+impl Environment {
+    /// Builds the env cube (resolution `res`) from a validated image (lat-long or cross).
+    /// `path` only names the source in errors.
+    pub fn from_image(img: &EnvImage, res: usize, path: &Path) -> Result<Self, RenderError> {
+        let layout = img.validate(path)?;
+        let cube = Cubemap::new(res.max(1));
+        let mut splat = Splat::new(&cube);
+        let (w, h) = (img.width as usize, img.height as usize);
+        match layout {
+            EnvLayout::LatLong => {
+                // Sub-sample source pixels wider than half an env texel so every env texel
+                // receives energy; each sub-pixel carries its exact solid angle.
+                let s = ((8 * cube.r()) as f64 / w as f64).ceil().max(1.0) as usize;
+                let (sw, sh) = (w * s, h * s);
+                let dphi = 2.0 * PI / sw as f64;
+                for sr in 0..sh {
+                    let (t0, t1) = (PI * sr as f64 / sh as f64, PI * (sr + 1) as f64 / sh as f64);
+                    let domega = dphi * (t0.cos() - t1.cos());
+                    let y = (sr as f64 + 0.5) / sh as f64;
+                    let row = sr / s;
+                    for sc in 0..sw {
+                        let px = img.rgb[row * w + sc / s];
+                        if px == [0.0; 3] {
+                            continue;
+                        }
+                        let d = lat_long_direction((sc as f64 + 0.5) / sw as f64, y);
+                        splat.add(d, scale3(px, domega));
+                    }
+                }
+            }
+            EnvLayout::Cross => {
+                let f = w / 4;
+                let s = (2 * cube.r()).div_ceil(f).max(1);
+                let fine = Cubemap::new(f * s);
+                // Tile origin (column, row) in tile units, by face +X −X +Y −Y +Z −Z.
+                const TILES: [(usize, usize); 6] = [(2, 1), (0, 1), (1, 0), (1, 2), (1, 1), (3, 1)];
+                for (face, (tc, tr)) in TILES.iter().enumerate() {
+                    for v in 0..f * s {
+                        for u in 0..f * s {
+                            let px = img.rgb[(tr * f + v / s) * w + tc * f + u / s];
+                            let j = fine.index(face, v, u);
+                            splat.add(fine.direction(j), scale3(px, fine.solid_angle(j)));
+                        }
+                    }
+                }
+            }
+        }
+        let energy = splat.acc;
+        Ok(Self::from_energy(cube, energy, path.display().to_string()))
+    }
+
+    fn from_energy(cube: Cubemap, energy: Vec<[f64; 3]>, label: String) -> Self {
+        let radiance = energy
+            .iter()
+            .zip(cube.solid_angles())
+            .map(|(e, &dw)| [e[0] / dw, e[1] / dw, e[2] / dw])
+            .collect();
+        Self {
+            cube,
+            energy,
+            radiance,
+            label,
+        }
+    }
+
+    /// Where the light came from (file name or `sky`).
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// The env cube's geometry.
+    pub fn cube(&self) -> &Cubemap {
+        &self.cube
+    }
+
+    /// Energy `L·Δω` of each env texel, RGB.
+    pub fn energies(&self) -> &[[f64; 3]] {
+        &self.energy
+    }
+
+    /// Mean radiance of each env texel, RGB.
+    pub fn radiances(&self) -> &[[f64; 3]] {
+        &self.radiance
+    }
+
+    /// `∫ L dω` over the sphere, RGB.
+    pub fn total_energy(&self) -> [f64; 3] {
+        self.energy.iter().fold([0.0; 3], |a, e| {
+            [a[0] + e[0], a[1] + e[1], a[2] + e[2]]
+        })
+    }
+
+    /// Radiance seen along `dir` (not rotated): [`seamless_bilinear`] over the env cube.
+    pub fn radiance(&self, dir: DVec3) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (j, w) in seamless_bilinear(&self.cube, dir) {
+            for c in 0..3 {
+                out[c] += w * self.radiance[j][c];
+            }
+        }
+        out
+    }
+
+    /// Radiance `L_j` on `cube` of the environment turned by `rot` (see [`rotation`]): each
+    /// env texel's energy is splatted ([`seamless_bilinear`]) at its rotated direction, then divided by
+    /// `Δω_j`. `Σ_j L_j Δω_j` equals [`total_energy`](Self::total_energy) for any rotation.
+    /// The GPU's pass 1 does the same in f32.
+    pub fn project(&self, cube: &Cubemap, rot: DMat3) -> Vec<[f64; 3]> {
+        let mut splat = Splat::new(cube);
+        for (e, en) in self.energy.iter().enumerate() {
+            splat.add(rot * self.cube.direction(e), *en);
+        }
+        splat
+            .acc
+            .iter()
+            .zip(cube.solid_angles())
+            .map(|(a, &dw)| [a[0] / dw, a[1] / dw, a[2] / dw])
+            .collect()
+    }
+}
+
+/// The built-in sky: a smooth sky dome and ground with a sun disc.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkyParams {
+    /// Sun elevation above the horizon in degrees (≤ 0: no sun).
+    pub sun_elevation_deg: f32,
+    /// Sun azimuth in degrees: 0 towards −Z (the lat-long centre), 90 towards +X.
+    pub sun_azimuth_deg: f32,
+    /// Haze, 1 (clear) to 10 (hazy): whitens the horizon, widens the glow round the sun.
+    pub turbidity: f32,
+    /// Angular diameter of the sun disc in degrees.
+    pub sun_size_deg: f32,
+    /// The sun's irradiance at normal incidence (its radiance × its solid angle), so that
+    /// changing its size keeps its brightness.
+    pub sun_intensity: f32,
+    /// Overall scale of the sky dome's radiance.
+    pub sky_intensity: f32,
+}
+
+impl Default for SkyParams {
+    fn default() -> Self {
+        Self {
+            sun_elevation_deg: 35.0,
+            sun_azimuth_deg: 30.0,
+            turbidity: 3.0,
+            sun_size_deg: 0.53,
+            sun_intensity: 4.0,
+            sky_intensity: 1.0,
+        }
+    }
+}
+
+impl SkyParams {
+    /// Unit direction towards the sun centre.
+    pub fn sun_direction(&self) -> DVec3 {
+        let (e, a) = (
+            (self.sun_elevation_deg as f64).to_radians(),
+            (self.sun_azimuth_deg as f64).to_radians(),
+        );
+        DVec3::new(e.cos() * a.sin(), e.sin(), -e.cos() * a.cos())
+    }
+
+    /// Solid angle of the sun disc, `2π (1 − cos α)` with `α` half the angular diameter.
+    pub fn sun_solid_angle(&self) -> f64 {
+        let alpha = (self.sun_size_deg as f64 * 0.5).to_radians();
+        2.0 * PI * (1.0 - alpha.cos())
+    }
+
+    /// RGB energy of the sun (`∫ L dω` over its disc); zero below the horizon.
+    pub fn sun_energy(&self) -> [f64; 3] {
+        if self.sun_elevation_deg <= 0.0 || self.sun_size_deg <= 0.0 {
+            return [0.0; 3];
+        }
+        let low = (1.0 - (self.sun_elevation_deg as f64).to_radians().sin()).powi(4);
+        let haze = (self.turbidity as f64 / 10.0).clamp(0.0, 1.0);
+        let tint = [1.0, 1.0 - 0.35 * low * (0.5 + haze), 1.0 - 0.7 * low * (0.5 + haze)];
+        tint.map(|t| t * self.sun_intensity as f64)
+    }
+
+    /// Radiance of the sky dome and ground along unit `d`, without the sun disc.
+    pub fn sky_radiance(&self, d: DVec3) -> [f64; 3] {
+        let haze = ((self.turbidity as f64 - 1.0) / 9.0).clamp(0.0, 1.0);
+        let k = self.sky_intensity as f64;
+        let y = d.y.clamp(-1.0, 1.0);
+        let zenith = [0.18, 0.36, 0.85];
+        let horizon = [0.75, 0.82, 0.95];
+        let up = y.max(0.0);
+        let tz = up.powf(0.45);
+        let mut sky = [0.0; 3];
+        for c in 0..3 {
+            let base = horizon[c] * (1.0 - tz) + zenith[c] * tz;
+            sky[c] = base * (1.0 - 0.5 * haze * (1.0 - up)) + 0.5 * haze * (1.0 - up) * 0.9;
+        }
+        if self.sun_elevation_deg > 0.0 {
+            let cos_g = d.dot(self.sun_direction()).clamp(-1.0, 1.0);
+            let gamma = cos_g.acos();
+            let width = 0.12 + 0.25 * haze;
+            let glow = (0.6 + 1.2 * haze) * (-gamma / width).exp() + 0.15 * (1.0 + cos_g * cos_g);
+            for v in sky.iter_mut() {
+                *v += glow * 0.5;
+            }
+        }
+        let ground = [0.16, 0.15, 0.14];
+        // Blend into the ground over a thin band below the horizon (no seam).
+        let g = ((-y) / 0.03).clamp(0.0, 1.0);
+        let mut out = [0.0; 3];
+        for c in 0..3 {
+            out[c] = k * (sky[c] * (1.0 - g) + ground[c] * g);
+        }
+        out
+    }
+}
+
+/// The built-in procedural sky at [`DEFAULT_ENV_RES`]: each env texel averages the dome over
+/// 4 × 4 sub-texel samples; the sun is splatted as 256 samples spread over its disc, so its
+/// energy ([`SkyParams::sun_energy`]) is kept exactly.
+pub fn sky_environment(p: &SkyParams) -> Environment {
+    sky_environment_with_res(p, DEFAULT_ENV_RES)
+}
+
+/// [`sky_environment`] at a chosen env-cube resolution.
+pub fn sky_environment_with_res(p: &SkyParams, res: usize) -> Environment {
+    let cube = Cubemap::new(res.max(1));
+    const SUB: usize = 4;
+    let mut energy: Vec<[f64; 3]> = (0..cube.lights())
+        .map(|j| {
+            let mut acc = [0.0; 3];
+            for a in 0..SUB {
+                for b in 0..SUB {
+                    let d = cube.sample_direction(
+                        j,
+                        (a as f64 + 0.5) / SUB as f64,
+                        (b as f64 + 0.5) / SUB as f64,
+                    );
+                    let r = p.sky_radiance(d);
+                    for c in 0..3 {
+                        acc[c] += r[c];
+                    }
+                }
+            }
+            let s = cube.solid_angle(j) / (SUB * SUB) as f64;
+            acc.map(|v| v * s)
+        })
+        .collect();
+    let sun = p.sun_energy();
+    if sun != [0.0; 3] {
+        let mut splat = Splat::new(&cube);
+        let dir = p.sun_direction();
+        let alpha = (p.sun_size_deg as f64 * 0.5).to_radians();
+        let (t1, t2) = dir.any_orthonormal_pair();
+        // 16 rings × 16 sectors, equal-area on the disc.
+        const RINGS: usize = 16;
+        const SECTORS: usize = 16;
+        let per = sun.map(|v| v / (RINGS * SECTORS) as f64);
+        for ri in 0..RINGS {
+            let rho = alpha * ((ri as f64 + 0.5) / RINGS as f64).sqrt();
+            for si in 0..SECTORS {
+                let phi = 2.0 * PI * (si as f64 + 0.5 * (ri % 2) as f64) / SECTORS as f64;
+                let d = (dir * rho.cos() + (t1 * phi.cos() + t2 * phi.sin()) * rho.sin())
+                    .normalize();
+                splat.add(d, per);
+            }
+        }
+        for (e, s) in energy.iter_mut().zip(&splat.acc) {
+            for c in 0..3 {
+                e[c] += s[c];
+            }
+        }
+    }
+    Environment::from_energy(cube, energy, "sky".to_string())
+}
+
+/// Builds an environment directly from per-env-texel radiance (for tests and tools).
+pub fn environment_from_radiance(
+    cube: Cubemap,
+    radiance: &[[f64; 3]],
+    label: &str,
+) -> Result<Environment, RenderError> {
+    let bad = |reason: String| RenderError::BadEnvironment {
+        path: PathBuf::from(label),
+        reason,
+    };
+    if radiance.len() != cube.lights() {
+        return Err(bad(format!(
+            "{} radiance values for {} env texels",
+            radiance.len(),
+            cube.lights()
+        )));
+    }
+    if let Some(i) = radiance
+        .iter()
+        .position(|r| r.iter().any(|v| !v.is_finite() || *v < 0.0))
+    {
+        return Err(bad(format!(
+            "texel {i} has a non-finite or negative value"
+        )));
+    }
+    let energy = radiance
+        .iter()
+        .zip(cube.solid_angles())
+        .map(|(r, &dw)| r.map(|v| v * dw))
+        .collect();
+    Ok(Environment::from_energy(cube, energy, label.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lat_long(w: u32, f: impl Fn(DVec3) -> [f32; 3]) -> EnvImage {
+        let h = w / 2;
+        let mut rgb = Vec::new();
+        for r in 0..h {
+            for c in 0..w {
+                let d = lat_long_direction(
+                    (c as f64 + 0.5) / w as f64,
+                    (r as f64 + 0.5) / h as f64,
+                );
+                rgb.push(f(d));
+            }
+        }
+        EnvImage {
+            width: w,
+            height: h,
+            rgb,
+        }
+    }
+
+    fn lat_long_integral(img: &EnvImage) -> [f64; 3] {
+        let (w, h) = (img.width as usize, img.height as usize);
+        let mut acc = [0.0; 3];
+        for r in 0..h {
+            let (t0, t1) = (PI * r as f64 / h as f64, PI * (r + 1) as f64 / h as f64);
+            let dw = 2.0 * PI / w as f64 * (t0.cos() - t1.cos());
+            for c in 0..w {
+                for k in 0..3 {
+                    acc[k] += img.rgb[r * w + c][k] as f64 * dw;
+                }
+            }
+        }
+        acc
+    }
+
+    #[test]
+    fn lat_long_orientation_as_documented() {
+        let close = |a: DVec3, b: DVec3| (a - b).length() < 1e-12;
+        assert!(close(lat_long_direction(0.5, 0.5), DVec3::NEG_Z));
+        assert!(close(lat_long_direction(0.75, 0.5), DVec3::X));
+        assert!(close(lat_long_direction(0.25, 0.5), DVec3::NEG_X));
+        assert!(close(lat_long_direction(0.0, 0.5), DVec3::Z));
+        assert!(close(lat_long_direction(0.3, 0.0), DVec3::Y));
+        assert!(close(lat_long_direction(0.3, 1.0), DVec3::NEG_Y));
+    }
+
+    #[test]
+    fn bright_pixel_lands_where_the_convention_says() {
+        // One bright pixel at the centre of the image (−Z) and one at three quarters (+X).
+        let (w, h) = (64usize, 32usize);
+        let mut img = EnvImage {
+            width: w as u32,
+            height: h as u32,
+            rgb: vec![[0.0; 3]; w * h],
+        };
+        img.rgb[(h / 2) * w + w / 2] = [100.0, 0.0, 0.0];
+        img.rgb[(h / 2) * w + 3 * w / 4] = [0.0, 100.0, 0.0];
+        let env = Environment::from_image(&img, 16, Path::new("<test>")).unwrap();
+        let cube = Cubemap::new(8);
+        let l = env.project(&cube, DMat3::IDENTITY);
+        let argmax = |c: usize| {
+            (0..l.len())
+                .max_by(|&a, &b| l[a][c].total_cmp(&l[b][c]))
+                .unwrap()
+        };
+        assert!(cube.direction(argmax(0)).dot(DVec3::NEG_Z) > 0.95);
+        assert!(cube.direction(argmax(1)).dot(DVec3::X) > 0.95);
+        // Yaw 90° moves −Z content to −X.
+        let l = env.project(&cube, rotation(90.0, 0.0, 0.0));
+        let j = (0..l.len())
+            .max_by(|&a, &b| l[a][0].total_cmp(&l[b][0]))
+            .unwrap();
+        assert!(cube.direction(j).dot(DVec3::NEG_X) > 0.95);
+    }
+
+    #[test]
+    fn projection_preserves_energy_of_a_tiny_sun() {
+        // A single bright pixel (a sun of 0.03 sr / 1000) on a faint sky, at many rotations.
+        let mut img = lat_long(256, |d| [0.1 + 0.05 * d.y.max(0.0) as f32, 0.2, 0.3]);
+        let w = img.width as usize;
+        img.rgb[20 * w + 77] = [5.0e4, 4.0e4, 3.0e4];
+        let source = lat_long_integral(&img);
+        let env = Environment::from_image(&img, 32, Path::new("<test>")).unwrap();
+        let cube = Cubemap::new(6);
+        for (yaw, pitch, roll) in [(0.0, 0.0, 0.0), (13.0, 7.0, 3.0), (200.0, -45.0, 91.0)] {
+            let l = env.project(&cube, rotation(yaw, pitch, roll));
+            for c in 0..3 {
+                let got: f64 = l
+                    .iter()
+                    .zip(cube.solid_angles())
+                    .map(|(v, dw)| v[c] * dw)
+                    .sum();
+                assert!(
+                    (got / source[c] - 1.0).abs() < 1e-10,
+                    "channel {c} at {yaw},{pitch},{roll}: {got} vs {}",
+                    source[c]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn constant_environment_projects_to_a_constant() {
+        let img = lat_long(64, |_| [1.0, 2.0, 3.0]);
+        let env = Environment::from_image(&img, 16, Path::new("<test>")).unwrap();
+        // Splatting is energy-exact; texel by texel it reproduces a constant to a few percent
+        // (worst at cube corners).
+        let total = env.total_energy();
+        for c in 0..3 {
+            assert!((total[c] / (4.0 * PI * (c + 1) as f64) - 1.0).abs() < 1e-9);
+        }
+        let cube = Cubemap::new(4);
+        let l = env.project(&cube, rotation(30.0, 10.0, 0.0));
+        for v in &l {
+            assert!((v[0] - 1.0).abs() < 0.1, "{v:?}");
+        }
+    }
+
+    #[test]
+    fn cross_layout_faces_as_documented() {
+        // Fill each tile of the cross with the radiance of a direction function, then check the
+        // env cube agrees with the function at each face centre.
+        let f = 8usize;
+        let fun = |d: DVec3| [(d.x + 1.0) as f32, (d.y + 1.0) as f32, (d.z + 1.0) as f32];
+        let fine = Cubemap::new(f);
+        let tiles = [(2, 1), (0, 1), (1, 0), (1, 2), (1, 1), (3, 1)];
+        let mut rgb = vec![[0.0; 3]; 4 * f * 3 * f];
+        for (face, (tc, tr)) in tiles.iter().enumerate() {
+            for v in 0..f {
+                for u in 0..f {
+                    rgb[(tr * f + v) * 4 * f + tc * f + u] = fun(fine.direction(fine.index(face, v, u)));
+                }
+            }
+        }
+        let img = EnvImage {
+            width: (4 * f) as u32,
+            height: (3 * f) as u32,
+            rgb,
+        };
+        assert_eq!(img.validate(Path::new("x")).unwrap(), EnvLayout::Cross);
+        let env = Environment::from_image(&img, 8, Path::new("<test>")).unwrap();
+        for axis in [DVec3::X, DVec3::NEG_X, DVec3::Y, DVec3::NEG_Y, DVec3::Z, DVec3::NEG_Z] {
+            let r = env.radiance(axis);
+            let want = fun(axis);
+            for c in 0..3 {
+                assert!((r[c] - want[c] as f64).abs() < 0.15, "{axis}: {r:?} vs {want:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_images_are_rejected() {
+        let ok = lat_long(16, |_| [1.0; 3]);
+        let p = Path::new("bad.exr");
+        for (v, word) in [(f32::NAN, "NaN"), (f32::INFINITY, "infinite"), (-1.0, "negative")] {
+            let mut img = ok.clone();
+            img.rgb[5][1] = v;
+            let err = img.validate(p).unwrap_err().to_string();
+            assert!(err.contains(word), "{err}");
+        }
+        let wrong = EnvImage {
+            width: 10,
+            height: 7,
+            rgb: vec![[0.0; 3]; 70],
+        };
+        let err = wrong.validate(p).unwrap_err().to_string();
+        assert!(err.contains("neither"), "{err}");
+    }
+
+    #[test]
+    fn sky_keeps_sun_energy_and_dome_integral() {
+        let p = SkyParams::default();
+        let env = sky_environment_with_res(&p, 32);
+        // Independent reference: fine midpoint quadrature of the dome plus the closed-form sun.
+        let (w, h) = (1024usize, 512usize);
+        let mut dome = [0.0; 3];
+        for r in 0..h {
+            let (t0, t1) = (PI * r as f64 / h as f64, PI * (r + 1) as f64 / h as f64);
+            let dw = 2.0 * PI / w as f64 * (t0.cos() - t1.cos());
+            for c in 0..w {
+                let d = lat_long_direction((c as f64 + 0.5) / w as f64, (r as f64 + 0.5) / h as f64);
+                let v = p.sky_radiance(d);
+                for k in 0..3 {
+                    dome[k] += v[k] * dw;
+                }
+            }
+        }
+        let sun = p.sun_energy();
+        assert!(sun[0] > 1.0);
+        let total = env.total_energy();
+        for k in 0..3 {
+            let want = dome[k] + sun[k];
+            assert!((total[k] / want - 1.0).abs() < 2e-3, "{k}: {} vs {want}", total[k]);
+        }
+        // The sun's energy ends up around the sun direction after projection.
+        let cube = Cubemap::new(8);
+        let l = env.project(&cube, DMat3::IDENTITY);
+        let near: f64 = (0..cube.lights())
+            .filter(|&j| cube.direction(j).dot(p.sun_direction()) > 0.9)
+            .map(|j| l[j][0] * cube.solid_angle(j))
+            .sum();
+        assert!(near > sun[0], "{near} vs sun {}", sun[0]);
+    }
+}

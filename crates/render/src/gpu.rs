@@ -1,0 +1,126 @@
+//! Headless device setup, apart from the passes (which take `&Device, &Queue`).
+
+use crate::error::RenderError;
+
+/// `RELIGHT_NO_GPU=1` (or any value but `0` / empty) says there is no GPU: GPU tests skip.
+/// Otherwise a missing adapter is a failure.
+pub fn gpu_tests_disabled() -> bool {
+    std::env::var("RELIGHT_NO_GPU").is_ok_and(|v| !v.is_empty() && v != "0")
+}
+
+/// Which adapters to try first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterPreference {
+    /// Software adapters (`DeviceType::Cpu`, e.g. lavapipe) first: reproducible tests.
+    Software,
+    /// Discrete, then integrated GPUs first: speed.
+    HighPerformance,
+}
+
+/// A device and queue with the adapter they came from.
+pub struct Gpu {
+    /// The logical device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    /// Name, backend and type of the adapter.
+    pub adapter_info: wgpu::AdapterInfo,
+}
+
+fn type_rank(t: wgpu::DeviceType, pref: AdapterPreference) -> u32 {
+    use wgpu::DeviceType as D;
+    match pref {
+        AdapterPreference::Software => match t {
+            D::Cpu => 0,
+            D::IntegratedGpu => 1,
+            D::DiscreteGpu => 2,
+            D::VirtualGpu => 3,
+            D::Other => 4,
+        },
+        AdapterPreference::HighPerformance => match t {
+            D::DiscreteGpu => 0,
+            D::IntegratedGpu => 1,
+            D::VirtualGpu => 2,
+            D::Cpu => 3,
+            D::Other => 4,
+        },
+    }
+}
+
+fn backend_rank(b: wgpu::Backend) -> u32 {
+    match b {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        _ => 1,
+    }
+}
+
+impl Gpu {
+    /// A device on a software adapter first (see [`Gpu::new`]).
+    pub fn new_headless() -> Result<Gpu, RenderError> {
+        Self::new(AdapterPreference::Software)
+    }
+
+    /// A headless device. Backends follow `WGPU_BACKEND`; `WGPU_ADAPTER_NAME` keeps only
+    /// adapters whose name contains it (case-insensitive). The device gets the adapter's real
+    /// limits and, where offered, `TIMESTAMP_QUERY`. No adapter is an error.
+    pub fn new(pref: AdapterPreference) -> Result<Gpu, RenderError> {
+        Self::with_binding_cap(pref, None)
+    }
+
+    /// A software-first device whose storage bindings are capped at `max_binding` bytes, to
+    /// exercise the splitting of models across bindings on any adapter.
+    pub fn new_limited(max_binding: u64) -> Result<Gpu, RenderError> {
+        Self::with_binding_cap(AdapterPreference::Software, Some(max_binding))
+    }
+
+    fn with_binding_cap(
+        pref: AdapterPreference,
+        max_binding: Option<u64>,
+    ) -> Result<Gpu, RenderError> {
+        let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let wanted = std::env::var("WGPU_ADAPTER_NAME")
+            .ok()
+            .filter(|s| !s.is_empty())
+            .map(|s| s.to_lowercase());
+        if let Some(w) = &wanted {
+            adapters.retain(|a| a.get_info().name.to_lowercase().contains(w.as_str()));
+        }
+        adapters.sort_by_key(|a| {
+            let i = a.get_info();
+            (type_rank(i.device_type, pref), backend_rank(i.backend))
+        });
+        let Some(adapter) = adapters.into_iter().next() else {
+            let why = match wanted {
+                Some(w) => format!(" whose name contains '{w}' (WGPU_ADAPTER_NAME)"),
+                None => format!(" for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"),
+            };
+            return Err(RenderError::NoAdapter(why));
+        };
+        let adapter_info = adapter.get_info();
+        let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+        let mut limits = adapter.limits();
+        if let Some(cap) = max_binding {
+            limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(cap);
+        }
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("relight"),
+            required_features: features,
+            required_limits: limits,
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| RenderError::RequestDevice {
+            adapter: adapter_info.name.clone(),
+            reason: e.to_string(),
+        })?;
+        Ok(Gpu {
+            device,
+            queue,
+            adapter_info,
+        })
+    }
+}

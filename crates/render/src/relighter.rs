@@ -1,0 +1,1081 @@
+//! The GPU relighter: pipelines and buffers of the three passes and the output pass (DESIGN §7).
+//!
+//! The model is uploaded once, in tiles laid out for coalesced reads: `W_i` in row tiles of
+//! [`W_TILE`] rows (`N × count`, m-major) and `U_i` in pixel tiles of [`U_TILE`] pixels
+//! (`n × len`, k-major). Tiles are packed into chunks no larger than one storage binding, and
+//! each chunk is dispatched with its own bind group, so a model larger than a binding (a 1024²
+//! global-PCA model) is split rather than clamped; a single tile that cannot fit is an error.
+//! The environment is uploaded once per [`Relighter::set_environment`]; a frame writes only
+//! the 96-byte frame uniform (and the block table when the truncation changes).
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use bake::cubemap::Cubemap;
+use bytemuck::{Pod, Zeroable};
+use compress::Model;
+use wgpu::util::DeviceExt;
+
+use crate::env::Environment;
+use crate::error::RenderError;
+use crate::shaders;
+use crate::validate::{cost_with_keep, keep_counts, validate_model};
+use crate::{FrameParams, Image};
+
+/// Pixels per pass-3 workgroup (one tile of `U_i`).
+pub const U_TILE: usize = 64;
+/// Rows of `W_i` per pass-2 workgroup.
+pub const W_TILE: usize = 32;
+/// How long a frame or readback may take before the device counts as lost.
+const GPU_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The frame uniform; mirrors `Frame` in `shaders/cube.wgsl` field by field (96 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct FrameUniform {
+    /// Columns of the environment rotation (xyz, w unused).
+    rot: [[f32; 4]; 3],
+    /// Bake cubemap resolution R.
+    cube_r: u32,
+    /// Env cube resolution.
+    env_r: u32,
+    /// Env texel count.
+    env_texels: u32,
+    /// Global basis count N.
+    n_global: u32,
+    /// Light count l.
+    lights: u32,
+    /// Image width.
+    width: u32,
+    /// Image height.
+    height: u32,
+    /// Exposure factor `2^EV`.
+    exposure: f32,
+    /// Tone map code ([`crate::Tonemap::code`]).
+    tonemap: u32,
+    /// Padding to 16 bytes.
+    pad: [u32; 3],
+}
+const _: () = assert!(std::mem::size_of::<FrameUniform>() == 96);
+
+/// One block; mirrors `BlockInfo` in `blocks.wgsl` and `pixels.wgsl` (16 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct GpuBlock {
+    /// Local basis count `n_i`.
+    n: u32,
+    /// Bases used this frame, `k_i ≤ n_i`.
+    keep: u32,
+    /// First entry of the block's coefficients in the coefficient buffer.
+    c_offset: u32,
+    /// Pixel count `p_i`.
+    p: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuBlock>() == 16);
+
+/// A tile: `WTile` in `blocks.wgsl` (block, first row, rows, offset of its `N × count` floats)
+/// or `Tile` in `pixels.wgsl` (block, first slot, pixels, offset of its `n × len` floats).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct GpuTile {
+    /// Block index.
+    block: u32,
+    /// First row (W) or first pixel slot (U).
+    first: u32,
+    /// Rows (W) or pixels (U) in the tile.
+    count: u32,
+    /// Offset of the tile's floats in its chunk.
+    offset: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuTile>() == 16);
+
+/// A surface pixel's albedo and index; mirrors `Slot` (16 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct GpuSlot {
+    /// Linear RGB albedo.
+    albedo: [f32; 3],
+    /// Pixel index `i · width + j`.
+    pixel: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuSlot>() == 16);
+
+/// A background pixel's view direction and index; mirrors `EnvPixel` (16 bytes).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+struct GpuEnvPixel {
+    /// World-space view direction.
+    dir: [f32; 3],
+    /// Pixel index.
+    pixel: u32,
+}
+const _: () = assert!(std::mem::size_of::<GpuEnvPixel>() == 16);
+
+/// What a frame cost.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameStats {
+    /// GPU time of all passes from timestamp queries, where the adapter has them.
+    pub gpu_ms: Option<f64>,
+    /// Submit → done, as seen by the host.
+    pub wall_ms: f64,
+    /// Model cost per active pixel with this frame's truncation, `Σ k_i (N + p_i) / P`.
+    pub cost_per_pixel: f64,
+    /// Total multiply-adds per frame (per colour channel), `Σ k_i (N + p_i)`.
+    pub cost_total: u64,
+    /// Local bases used this frame, `Σ k_i`.
+    pub bases_used: u64,
+}
+
+/// Tiles and floats destined for one storage binding.
+#[derive(Default)]
+struct Packed {
+    tiles: Vec<GpuTile>,
+    data: Vec<f32>,
+}
+
+/// One chunk on the GPU: its tile table, its floats and the bind group using them.
+struct Chunk {
+    tiles: u32,
+    bind: wgpu::BindGroup,
+    _buffers: [wgpu::Buffer; 2],
+}
+
+struct Timestamps {
+    set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    period_ns: f64,
+}
+
+struct EnvBuffers {
+    r: u32,
+    texels: u32,
+    splat_bind: wgpu::BindGroup,
+    background_bind: Option<wgpu::BindGroup>,
+    _buffers: [wgpu::Buffer; 3],
+}
+
+struct Pipelines {
+    splat: wgpu::ComputePipeline,
+    project: wgpu::ComputePipeline,
+    coeffs: wgpu::ComputePipeline,
+    surface: wgpu::ComputePipeline,
+    background: wgpu::ComputePipeline,
+    tonemap: wgpu::ComputePipeline,
+}
+
+/// GPU evaluation of one model: pipelines, the uploaded model, the environment and the output.
+pub struct Relighter {
+    width: u32,
+    height: u32,
+    cube_r: u32,
+    n_global: u32,
+    lights: u32,
+    active_pixels: usize,
+    max_groups: u32,
+    /// Block table and singular values kept on the host to recompute `k_i` on a new accuracy.
+    model_blocks: Vec<compress::Block>,
+    sigma: Vec<f32>,
+    gpu_blocks: Vec<GpuBlock>,
+    accuracy: Option<f32>,
+    keep: Vec<u32>,
+    pipelines: Pipelines,
+    frame_buf: wgpu::Buffer,
+    blocks_buf: wgpu::Buffer,
+    l_energy: wgpu::Buffer,
+    out: wgpu::Buffer,
+    slots_buf: wgpu::Buffer,
+    env_pixels: wgpu::Buffer,
+    n_env_pixels: u32,
+    project_bind: wgpu::BindGroup,
+    w_chunks: Vec<Chunk>,
+    u_chunks: Vec<Chunk>,
+    env: EnvBuffers,
+    tonemap_bind: wgpu::BindGroup,
+    texture: wgpu::Texture,
+    clear_out: bool,
+    timestamps: Option<Timestamps>,
+    writes: u64,
+    bytes_written: u64,
+    _keep_alive: Vec<wgpu::Buffer>,
+}
+
+fn too_large(what: impl Into<String>, bytes: u64, limit: u64) -> RenderError {
+    RenderError::TooLarge {
+        what: what.into(),
+        bytes,
+        limit,
+    }
+}
+
+/// A storage buffer holding `bytes` (at least 16 bytes, so empty tables still bind).
+fn storage(
+    device: &wgpu::Device,
+    label: &str,
+    bytes: &[u8],
+    extra: wgpu::BufferUsages,
+    limit: u64,
+) -> Result<wgpu::Buffer, RenderError> {
+    if bytes.len() as u64 > limit {
+        return Err(too_large(label, bytes.len() as u64, limit));
+    }
+    let usage = wgpu::BufferUsages::STORAGE | extra;
+    if bytes.len() < 16 {
+        let mut padded = [0u8; 16];
+        padded[..bytes.len()].copy_from_slice(bytes);
+        return Ok(device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: &padded,
+            usage,
+        }));
+    }
+    Ok(device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: bytes,
+        usage,
+    }))
+}
+
+fn zeroed(
+    device: &wgpu::Device,
+    label: &str,
+    size: u64,
+    usage: wgpu::BufferUsages,
+    limit: u64,
+) -> Result<wgpu::Buffer, RenderError> {
+    if size > limit {
+        return Err(too_large(label, size, limit));
+    }
+    Ok(device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(16).next_multiple_of(4),
+        usage,
+        mapped_at_creation: false,
+    }))
+}
+
+fn bind(
+    device: &wgpu::Device,
+    label: &str,
+    pipeline: &wgpu::ComputePipeline,
+    entries: &[(u32, &wgpu::Buffer)],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
+        .iter()
+        .map(|(binding, buf)| wgpu::BindGroupEntry {
+            binding: *binding,
+            resource: buf.as_entire_binding(),
+        })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(label),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &entries,
+    })
+}
+
+/// Dispatches `groups` workgroups as a 2-D grid within the per-dimension limit; the shaders
+/// flatten `(x, y)` and bound-check.
+fn dispatch(pass: &mut wgpu::ComputePass<'_>, groups: u32, max: u32) {
+    if groups == 0 {
+        return;
+    }
+    let x = groups.min(max);
+    pass.dispatch_workgroups(x, groups.div_ceil(x), 1);
+}
+
+/// Runs `f` inside validation and out-of-memory error scopes and turns a captured error into
+/// [`RenderError::Gpu`].
+fn scoped<T>(
+    device: &wgpu::Device,
+    during: &'static str,
+    f: impl FnOnce() -> Result<T, RenderError>,
+) -> Result<T, RenderError> {
+    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let out = f();
+    let v = pollster::block_on(val.pop());
+    let o = pollster::block_on(oom.pop());
+    if let Some(e) = v.or(o) {
+        return Err(RenderError::Gpu {
+            during,
+            reason: e.to_string(),
+        });
+    }
+    out
+}
+
+fn wait(device: &wgpu::Device, index: wgpu::SubmissionIndex) -> Result<(), RenderError> {
+    device
+        .poll(wgpu::PollType::Wait {
+            submission_index: Some(index),
+            timeout: Some(GPU_TIMEOUT),
+        })
+        .map(|_| ())
+        .map_err(|e| RenderError::DeviceLost(e.to_string()))
+}
+
+/// Maps `buf` for reading after the work already submitted, and hands its bytes to `f`.
+fn read_mapped<T>(
+    device: &wgpu::Device,
+    buf: &wgpu::Buffer,
+    f: impl FnOnce(&[u8]) -> T,
+) -> Result<T, RenderError> {
+    let (tx, rx) = mpsc::channel();
+    buf.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    device
+        .poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: Some(GPU_TIMEOUT),
+        })
+        .map_err(|e| RenderError::DeviceLost(e.to_string()))?;
+    match rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(RenderError::DeviceLost(format!("buffer map failed: {e}"))),
+        Err(_) => return Err(RenderError::DeviceLost("buffer map never completed".into())),
+    }
+    let out = {
+        let view = buf
+            .slice(..)
+            .get_mapped_range()
+            .map_err(|e| RenderError::DeviceLost(format!("mapped range: {e}")))?;
+        f(&view)
+    };
+    buf.unmap();
+    Ok(out)
+}
+
+fn pipeline(device: &wgpu::Device, module: &wgpu::ShaderModule, entry: &str) -> wgpu::ComputePipeline {
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(entry),
+        layout: None,
+        module,
+        entry_point: Some(entry),
+        compilation_options: Default::default(),
+        cache: None,
+    })
+}
+
+fn module(device: &wgpu::Device, label: &str, src: &str) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(src.into()),
+    })
+}
+
+impl Relighter {
+    /// Validates the model, uploads it (split into chunks that fit the device's storage
+    /// bindings) with the environment, and builds the pipelines.
+    pub fn new(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        model: &Model,
+        env: &Environment,
+    ) -> Result<Relighter, RenderError> {
+        validate_model(model)?;
+        scoped(device, "building the relighter", || {
+            Self::build(device, queue, model, env)
+        })
+    }
+
+    fn build(
+        device: &wgpu::Device,
+        _queue: &wgpu::Queue,
+        model: &Model,
+        env: &Environment,
+    ) -> Result<Relighter, RenderError> {
+        let limits = device.limits();
+        let bind_limit = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        // Float offsets inside a chunk are u32.
+        let chunk_floats = (bind_limit / 4).min(u32::MAX as u64) as usize;
+        let (width, height) = (model.width, model.height);
+        let max_tex = limits.max_texture_dimension_2d;
+        if width > max_tex || height > max_tex {
+            return Err(too_large(
+                format!("output texture {width}×{height}"),
+                width.max(height) as u64,
+                max_tex as u64,
+            ));
+        }
+        let pixels = width as usize * height as usize;
+        let n_global = model.n_global as usize;
+        let lights = model.lights();
+        let su = wgpu::BufferUsages::empty();
+
+        let pipelines = {
+            let light = module(device, "light.wgsl", shaders::LIGHT);
+            let blocks = module(device, "blocks.wgsl", shaders::BLOCKS);
+            let pix = module(device, "pixels.wgsl", shaders::PIXELS);
+            let tm = module(device, "tonemap.wgsl", shaders::TONEMAP);
+            Pipelines {
+                splat: pipeline(device, &light, "splat"),
+                project: pipeline(device, &light, "project"),
+                coeffs: pipeline(device, &blocks, "block_coeffs"),
+                surface: pipeline(device, &pix, "surface"),
+                background: pipeline(device, &pix, "background"),
+                tonemap: pipeline(device, &tm, "tonemap"),
+            }
+        };
+
+        // Pass 1 data: V_gᵀ (N × l) and the bake texels' solid angles.
+        let mut basis_t = vec![0.0f32; n_global * lights];
+        for j in 0..lights {
+            for k in 0..n_global {
+                basis_t[k * lights + j] = model.basis[j * n_global + k];
+            }
+        }
+        let basis_buf = storage(device, "basis_t", bytemuck::cast_slice(&basis_t), su, bind_limit)?;
+        drop(basis_t);
+        let cube = Cubemap::new(model.cube as usize);
+        let solid: Vec<f32> = cube.solid_angles().iter().map(|&w| w as f32).collect();
+        let solid_buf = storage(device, "solid_angle", bytemuck::cast_slice(&solid), su, bind_limit)?;
+        let l_energy = zeroed(
+            device,
+            "l_energy",
+            (3 * lights * 4) as u64,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            bind_limit,
+        )?;
+        let lg = zeroed(
+            device,
+            "lg",
+            (n_global * 16) as u64,
+            wgpu::BufferUsages::STORAGE,
+            bind_limit,
+        )?;
+        let frame_buf = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("frame"),
+            size: std::mem::size_of::<FrameUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+
+        // Blocks, coefficient offsets, keep = n.
+        let mut gpu_blocks = Vec::with_capacity(model.blocks.len());
+        let mut c_total = 0u64;
+        for b in &model.blocks {
+            gpu_blocks.push(GpuBlock {
+                n: b.n,
+                keep: b.n,
+                c_offset: c_total as u32,
+                p: b.p,
+            });
+            c_total += b.n as u64;
+            if c_total > u32::MAX as u64 {
+                return Err(too_large("coefficient table", c_total * 16, u32::MAX as u64));
+            }
+        }
+        let blocks_buf = storage(
+            device,
+            "blocks",
+            bytemuck::cast_slice(&gpu_blocks),
+            wgpu::BufferUsages::COPY_DST,
+            bind_limit,
+        )?;
+        let coeffs = zeroed(device, "coeffs", c_total * 16, wgpu::BufferUsages::STORAGE, bind_limit)?;
+
+        // W row tiles, chunked.
+        let mut w_packed = vec![Packed::default()];
+        for (bi, b) in model.blocks.iter().enumerate() {
+            let n = b.n as usize;
+            for k0 in (0..n).step_by(W_TILE) {
+                let count = (n - k0).min(W_TILE);
+                let need = count * n_global;
+                if need > chunk_floats {
+                    return Err(too_large(
+                        format!("a {count}-row tile of W (block {bi})"),
+                        need as u64 * 4,
+                        bind_limit,
+                    ));
+                }
+                if w_packed.last().is_some_and(|c| c.data.len() + need > chunk_floats) {
+                    w_packed.push(Packed::default());
+                }
+                let c = w_packed.last_mut().expect("one chunk at least");
+                c.tiles.push(GpuTile {
+                    block: bi as u32,
+                    first: k0 as u32,
+                    count: count as u32,
+                    offset: c.data.len() as u32,
+                });
+                let base = b.w_offset as usize;
+                for m in 0..n_global {
+                    for r in 0..count {
+                        c.data.push(model.w[base + (k0 + r) * n_global + m]);
+                    }
+                }
+            }
+        }
+
+        // U pixel tiles, chunked, with the slot table in tile order.
+        let mut u_packed = vec![Packed::default()];
+        let mut slots: Vec<GpuSlot> = Vec::new();
+        let mut covered = vec![false; pixels];
+        for (bi, b) in model.blocks.iter().enumerate() {
+            let (n, p) = (b.n as usize, b.p as usize);
+            for q0 in (0..p).step_by(U_TILE) {
+                let len = (p - q0).min(U_TILE);
+                let need = n * len;
+                if need > chunk_floats {
+                    return Err(too_large(
+                        format!("a {len}-pixel tile of U (block {bi})"),
+                        need as u64 * 4,
+                        bind_limit,
+                    ));
+                }
+                if u_packed.last().is_some_and(|c| c.data.len() + need > chunk_floats) {
+                    u_packed.push(Packed::default());
+                }
+                let c = u_packed.last_mut().expect("one chunk at least");
+                c.tiles.push(GpuTile {
+                    block: bi as u32,
+                    first: slots.len() as u32,
+                    count: len as u32,
+                    offset: c.data.len() as u32,
+                });
+                let base = b.u_offset as usize;
+                for k in 0..n {
+                    for q in 0..len {
+                        c.data.push(model.u[base + (q0 + q) * n + k]);
+                    }
+                }
+                for q in 0..len {
+                    let px = model.pixels[b.pixel_offset as usize + q0 + q];
+                    covered[px as usize] = true;
+                    slots.push(GpuSlot {
+                        albedo: model.albedo[px as usize],
+                        pixel: px,
+                    });
+                }
+            }
+        }
+        let slots_buf = storage(device, "slots", bytemuck::cast_slice(&slots), su, bind_limit)?;
+
+        let mut env_px = Vec::new();
+        for (i, &m) in model.mask.iter().enumerate() {
+            if m == 0 {
+                covered[i] = true;
+                env_px.push(GpuEnvPixel {
+                    dir: model.normal[i],
+                    pixel: i as u32,
+                });
+            }
+        }
+        let clear_out = covered.iter().any(|c| !c);
+        let env_pixels = storage(device, "env_pixels", bytemuck::cast_slice(&env_px), su, bind_limit)?;
+        let out = zeroed(
+            device,
+            "linear image",
+            pixels as u64 * 16,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            bind_limit,
+        )?;
+
+        let texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("display"),
+            size: wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba8Unorm,
+            usage: wgpu::TextureUsages::STORAGE_BINDING
+                | wgpu::TextureUsages::TEXTURE_BINDING
+                | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        let tonemap_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("tonemap"),
+            layout: &pipelines.tonemap.get_bind_group_layout(0),
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: frame_buf.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: out.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: wgpu::BindingResource::TextureView(&view),
+                },
+            ],
+        });
+
+        let project_bind = bind(
+            device,
+            "project",
+            &pipelines.project,
+            &[(0, &frame_buf), (3, &l_energy), (4, &basis_buf), (5, &solid_buf), (6, &lg)],
+        );
+        let mut w_chunks = Vec::new();
+        for (i, c) in w_packed.into_iter().enumerate() {
+            if c.tiles.is_empty() {
+                continue;
+            }
+            let tiles = storage(device, "w tiles", bytemuck::cast_slice(&c.tiles), su, bind_limit)?;
+            let data = storage(device, &format!("w chunk {i}"), bytemuck::cast_slice(&c.data), su, bind_limit)?;
+            let bind = bind(
+                device,
+                "block_coeffs",
+                &pipelines.coeffs,
+                &[(0, &frame_buf), (1, &blocks_buf), (2, &tiles), (3, &data), (4, &lg), (5, &coeffs)],
+            );
+            w_chunks.push(Chunk {
+                tiles: c.tiles.len() as u32,
+                bind,
+                _buffers: [tiles, data],
+            });
+        }
+        let mut u_chunks = Vec::new();
+        for (i, c) in u_packed.into_iter().enumerate() {
+            if c.tiles.is_empty() {
+                continue;
+            }
+            let tiles = storage(device, "u tiles", bytemuck::cast_slice(&c.tiles), su, bind_limit)?;
+            let data = storage(device, &format!("u chunk {i}"), bytemuck::cast_slice(&c.data), su, bind_limit)?;
+            let bind = bind(
+                device,
+                "surface",
+                &pipelines.surface,
+                &[(1, &blocks_buf), (2, &tiles), (3, &data), (4, &coeffs), (5, &slots_buf), (6, &out)],
+            );
+            u_chunks.push(Chunk {
+                tiles: c.tiles.len() as u32,
+                bind,
+                _buffers: [tiles, data],
+            });
+        }
+
+        let timestamps = device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+            .then(|| Timestamps {
+                set: device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("frame timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count: 2,
+                }),
+                resolve: device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp resolve"),
+                    size: 16,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                readback: device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamp readback"),
+                    size: 16,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                period_ns: 0.0,
+            });
+
+        let env_bufs = Self::env_buffers(
+            device,
+            &pipelines,
+            &frame_buf,
+            &l_energy,
+            &out,
+            &env_pixels,
+            env_px.len() as u32,
+            env,
+            bind_limit,
+        )?;
+
+        let keep: Vec<u32> = model.blocks.iter().map(|b| b.n).collect();
+        Ok(Relighter {
+            width,
+            height,
+            cube_r: model.cube,
+            n_global: model.n_global,
+            lights: lights as u32,
+            active_pixels: model.active_pixels(),
+            max_groups: limits.max_compute_workgroups_per_dimension,
+            model_blocks: model.blocks.clone(),
+            sigma: model.sigma.clone(),
+            gpu_blocks,
+            accuracy: None,
+            keep,
+            pipelines,
+            frame_buf,
+            blocks_buf,
+            l_energy,
+            out,
+            slots_buf,
+            env_pixels,
+            n_env_pixels: env_px.len() as u32,
+            project_bind,
+            w_chunks,
+            u_chunks,
+            env: env_bufs,
+            tonemap_bind,
+            texture,
+            clear_out,
+            timestamps,
+            writes: 0,
+            bytes_written: 0,
+            _keep_alive: vec![basis_buf, solid_buf, lg, coeffs],
+        })
+    }
+
+    #[expect(clippy::too_many_arguments, reason = "internal helper shared by new and set_environment")]
+    fn env_buffers(
+        device: &wgpu::Device,
+        pipelines: &Pipelines,
+        frame_buf: &wgpu::Buffer,
+        l_energy: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+        env_pixels: &wgpu::Buffer,
+        n_env_pixels: u32,
+        env: &Environment,
+        limit: u64,
+    ) -> Result<EnvBuffers, RenderError> {
+        let cube = env.cube();
+        let su = wgpu::BufferUsages::empty();
+        let vec4 = |v: &[[f64; 3]]| -> Vec<[f32; 4]> {
+            v.iter()
+                .map(|x| [x[0] as f32, x[1] as f32, x[2] as f32, 0.0])
+                .collect()
+        };
+        let dirs: Vec<[f32; 4]> = cube
+            .directions()
+            .iter()
+            .map(|d| [d.x as f32, d.y as f32, d.z as f32, 0.0])
+            .collect();
+        let dir_buf = storage(device, "env directions", bytemuck::cast_slice(&dirs), su, limit)?;
+        let energy_buf = storage(device, "env energy", bytemuck::cast_slice(&vec4(env.energies())), su, limit)?;
+        let rad_buf = storage(device, "env radiance", bytemuck::cast_slice(&vec4(env.radiances())), su, limit)?;
+        let splat_bind = bind(
+            device,
+            "splat",
+            &pipelines.splat,
+            &[(0, frame_buf), (1, &dir_buf), (2, &energy_buf), (3, l_energy)],
+        );
+        let background_bind = (n_env_pixels > 0).then(|| {
+            bind(
+                device,
+                "background",
+                &pipelines.background,
+                &[(0, frame_buf), (6, out), (7, env_pixels), (8, &rad_buf)],
+            )
+        });
+        Ok(EnvBuffers {
+            r: cube.r() as u32,
+            texels: cube.lights() as u32,
+            splat_bind,
+            background_bind,
+            _buffers: [dir_buf, energy_buf, rad_buf],
+        })
+    }
+
+    /// Uploads a new environment (three buffers; counted by [`buffer_writes`](Self::buffer_writes)).
+    pub fn set_environment(
+        &mut self,
+        device: &wgpu::Device,
+        _queue: &wgpu::Queue,
+        env: &Environment,
+    ) -> Result<(), RenderError> {
+        let limits = device.limits();
+        let limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let bufs = scoped(device, "uploading the environment", || {
+            Self::env_buffers(
+                device,
+                &self.pipelines,
+                &self.frame_buf,
+                &self.l_energy,
+                &self.out,
+                &self.env_pixels,
+                self.n_env_pixels,
+                env,
+                limit,
+            )
+        })?;
+        self.writes += 3;
+        self.bytes_written += bufs._buffers.iter().map(|b| b.size()).sum::<u64>();
+        self.env = bufs;
+        Ok(())
+    }
+
+    fn write(&mut self, queue: &wgpu::Queue, buf_is_blocks: bool, data: &[u8]) {
+        let buf = if buf_is_blocks {
+            &self.blocks_buf
+        } else {
+            &self.frame_buf
+        };
+        queue.write_buffer(buf, 0, data);
+        self.writes += 1;
+        self.bytes_written += data.len() as u64;
+    }
+
+    /// Encodes and submits one frame (pass 1 splat + project, pass 2, pass 3 surface +
+    /// background, tone map) and waits for it. A frame whose only change is the rotation
+    /// uploads one 96-byte uniform.
+    pub fn render(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        params: &FrameParams,
+    ) -> Result<FrameStats, RenderError> {
+        if let Some(a) = params.accuracy
+            && !a.is_finite()
+        {
+            return Err(RenderError::BadParameter(format!("accuracy {a}")));
+        }
+        for (name, v) in [
+            ("yaw", params.yaw_deg),
+            ("pitch", params.pitch_deg),
+            ("roll", params.roll_deg),
+            ("exposure", params.exposure_ev),
+        ] {
+            if !v.is_finite() {
+                return Err(RenderError::BadParameter(format!("{name} = {v}")));
+            }
+        }
+        if params.accuracy != self.accuracy {
+            let model = Model {
+                n_global: self.n_global,
+                blocks: std::mem::take(&mut self.model_blocks),
+                sigma: std::mem::take(&mut self.sigma),
+                ..Default::default()
+            };
+            self.keep = keep_counts(&model, params.accuracy);
+            self.model_blocks = model.blocks;
+            self.sigma = model.sigma;
+            for (g, &k) in self.gpu_blocks.iter_mut().zip(&self.keep) {
+                g.keep = k;
+            }
+            let bytes = bytemuck::cast_slice(&self.gpu_blocks).to_vec();
+            if !bytes.is_empty() {
+                self.write(queue, true, &bytes);
+            }
+            self.accuracy = params.accuracy;
+        }
+        let rot = params.rotation();
+        let col = |v: glam::DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
+        let uniform = FrameUniform {
+            rot: [col(rot.x_axis), col(rot.y_axis), col(rot.z_axis)],
+            cube_r: self.cube_r,
+            env_r: self.env.r,
+            env_texels: self.env.texels,
+            n_global: self.n_global,
+            lights: self.lights,
+            width: self.width,
+            height: self.height,
+            exposure: crate::tonemap::exposure_scale(params.exposure_ev),
+            tonemap: params.tonemap.code(),
+            pad: [0; 3],
+        };
+        self.write(queue, false, bytemuck::bytes_of(&uniform));
+
+        let (index, started) = scoped(device, "rendering a frame", || {
+            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("frame"),
+            });
+            enc.clear_buffer(&self.l_energy, 0, None);
+            if self.clear_out {
+                enc.clear_buffer(&self.out, 0, None);
+            }
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("relight"),
+                    timestamp_writes: self.timestamps.as_ref().map(|t| {
+                        wgpu::ComputePassTimestampWrites {
+                            query_set: &t.set,
+                            beginning_of_pass_write_index: Some(0),
+                            end_of_pass_write_index: Some(1),
+                        }
+                    }),
+                });
+                let max = self.max_groups;
+                pass.set_pipeline(&self.pipelines.splat);
+                pass.set_bind_group(0, &self.env.splat_bind, &[]);
+                dispatch(&mut pass, self.env.texels.div_ceil(64), max);
+                pass.set_pipeline(&self.pipelines.project);
+                pass.set_bind_group(0, &self.project_bind, &[]);
+                dispatch(&mut pass, self.n_global, max);
+                pass.set_pipeline(&self.pipelines.coeffs);
+                for c in &self.w_chunks {
+                    pass.set_bind_group(0, &c.bind, &[]);
+                    dispatch(&mut pass, c.tiles, max);
+                }
+                pass.set_pipeline(&self.pipelines.surface);
+                for c in &self.u_chunks {
+                    pass.set_bind_group(0, &c.bind, &[]);
+                    dispatch(&mut pass, c.tiles, max);
+                }
+                if let Some(bg) = &self.env.background_bind {
+                    pass.set_pipeline(&self.pipelines.background);
+                    pass.set_bind_group(0, bg, &[]);
+                    dispatch(&mut pass, self.n_env_pixels.div_ceil(64), max);
+                }
+                pass.set_pipeline(&self.pipelines.tonemap);
+                pass.set_bind_group(0, &self.tonemap_bind, &[]);
+                pass.dispatch_workgroups(self.width.div_ceil(8), self.height.div_ceil(8), 1);
+            }
+            if let Some(t) = &self.timestamps {
+                enc.resolve_query_set(&t.set, 0..2, &t.resolve, 0);
+                enc.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, 16);
+            }
+            let started = Instant::now();
+            Ok((queue.submit([enc.finish()]), started))
+        })?;
+        wait(device, index)?;
+        let wall_ms = started.elapsed().as_secs_f64() * 1e3;
+        let gpu_ms = match &mut self.timestamps {
+            Some(t) => {
+                if t.period_ns == 0.0 {
+                    t.period_ns = queue.get_timestamp_period() as f64;
+                }
+                let period = t.period_ns;
+                let ticks = read_mapped(device, &t.readback, |b| {
+                    let v: &[u64] = bytemuck::cast_slice(b);
+                    v[1].wrapping_sub(v[0])
+                })?;
+                Some(ticks as f64 * period * 1e-6)
+            }
+            None => None,
+        };
+        let cost_total = cost_with_keep(
+            &Model {
+                n_global: self.n_global,
+                blocks: self.model_blocks.clone(),
+                ..Default::default()
+            },
+            &self.keep,
+        );
+        Ok(FrameStats {
+            gpu_ms,
+            wall_ms,
+            cost_per_pixel: cost_total as f64 / self.active_pixels.max(1) as f64,
+            cost_total,
+            bases_used: self.keep.iter().map(|&k| k as u64).sum(),
+        })
+    }
+
+    fn copy_out(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        size: u64,
+        encode: impl FnOnce(&mut wgpu::CommandEncoder, &wgpu::Buffer),
+    ) -> Result<wgpu::Buffer, RenderError> {
+        let staging = scoped(device, "reading the image back", || {
+            let staging = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
+            encode(&mut enc, &staging);
+            let index = queue.submit([enc.finish()]);
+            Ok((staging, index))
+        })
+        .and_then(|(s, index)| wait(device, index).map(|_| s))?;
+        Ok(staging)
+    }
+
+    /// The last frame's linear RGB image (before exposure and tone map).
+    pub fn read_linear(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Image, RenderError> {
+        let size = self.out.size();
+        let staging = self.copy_out(device, queue, size, |enc, staging| {
+            enc.copy_buffer_to_buffer(&self.out, 0, staging, 0, size);
+        })?;
+        let p = self.width as usize * self.height as usize;
+        let rgb = read_mapped(device, &staging, |b| {
+            let v: &[[f32; 4]] = bytemuck::cast_slice(b);
+            v[..p].iter().map(|x| [x[0], x[1], x[2]]).collect()
+        })?;
+        Ok(Image {
+            width: self.width,
+            height: self.height,
+            rgb,
+        })
+    }
+
+    /// The last frame after exposure, tone map and sRGB: RGBA8, row 0 at the top.
+    pub fn read_display(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Vec<u8>, RenderError> {
+        let row = self.width * 4;
+        let padded = row.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+        let size = padded as u64 * self.height as u64;
+        let staging = self.copy_out(device, queue, size, |enc, staging| {
+            enc.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &self.texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: staging,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(padded),
+                        rows_per_image: Some(self.height),
+                    },
+                },
+                wgpu::Extent3d {
+                    width: self.width,
+                    height: self.height,
+                    depth_or_array_layers: 1,
+                },
+            );
+        })?;
+        read_mapped(device, &staging, |b| {
+            let mut out = Vec::with_capacity((row * self.height) as usize);
+            for y in 0..self.height as usize {
+                let start = y * padded as usize;
+                out.extend_from_slice(&b[start..start + row as usize]);
+            }
+            out
+        })
+    }
+
+    /// The display texture (`Rgba8Unorm` holding sRGB-encoded values; `TEXTURE_BINDING`), for
+    /// showing in egui.
+    pub fn output_texture(&self) -> &wgpu::Texture {
+        &self.texture
+    }
+
+    /// Host → GPU uploads since [`new`](Self::new): every `queue.write_buffer` (one per frame
+    /// for the uniform, one more when the truncation changes) and the three environment
+    /// buffers of each [`set_environment`](Self::set_environment).
+    pub fn buffer_writes(&self) -> u64 {
+        self.writes
+    }
+
+    /// Bytes of the uploads counted by [`buffer_writes`](Self::buffer_writes).
+    pub fn bytes_written(&self) -> u64 {
+        self.bytes_written
+    }
+
+    /// Number of storage chunks the model was split into, `(W, U)`.
+    pub fn chunks(&self) -> (usize, usize) {
+        (self.w_chunks.len(), self.u_chunks.len())
+    }
+
+    /// Bytes the pass-3 `surface` dispatches move per frame with the current truncation: the
+    /// kept `U` rows, the slot table and the image writes (for bandwidth figures).
+    pub fn surface_bytes(&self) -> u64 {
+        let u: u64 = self
+            .model_blocks
+            .iter()
+            .zip(&self.keep)
+            .map(|(b, &k)| b.p as u64 * k as u64 * 4)
+            .sum();
+        let slots = self.slots_buf.size();
+        u + 2 * slots
+    }
+}

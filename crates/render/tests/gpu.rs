@@ -1,0 +1,280 @@
+//! GPU passes against their f64 CPU twins on lavapipe (or any adapter): hand-built models,
+//! the procedural sky and real env maps, rotations, truncation, output and bad input.
+
+mod common;
+
+use common::{Spec, max_err, random_model};
+use render::env::{Environment, sky_environment_with_res};
+use render::{FrameParams, Relighter, SkyParams, Tonemap, cpu};
+
+fn spec(seed: u64) -> Spec {
+    Spec {
+        width: 40,
+        height: 28,
+        cube: 8,
+        n_global: 48,
+        block_sizes: vec![(8, 8), (16, 8), (4, 4), (16, 16), (8, 4)],
+        max_n: 20,
+        env_fraction: 0.1,
+        seed,
+    }
+}
+
+fn check(
+    gpu: &render::Gpu,
+    model: &compress::Model,
+    env: &Environment,
+    params: &FrameParams,
+    what: &str,
+) -> f64 {
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, model, env).expect("relighter");
+    r.render(&gpu.device, &gpu.queue, params).expect("render");
+    let img = r.read_linear(&gpu.device, &gpu.queue).expect("readback");
+    let want = cpu::render(model, env, params).expect("cpu twin");
+    let (err, peak) = max_err(&img.rgb, &want);
+    assert!(peak > 1e-3, "{what}: reference image is black");
+    let rel = err / peak;
+    assert!(rel <= 1e-4, "{what}: max error {err} = {rel:e} of peak {peak}");
+    rel
+}
+
+#[test]
+fn gpu_matches_cpu_twin_on_hand_built_models() {
+    let Some(gpu) = common::gpu() else { return };
+    eprintln!("adapter: {:?}", gpu.adapter_info);
+    let sky = sky_environment_with_res(&SkyParams::default(), 32);
+    for seed in 1..=3 {
+        let model = random_model(&spec(seed));
+        for params in [
+            FrameParams::default(),
+            FrameParams {
+                yaw_deg: 37.0,
+                pitch_deg: -12.0,
+                roll_deg: 5.0,
+                ..Default::default()
+            },
+            FrameParams {
+                yaw_deg: 200.0,
+                accuracy: Some(0.05),
+                ..Default::default()
+            },
+        ] {
+            let rel = check(&gpu, &model, &sky, &params, &format!("seed {seed} {params:?}"));
+            eprintln!("seed {seed}: rel error {rel:e}");
+        }
+    }
+}
+
+#[test]
+fn gpu_matches_cpu_twin_with_real_env_maps() {
+    let Some(gpu) = common::gpu() else { return };
+    let mut s = spec(11);
+    s.cube = 16;
+    s.n_global = 96;
+    let model = random_model(&s);
+    for name in ["potsdamer_platz_1k.hdr", "StageEnvLatLong.exr"] {
+        let env = render::load_environment(&common::envmap(name)).expect("env map");
+        let params = FrameParams {
+            yaw_deg: 63.0,
+            pitch_deg: 8.0,
+            ..Default::default()
+        };
+        let rel = check(&gpu, &model, &env, &params, name);
+        eprintln!("{name}: rel error {rel:e}");
+    }
+}
+
+#[test]
+fn rotation_by_360_degrees_returns_the_same_image() {
+    let Some(gpu) = common::gpu() else { return };
+    let model = random_model(&spec(5));
+    let env = sky_environment_with_res(&SkyParams::default(), 32);
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    let base = FrameParams {
+        yaw_deg: 20.0,
+        pitch_deg: 10.0,
+        roll_deg: -15.0,
+        ..Default::default()
+    };
+    r.render(&gpu.device, &gpu.queue, &base).unwrap();
+    let a = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    for turned in [
+        FrameParams { yaw_deg: 380.0, ..base },
+        FrameParams { pitch_deg: 370.0, ..base },
+        FrameParams { roll_deg: 345.0, ..base },
+    ] {
+        r.render(&gpu.device, &gpu.queue, &turned).unwrap();
+        let b = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+        let a64: Vec<[f64; 3]> = a.rgb.iter().map(|p| p.map(|v| v as f64)).collect();
+        let (err, peak) = max_err(&b.rgb, &a64);
+        assert!(peak > 1e-3);
+        assert!(err <= 1e-5 * peak, "{turned:?}: {err} of {peak}");
+    }
+    // And a different angle does change the image (the check can fail).
+    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 110.0, ..base }).unwrap();
+    let c = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    let a64: Vec<[f64; 3]> = a.rgb.iter().map(|p| p.map(|v| v as f64)).collect();
+    let (err, peak) = max_err(&c.rgb, &a64);
+    assert!(err > 1e-2 * peak);
+}
+
+#[test]
+fn yaw_90_equals_the_env_map_turned_by_a_quarter_width() {
+    let Some(gpu) = common::gpu() else { return };
+    let path = common::envmap("potsdamer_platz_1k.hdr");
+    let img = render::read_env_image(&path).unwrap();
+    let (w, h) = (img.width as usize, img.height as usize);
+    assert_eq!(w % 4, 0);
+    let mut turned = img.clone();
+    for r in 0..h {
+        for c in 0..w {
+            turned.rgb[r * w + c] = img.rgb[r * w + (c + w / 4) % w];
+        }
+    }
+    let res = render::DEFAULT_ENV_RES;
+    let env = Environment::from_image(&img, res, &path).unwrap();
+    let env_turned = Environment::from_image(&turned, res, &path).unwrap();
+    let mut s = spec(21);
+    s.env_fraction = 0.3;
+    let model = random_model(&s);
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 90.0, ..Default::default() })
+        .unwrap();
+    let a = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    r.set_environment(&gpu.device, &gpu.queue, &env_turned).unwrap();
+    r.render(&gpu.device, &gpu.queue, &FrameParams::default()).unwrap();
+    let b = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    let b64: Vec<[f64; 3]> = b.rgb.iter().map(|p| p.map(|v| v as f64)).collect();
+    let (err, peak) = max_err(&a.rgb, &b64);
+    assert!(peak > 1e-3);
+    assert!(err <= 1e-4 * peak, "yaw 90 vs turned file: {err} of {peak}");
+    // Turning the other way is not the same (the check can fail).
+    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 180.0, ..Default::default() })
+        .unwrap();
+    let c = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    let (err, _) = max_err(&c.rgb, &b64);
+    assert!(err > 1e-2 * peak);
+}
+
+#[test]
+fn turning_the_light_uploads_only_the_frame_uniform() {
+    let Some(gpu) = common::gpu() else { return };
+    let model = random_model(&spec(8));
+    let env = sky_environment_with_res(&SkyParams::default(), 16);
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    let start = r.buffer_writes();
+    for i in 0..5 {
+        let p = FrameParams {
+            yaw_deg: 15.0 * i as f32,
+            exposure_ev: 0.5 * i as f32,
+            ..Default::default()
+        };
+        r.render(&gpu.device, &gpu.queue, &p).unwrap();
+    }
+    assert_eq!(r.buffer_writes() - start, 5);
+    assert_eq!(r.bytes_written(), 5 * 96);
+    // A new accuracy rewrites the block table once.
+    let p = FrameParams {
+        accuracy: Some(0.1),
+        ..Default::default()
+    };
+    let full = r.render(&gpu.device, &gpu.queue, &FrameParams::default()).unwrap();
+    let s1 = r.render(&gpu.device, &gpu.queue, &p).unwrap();
+    let s2 = r.render(&gpu.device, &gpu.queue, &p).unwrap();
+    assert_eq!(r.buffer_writes() - start, 6 + 2 + 1);
+    assert!(s1.cost_total < full.cost_total, "{s1:?} vs {full:?}");
+    assert_eq!(s1.cost_total, s2.cost_total);
+    assert_eq!(full.cost_total, model.cost_total());
+}
+
+#[test]
+fn display_output_matches_the_cpu_tone_map() {
+    let Some(gpu) = common::gpu() else { return };
+    let model = random_model(&spec(9));
+    let env = sky_environment_with_res(&SkyParams::default(), 16);
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    for (tm, ev) in [(Tonemap::Aces, 0.0), (Tonemap::Reinhard, 1.5), (Tonemap::None, -1.0)] {
+        let p = FrameParams {
+            exposure_ev: ev,
+            tonemap: tm,
+            yaw_deg: 30.0,
+            ..Default::default()
+        };
+        r.render(&gpu.device, &gpu.queue, &p).unwrap();
+        let lin = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+        let disp = r.read_display(&gpu.device, &gpu.queue).unwrap();
+        let want = render::tonemap_to_srgb8(&lin.rgb, ev, tm);
+        assert_eq!(disp.len(), want.len());
+        let worst = disp
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (*a as i32 - *b as i32).abs())
+            .max()
+            .unwrap();
+        assert!(worst <= 1, "{tm:?}: off by {worst}");
+        assert!(disp.chunks(4).any(|p| p[0] > 10), "{tm:?}: display is black");
+    }
+    let tex = r.output_texture();
+    assert!(tex.usage().contains(wgpu::TextureUsages::TEXTURE_BINDING));
+}
+
+#[test]
+fn models_split_across_storage_bindings_render_the_same() {
+    let Some(_) = common::gpu() else { return };
+    // A device whose storage bindings hold 64 KiB: the model must be split into chunks.
+    let gpu = render::Gpu::new_limited(64 * 1024).expect("limited device");
+    let mut s = spec(13);
+    s.width = 64;
+    s.height = 48;
+    s.cube = 4;
+    s.n_global = 32;
+    s.max_n = 30;
+    let model = random_model(&s);
+    let env = sky_environment_with_res(&SkyParams::default(), 16);
+    let r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    let (wc, uc) = r.chunks();
+    assert!(wc > 1 && uc > 1, "expected several chunks, got {wc} W and {uc} U");
+    drop(r);
+    check(&gpu, &model, &env, &FrameParams { yaw_deg: 77.0, ..Default::default() }, "split");
+    // A global basis that cannot fit one binding is an error, not a clamp.
+    let mut big = spec(14);
+    big.cube = 16;
+    big.n_global = 16;
+    let model = random_model(&big);
+    match Relighter::new(&gpu.device, &gpu.queue, &model, &env) {
+        Err(render::RenderError::TooLarge { what, .. }) => assert!(what.contains("basis"), "{what}"),
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a basis larger than a binding was accepted"),
+    }
+}
+
+#[test]
+fn bad_models_are_clear_errors() {
+    let Some(gpu) = common::gpu() else { return };
+    let env = sky_environment_with_res(&SkyParams::default(), 8);
+    let good = random_model(&spec(3));
+    let mut cases: Vec<(&str, compress::Model)> = Vec::new();
+    let mut m = good.clone();
+    m.u.truncate(m.u.len() / 2);
+    cases.push(("u range", m));
+    let mut m = good.clone();
+    m.basis.pop();
+    cases.push(("basis", m));
+    let mut m = good.clone();
+    m.w[3] = f32::NAN;
+    cases.push(("w[3]", m));
+    let mut m = good.clone();
+    m.pixels[0] = m.width * m.height + 5;
+    cases.push(("outside", m));
+    let mut m = good.clone();
+    let px = m.pixels[0] as usize;
+    m.mask[px] = 0;
+    cases.push(("mask 0", m));
+    for (word, m) in cases {
+        let err = Relighter::new(&gpu.device, &gpu.queue, &m, &env)
+            .err()
+            .unwrap_or_else(|| panic!("{word}: accepted"));
+        assert!(err.to_string().contains(word), "{word}: {err}");
+        assert!(cpu::render(&m, &env, &FrameParams::default()).is_err());
+    }
+}

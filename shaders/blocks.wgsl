@@ -1,0 +1,62 @@
+// Pass 2 (prepended with cube.wgsl): per block, c_i = W_i L_g (k_i × 3) over the first k_i (kept) local bases.
+// W_i is stored in row tiles of at most 32 rows, each tile N × count, m-major, so the
+// invocations of a workgroup (one per row) read consecutive addresses. A block with n ≤ 32 is
+// one workgroup.
+
+// Mirrors `GpuBlock` in relighter.rs.
+struct BlockInfo {
+    n: u32,
+    keep: u32,
+    c_offset: u32,
+    p: u32,
+}
+
+// Mirrors `GpuWTile`.
+struct WTile {
+    block: u32,
+    k0: u32,
+    count: u32,
+    w_offset: u32,
+}
+
+@group(0) @binding(1) var<storage, read> blocks: array<BlockInfo>;
+@group(0) @binding(2) var<storage, read> wtiles: array<WTile>;
+@group(0) @binding(3) var<storage, read> w: array<f32>;
+@group(0) @binding(4) var<storage, read> lg: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> coeffs: array<vec4<f32>>;
+
+const SUM_BLOCK: u32 = 16u;
+
+@compute @workgroup_size(32)
+fn block_coeffs(
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let t = wid.x + wid.y * nwg.x;
+    if t >= arrayLength(&wtiles) {
+        return;
+    }
+    let tile = wtiles[t];
+    let b = blocks[tile.block];
+    let r = lid.x;
+    let k = tile.k0 + r;
+    if r >= tile.count || k >= b.keep {
+        return;
+    }
+    let n_global = frame.n_global;
+    var total = vec3<f32>(0.0);
+    var m = 0u;
+    loop {
+        if m >= n_global {
+            break;
+        }
+        let end = min(m + SUM_BLOCK, n_global);
+        var part = vec3<f32>(0.0);
+        for (; m < end; m++) {
+            part += w[tile.w_offset + m * tile.count + r] * lg[m].xyz;
+        }
+        total += part;
+    }
+    coeffs[b.c_offset + k] = vec4<f32>(total, 0.0);
+}

@@ -1,0 +1,83 @@
+// Pass 1: rotate the environment and project it, L_g = V_gᵀ L (N × 3).
+// Prepended with cube.wgsl.
+//
+// `splat`: one invocation per env texel e adds its energy L_e Δω_e, bilinearly, at its rotated
+// direction R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
+// frame). The weights sum to one, so no energy is lost at any rotation.
+// `project`: one workgroup per global basis vector k, L_g[k] = Σ_j V_g[j, k] l_energy_j / Δω_j,
+// each invocation summing a strided share of j, then a tree reduction (blocked summation).
+
+@group(0) @binding(1) var<storage, read> env_dir: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> l_energy: array<atomic<u32>>;
+@group(0) @binding(4) var<storage, read> basis_t: array<f32>;
+@group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
+@group(0) @binding(6) var<storage, read_write> lg: array<vec4<f32>>;
+
+fn atomic_add_f32(i: u32, v: f32) {
+    var old = atomicLoad(&l_energy[i]);
+    loop {
+        let r = atomicCompareExchangeWeak(&l_energy[i], old, bitcast<u32>(bitcast<f32>(old) + v));
+        if r.exchanged {
+            break;
+        }
+        old = r.old_value;
+    }
+}
+
+@compute @workgroup_size(64)
+fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let e = gid.x + gid.y * nwg.x * 64u;
+    if e >= frame.env_texels {
+        return;
+    }
+    let en = env_energy[e].xyz;
+    if all(en == vec3<f32>(0.0)) {
+        return;
+    }
+    let b = cube_bilinear(rotate(env_dir[e].xyz), frame.cube_r);
+    for (var q = 0u; q < 4u; q++) {
+        let w = b.w[q];
+        if w != 0.0 {
+            let j = 3u * b.idx[q];
+            atomic_add_f32(j, w * en.x);
+            atomic_add_f32(j + 1u, w * en.y);
+            atomic_add_f32(j + 2u, w * en.z);
+        }
+    }
+}
+
+const PROJECT_WG: u32 = 256u;
+var<workgroup> partial: array<vec3<f32>, PROJECT_WG>;
+
+@compute @workgroup_size(256)
+fn project(
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+) {
+    let k = wid.x + wid.y * nwg.x;
+    var acc = vec3<f32>(0.0);
+    if k < frame.n_global {
+        let row = k * frame.lights;
+        for (var j = lid.x; j < frame.lights; j += PROJECT_WG) {
+            let e = vec3<f32>(
+                bitcast<f32>(atomicLoad(&l_energy[3u * j])),
+                bitcast<f32>(atomicLoad(&l_energy[3u * j + 1u])),
+                bitcast<f32>(atomicLoad(&l_energy[3u * j + 2u])),
+            );
+            acc += basis_t[row + j] * (e / solid_angle[j]);
+        }
+    }
+    partial[lid.x] = acc;
+    workgroupBarrier();
+    for (var s = PROJECT_WG / 2u; s > 0u; s >>= 1u) {
+        if lid.x < s {
+            partial[lid.x] += partial[lid.x + s];
+        }
+        workgroupBarrier();
+    }
+    if lid.x == 0u && k < frame.n_global {
+        lg[k] = vec4<f32>(partial[0], 0.0);
+    }
+}
