@@ -113,7 +113,7 @@ impl FpsMeter {
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct RelightTiming {
     pub(crate) stats: Option<render::FrameStats>,
-    /// Wall time of the `render` call on the UI thread, ms.
+    /// Wall time of the whole `render` call on the UI thread (encode, submit, wait), ms.
     pub(crate) wall_ms: f64,
 }
 
@@ -168,7 +168,7 @@ impl ViewerApp {
             exposure_ev: args.exposure,
             tonemap,
             truncate: args.accuracy.is_some(),
-            accuracy: args.accuracy.unwrap_or(0.99),
+            discard: args.accuracy.unwrap_or(0.01),
             auto_rotate: args.auto_rotate,
             speed_deg_s: args.speed,
         };
@@ -473,7 +473,11 @@ impl ViewerApp {
             let d = response.drag_delta();
             self.light.drag(d.x, d.y);
         }
-        let response = response.on_hover_text("drag to turn the light");
+        let response = if self.script.is_none() {
+            response.on_hover_text("drag to turn the light")
+        } else {
+            response
+        };
         if response.dragged() {
             ui.ctx().set_cursor_icon(egui::CursorIcon::Grabbing);
         }
@@ -502,7 +506,10 @@ impl BakeDialog {
     /// The request the dialog describes, or why it is invalid.
     pub(crate) fn request(&self) -> anyhow::Result<BakeRequest> {
         let (width, height) = crate::cli::parse_res(&self.res)?;
-        anyhow::ensure!(self.cube > 0, "the cubemap needs at least one texel per side");
+        anyhow::ensure!(
+            self.cube > 0,
+            "the cubemap needs at least one texel per side"
+        );
         anyhow::ensure!(
             self.tolerance > 0.0 && self.tolerance < 1.0,
             "the tolerance must be in (0, 1)"
@@ -562,19 +569,23 @@ impl eframe::App for ViewerApp {
 
         if let Some(script) = &mut self.script {
             let shown = self.shown.as_ref();
-            script.step(&ctx, super::script::FrameInfo {
-                ready: shown.is_some() && self.env.is_some(),
-                yaw_deg: self.light.yaw_deg,
-                buffer_writes: shown.map(|s| s.relighter.buffer_writes()),
-                writes_after_load: shown.map(|s| s.writes_after_load),
-                relights: self.relights,
-                image_rect: self.image_rect,
-                pixels_per_point: ctx.pixels_per_point(),
-                overlay: self.show_overlay,
-                stats: shown.map(|s| &s.stats),
-                timing: self.timing,
-                adapter: &self.gpu.adapter,
-            });
+            script.step(
+                &ctx,
+                super::script::FrameInfo {
+                    ready: shown.is_some() && self.env.is_some(),
+                    yaw_deg: self.light.yaw_deg,
+                    buffer_writes: shown.map(|s| s.relighter.buffer_writes()),
+                    bytes_written: shown.map(|s| s.relighter.bytes_written()),
+                    writes_after_load: shown.map(|s| s.writes_after_load),
+                    relights: self.relights,
+                    image_rect: self.image_rect,
+                    pixels_per_point: ctx.pixels_per_point(),
+                    overlay: self.show_overlay,
+                    stats: shown.map(|s| &s.stats),
+                    timing: self.timing,
+                    adapter: &self.gpu.adapter,
+                },
+            );
         }
         if self.light.auto_rotate
             || self.model_job.is_some()

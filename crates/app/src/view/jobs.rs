@@ -106,9 +106,10 @@ impl<T: Send + 'static> Job<T> {
         match self.rx.try_recv() {
             Ok(r) => Some(r),
             Err(mpsc::TryRecvError::Empty) => None,
-            Err(mpsc::TryRecvError::Disconnected) => {
-                Some(Err(anyhow::anyhow!("{} stopped without a result (it panicked)", self.title)))
-            }
+            Err(mpsc::TryRecvError::Disconnected) => Some(Err(anyhow::anyhow!(
+                "{} stopped without a result (it panicked)",
+                self.title
+            ))),
         }
     }
 

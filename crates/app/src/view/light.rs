@@ -71,9 +71,13 @@ pub(crate) fn known_envmaps() -> Vec<PathBuf> {
         dirs.push(PathBuf::from(d));
     }
     dirs.extend(
-        ["assets/envmaps", "../shared/data/envmaps", "/work/shared/data/envmaps"]
-            .iter()
-            .map(PathBuf::from),
+        [
+            "assets/envmaps",
+            "../shared/data/envmaps",
+            "/work/shared/data/envmaps",
+        ]
+        .iter()
+        .map(PathBuf::from),
     );
     for dir in dirs {
         let Ok(entries) = std::fs::read_dir(&dir) else {
@@ -112,8 +116,9 @@ pub(crate) struct LightState {
     pub(crate) tonemap: render::Tonemap,
     /// Whether run-time truncation is on.
     pub(crate) truncate: bool,
-    /// Energy fraction kept per block when `truncate` is on.
-    pub(crate) accuracy: f32,
+    /// When `truncate` is on, the fraction of each block's squared singular values that may be
+    /// discarded ([`render::FrameParams::accuracy`]).
+    pub(crate) discard: f32,
     /// Whether the light turns by itself.
     pub(crate) auto_rotate: bool,
     /// Auto-rotate speed, degrees of yaw per second.
@@ -129,7 +134,7 @@ impl LightState {
             roll_deg: self.roll_deg,
             exposure_ev: self.exposure_ev,
             tonemap: self.tonemap,
-            accuracy: self.truncate.then_some(self.accuracy),
+            accuracy: self.truncate.then_some(self.discard),
         }
     }
 
@@ -156,18 +161,13 @@ pub(crate) fn sun_direction_unrotated(elevation_deg: f32, azimuth_deg: f32) -> g
 
 /// Where the sun is once the environment is turned by `light` (what the image shows).
 pub(crate) fn sun_direction(elevation_deg: f32, azimuth_deg: f32, light: &LightState) -> [f32; 3] {
-    let d = sun_direction_unrotated(elevation_deg, azimuth_deg);
-    (env_rotation(light) * d).to_array()
-}
-
-/// The environment rotation: yaw about +Y, then pitch about +X, then roll about +Z.
-fn env_rotation(light: &LightState) -> glam::Mat3 {
-    glam::Mat3::from_euler(
-        glam::EulerRot::YXZ,
-        light.yaw_deg.to_radians(),
-        light.pitch_deg.to_radians(),
-        light.roll_deg.to_radians(),
-    )
+    let d = sun_direction_unrotated(elevation_deg, azimuth_deg).as_dvec3();
+    let r = render::rotation(
+        light.yaw_deg as f64,
+        light.pitch_deg as f64,
+        light.roll_deg as f64,
+    );
+    (r * d).as_vec3().to_array()
 }
 
 /// Maps an angle into (−180, 180].
@@ -188,7 +188,7 @@ mod tests {
             exposure_ev: 0.0,
             tonemap: render::Tonemap::default(),
             truncate: false,
-            accuracy: 0.9,
+            discard: 0.01,
             auto_rotate: false,
             speed_deg_s: 30.0,
         }
@@ -210,7 +210,7 @@ mod tests {
         assert_eq!(s.pitch_deg, 90.0);
         assert_eq!(s.frame_params().accuracy, None);
         s.truncate = true;
-        assert_eq!(s.frame_params().accuracy, Some(0.9));
+        assert_eq!(s.frame_params().accuracy, Some(0.01));
     }
 
     #[test]
@@ -224,8 +224,25 @@ mod tests {
     }
 
     #[test]
+    fn sun_turns_with_yaw_about_y() {
+        let mut s = state();
+        (s.yaw_deg, s.pitch_deg) = (90.0, 0.0);
+        // Azimuth 0 is towards −Z; a quarter turn about +Y takes −Z to −X.
+        let d = sun_direction(0.0, 0.0, &s);
+        assert!(
+            (d[0] + 1.0).abs() < 1e-5 && d[1].abs() < 1e-5 && d[2].abs() < 1e-5,
+            "{d:?}"
+        );
+        let up = sun_direction_unrotated(90.0, 0.0);
+        assert!((up.y - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
     fn env_flag_parses() {
-        assert!(matches!(EnvChoice::from_flag("sky", 10.0, 20.0), EnvChoice::Sky { .. }));
+        assert!(matches!(
+            EnvChoice::from_flag("sky", 10.0, 20.0),
+            EnvChoice::Sky { .. }
+        ));
         assert_eq!(
             EnvChoice::from_flag("a/b.exr", 0.0, 0.0),
             EnvChoice::File(PathBuf::from("a/b.exr"))

@@ -58,7 +58,8 @@ pub(crate) struct ViewArgs {
     /// aces | reinhard | none
     #[arg(long, default_value = "aces")]
     pub(crate) tonemap: String,
-    /// Initial run-time accuracy (energy fraction kept per block, 0..1]; default: the full model.
+    /// Start with run-time truncation: per block, the fraction of its squared singular values
+    /// that may be dropped (0 keeps every basis; see `render::keep_counts`).
     #[arg(long)]
     pub(crate) accuracy: Option<f32>,
     /// Sun elevation of the built-in sky, degrees.
@@ -107,9 +108,9 @@ pub(crate) fn run(args: &ViewArgs) -> anyhow::Result<()> {
         bail!("--simulate-drag needs --screenshot");
     }
     if let Some(a) = args.accuracy
-        && !(a > 0.0 && a <= 1.0)
+        && !(0.0..=1.0).contains(&a)
     {
-        bail!("--accuracy must be in (0, 1], got {a}");
+        bail!("--accuracy must be in [0, 1], got {a}");
     }
     let tonemap: render::Tonemap = args.tonemap.parse().map_err(anyhow::Error::msg)?;
     let (w, h) = crate::cli::parse_res(&args.window).context("--window")?;

@@ -52,7 +52,8 @@ pub(crate) fn legend(ui: &mut egui::Ui, legend: &Legend) {
     ui.horizontal_wrapped(|ui| {
         for k in 0..legend.bins() {
             let (rect, _) = ui.allocate_exact_size(vec2(14.0, 14.0), egui::Sense::hover());
-            ui.painter().rect_filled(rect, 2.0, color(super::stats::PALETTE[k]));
+            ui.painter()
+                .rect_filled(rect, 2.0, color(super::stats::PALETTE[k]));
             ui.small(legend.bin_label(k));
         }
     });
@@ -91,7 +92,11 @@ pub(crate) fn size_histogram(ui: &mut egui::Ui, bars: &[SizeBar]) {
         );
         painter.rect_filled(bar, 1.0, Color32::from_rgb(90, 140, 220));
         let share = inner.max.y - inner.height() * b.pixel_fraction as f32;
-        painter.circle_filled(pos2(x + slot * 0.5, share), 2.5, Color32::from_rgb(240, 170, 60));
+        painter.circle_filled(
+            pos2(x + slot * 0.5, share),
+            2.5,
+            Color32::from_rgb(240, 170, 60),
+        );
         painter.text(
             pos2(x + slot * 0.5, inner.max.y + 1.0),
             egui::Align2::CENTER_TOP,
@@ -143,9 +148,7 @@ pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>)
     }
     if let Some(s) = slope {
         // The fit passes through the mean of the points (in log₂, the slope is the same).
-        let (mx, my) = pts
-            .iter()
-            .fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+        let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
         let (mx, my) = (mx / pts.len() as f32, my / pts.len() as f32);
         let line = |x: f32| my + s as f32 * (x - mx);
         painter.line_segment(
@@ -177,7 +180,12 @@ pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>)
 
 /// A top-down dial of the sky: the circle is the horizon, the centre the zenith; the dot is
 /// the sun as the environment's yaw has turned it.
-pub(crate) fn sun_dial(ui: &mut egui::Ui, elevation_deg: f32, azimuth_deg: f32, light: &LightState) {
+pub(crate) fn sun_dial(
+    ui: &mut egui::Ui,
+    elevation_deg: f32,
+    azimuth_deg: f32,
+    light: &LightState,
+) {
     let (rect, _) = ui.allocate_exact_size(vec2(90.0, 90.0), egui::Sense::hover());
     let painter = ui.painter_at(rect);
     let c = rect.center();
@@ -186,8 +194,20 @@ pub(crate) fn sun_dial(ui: &mut egui::Ui, elevation_deg: f32, azimuth_deg: f32, 
     let font = egui::FontId::proportional(9.0);
     let text = ui.visuals().weak_text_color();
     // Screen up = −Z (azimuth 0), right = +X (azimuth 90).
-    painter.text(c - vec2(0.0, r), egui::Align2::CENTER_TOP, "−Z", font.clone(), text);
-    painter.text(c + vec2(r, 0.0), egui::Align2::RIGHT_CENTER, "+X", font, text);
+    painter.text(
+        c - vec2(0.0, r),
+        egui::Align2::CENTER_TOP,
+        "−Z",
+        font.clone(),
+        text,
+    );
+    painter.text(
+        c + vec2(r, 0.0),
+        egui::Align2::RIGHT_CENTER,
+        "+X",
+        font,
+        text,
+    );
     let dir = super::light::sun_direction(elevation_deg, azimuth_deg, light);
     let horiz = (dir[0] * dir[0] + dir[2] * dir[2]).sqrt();
     let elev = dir[1].atan2(horiz).to_degrees();

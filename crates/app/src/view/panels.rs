@@ -7,7 +7,13 @@ use super::app::{BakeDialog, ViewerApp};
 use super::jobs::SceneRef;
 use super::light::EnvChoice;
 
-const METHODS: [&str; 5] = ["adaptive", "global", "blocks:16", "cpca:16", "cpca-adaptive"];
+const METHODS: [&str; 5] = [
+    "adaptive",
+    "global",
+    "blocks:16",
+    "cpca:16",
+    "cpca-adaptive",
+];
 const TOGGLES: [&str; 3] = ["auto", "on", "off"];
 const BOUNCES: [&str; 4] = ["auto", "0", "1", "2"];
 
@@ -16,7 +22,7 @@ pub(crate) fn grouped(n: u64) -> String {
     let s = n.to_string();
     let mut out = String::with_capacity(s.len() + s.len() / 3);
     for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i) % 3 == 0 {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
             out.push('\u{2009}');
         }
         out.push(c);
@@ -186,11 +192,15 @@ impl ViewerApp {
         ui.checkbox(&mut self.light.truncate, "truncate bases at run time");
         ui.add_enabled(
             self.light.truncate,
-            egui::Slider::new(&mut self.light.accuracy, 0.5..=1.0)
-                .text("energy kept")
-                .fixed_decimals(4),
+            egui::Slider::new(&mut self.light.discard, 1e-6..=0.5)
+                .logarithmic(true)
+                .text("energy dropped")
+                .custom_formatter(|v, _| format!("{v:.1e}")),
         );
-        ui.weak("Keeps per block the bases holding this fraction of its singular-value energy.");
+        ui.weak(
+            "Per block, drops the trailing bases whose squared singular values sum to at most \
+             this fraction of the block's; cost and frame time follow.",
+        );
         ui.separator();
         self.env_picker(ui, &ctx);
     }
@@ -203,7 +213,10 @@ impl ViewerApp {
             .width(220.0)
             .show_ui(ui, |ui| {
                 if ui
-                    .selectable_label(matches!(self.env_choice, EnvChoice::Sky { .. }), "built-in sky")
+                    .selectable_label(
+                        matches!(self.env_choice, EnvChoice::Sky { .. }),
+                        "built-in sky",
+                    )
                     .clicked()
                 {
                     pick = Some(EnvChoice::Sky {
@@ -273,39 +286,46 @@ impl ViewerApp {
         };
         let s = &shown.stats;
         let cpp = self.current_cost_per_pixel().unwrap_or(s.cost_per_pixel);
-        let total = self
-            .timing
-            .stats
-            .map_or(s.cost_total, |f| f.cost_total);
+        let total = self.timing.stats.map_or(s.cost_total, |f| f.cost_total);
         ui.heading("Cost");
-        egui::Grid::new("cost-grid").num_columns(2).striped(true).show(ui, |ui| {
-            let mut row = |k: &str, v: String| {
-                ui.label(k);
-                ui.monospace(v);
-                ui.end_row();
-            };
-            row("image", format!("{}×{}", s.width, s.height));
-            row("active pixels P", format!("{}", s.active_pixels));
-            row("lights l", format!("{}", s.lights));
-            row("global bases N", format!("{}", s.n_global));
-            row("blocks", format!("{}", s.blocks));
-            row("c/p (mult-adds/px)", format!("{cpp:.2}"));
-            row("mult-adds/frame", format!("{} ×3 RGB", grouped(total)));
-            row("vs global PCA N/(c/p)", format!("{:.2}×", s.speedup_global(cpp)));
-            row("vs dense l/(c/p)", format!("{:.1}×", s.speedup_dense(cpp)));
-            let t = self.timing;
-            match t.stats.and_then(|f| f.gpu_ms) {
-                Some(ms) => row("relight (GPU timestamps)", format!("{ms:.3} ms")),
-                None => row("relight (CPU wall)", format!("{:.3} ms", t.wall_ms)),
-            }
-            row(
-                "frames/s (UI)",
-                self.fps.fps().map_or("–".into(), |f| format!("{f:.1}")),
-            );
-            row("relight passes", format!("{}", self.relights));
-            row("method", format!("{} (ε = {})", s.method, s.tolerance));
-            row("achieved error", format!("{:.4}", s.rel_error));
-        });
+        egui::Grid::new("cost-grid")
+            .num_columns(2)
+            .striped(true)
+            .show(ui, |ui| {
+                let mut row = |k: &str, v: String| {
+                    ui.label(k);
+                    ui.monospace(v);
+                    ui.end_row();
+                };
+                row("image", format!("{}×{}", s.width, s.height));
+                row("active pixels P", format!("{}", s.active_pixels));
+                row("lights l", format!("{}", s.lights));
+                row("global bases N", format!("{}", s.n_global));
+                row("blocks", format!("{}", s.blocks));
+                row("c/p (mult-adds/px)", format!("{cpp:.2}"));
+                row("mult-adds/frame", format!("{} per channel", grouped(total)));
+                row(
+                    "vs global PCA N/(c/p)",
+                    format!("{:.2}×", s.speedup_global(cpp)),
+                );
+                row("vs dense l/(c/p)", format!("{:.1}×", s.speedup_dense(cpp)));
+                let t = self.timing;
+                if let Some(f) = t.stats {
+                    match f.gpu_ms {
+                        Some(ms) => row("relight (GPU timestamps)", format!("{ms:.3} ms")),
+                        None => row("relight (submit → done)", format!("{:.3} ms", f.wall_ms)),
+                    }
+                    row("bases used Σk_i", grouped(f.bases_used));
+                }
+                row("relight call (UI thread)", format!("{:.3} ms", t.wall_ms));
+                row(
+                    "frames/s (UI)",
+                    self.fps.fps().map_or("–".into(), |f| format!("{f:.1}")),
+                );
+                row("relight passes", format!("{}", self.relights));
+                row("method", format!("{} (ε = {})", s.method, s.tolerance));
+                row("achieved error", format!("{:.4}", s.rel_error));
+            });
         ui.weak(&shown.origin);
         ui.weak(format!("adapter: {}", self.gpu.adapter));
         ui.separator();

@@ -15,8 +15,9 @@ use super::app::RelightTiming;
 use super::stats::ModelStats;
 
 /// Frame (counted from the first frame with the model on screen) at which the simulated drag
-/// starts; the pointer is pressed one frame later, moved for [`DRAG_MOVES`] frames, released.
-const DRAG_START: u32 = 2;
+/// starts, once the panels have settled their sizes; the pointer is pressed one frame later,
+/// moved for [`DRAG_MOVES`] frames, released.
+const DRAG_START: u32 = 4;
 /// Frames the pointer moves while pressed.
 const DRAG_MOVES: u32 = 4;
 /// Points moved per frame of the drag.
@@ -67,6 +68,7 @@ pub(crate) struct FrameInfo<'a> {
     pub(crate) ready: bool,
     pub(crate) yaw_deg: f32,
     pub(crate) buffer_writes: Option<u64>,
+    pub(crate) bytes_written: Option<u64>,
     pub(crate) writes_after_load: Option<u64>,
     pub(crate) relights: u64,
     pub(crate) image_rect: Option<egui::Rect>,
@@ -81,6 +83,7 @@ pub(crate) struct FrameInfo<'a> {
 #[derive(Clone, Copy, Debug)]
 struct Snapshot {
     writes: u64,
+    bytes: u64,
     yaw_deg: f32,
     relights: u64,
 }
@@ -96,6 +99,8 @@ pub(crate) struct Script {
     t_ready: Option<Instant>,
     drag_before: Option<Snapshot>,
     drag_after: Option<Snapshot>,
+    /// Where the drag starts: the image centre at [`DRAG_START`].
+    drag_anchor: Option<egui::Pos2>,
     events: Vec<egui::Event>,
     shot: Arc<Mutex<Option<Arc<egui::ColorImage>>>>,
     requested: bool,
@@ -119,6 +124,7 @@ impl Script {
             t_ready: None,
             drag_before: None,
             drag_after: None,
+            drag_anchor: None,
             events: Vec::new(),
             shot: Arc::default(),
             requested: false,
@@ -191,11 +197,15 @@ impl Script {
         };
         let snapshot = || Snapshot {
             writes: info.buffer_writes.unwrap_or(0),
+            bytes: info.bytes_written.unwrap_or(0),
             yaw_deg: info.yaw_deg,
             relights: info.relights,
         };
-        let c = rect.center();
         let k = self.frame;
+        if k < DRAG_START {
+            return;
+        }
+        let c = *self.drag_anchor.get_or_insert(rect.center());
         let press = DRAG_START + 1;
         let release = press + DRAG_MOVES + 1;
         let pointer = |pos: egui::Pos2, pressed: bool| egui::Event::PointerButton {
@@ -236,7 +246,14 @@ impl Script {
             ]
         });
         let snap = |s: Option<Snapshot>| {
-            s.map(|s| json!({"buffer_writes": s.writes, "yaw_deg": s.yaw_deg, "relights": s.relights}))
+            s.map(|s| {
+                json!({
+                    "buffer_writes": s.writes,
+                    "bytes_written": s.bytes,
+                    "yaw_deg": s.yaw_deg,
+                    "relights": s.relights,
+                })
+            })
         };
         let stats = info.stats;
         json!({
@@ -247,16 +264,19 @@ impl Script {
             "yaw_deg": info.yaw_deg,
             "relight_wall_ms": info.timing.wall_ms,
             "gpu_ms": info.timing.stats.and_then(|s| s.gpu_ms),
+            "relight_submit_ms": info.timing.stats.map(|s| s.wall_ms),
             "cost_per_pixel": info.timing.stats.map(|s| s.cost_per_pixel),
             "adapter": info.adapter,
             "width": stats.map(|s| s.width),
             "height": stats.map(|s| s.height),
             "blocks": stats.map(|s| s.blocks),
+            "model_factor_bytes": stats.map(|s| s.factor_bytes),
             "overlay": info.overlay,
             "overlay_colors": super::stats::PALETTE,
             "pixels_per_point": ppp,
             "image_rect_px": rect_px,
             "buffer_writes": info.buffer_writes,
+            "bytes_written": info.bytes_written,
             "buffer_writes_after_load": info.writes_after_load,
             "drag": {
                 "before": snap(self.drag_before),
@@ -283,7 +303,11 @@ pub(crate) fn save_image(path: &Path, image: &egui::ColorImage) -> anyhow::Resul
             std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
         }
         Some("png") => {
-            let rgba: Vec<[u8; 4]> = image.pixels.iter().map(|p| [p.r(), p.g(), p.b(), 255]).collect();
+            let rgba: Vec<u8> = image
+                .pixels
+                .iter()
+                .flat_map(|p| [p.r(), p.g(), p.b(), 255])
+                .collect();
             render::save_png(path, w as u32, h as u32, &rgba)
                 .with_context(|| format!("writing {}", path.display()))
         }

@@ -118,6 +118,8 @@ pub(crate) struct ModelStats {
     pub(crate) cost_per_pixel: f64,
     /// `Σ n_i (N + p_i)` of the full model.
     pub(crate) cost_total: u64,
+    /// Bytes of the model's factors (`V_g`, `U`, `W` as f32): what an upload would move.
+    pub(crate) factor_bytes: u64,
     /// Method that built the model.
     pub(crate) method: String,
     /// Tolerance it was built for.
@@ -155,6 +157,7 @@ impl ModelStats {
             blocks: blocks.len(),
             cost_per_pixel: model.cost_per_pixel(),
             cost_total: model.cost_total(),
+            factor_bytes: 4 * (model.basis.len() + model.u.len() + model.w.len()) as u64,
             method: model.method.clone(),
             tolerance: model.tolerance,
             rel_error: model.error.rel_error,
@@ -342,7 +345,10 @@ mod tests {
         let e = effects(&m);
         assert_eq!(e.len(), 1);
         assert_eq!(e[0].name, "shadows");
-        assert_eq!((e[0].on, e[0].seconds, e[0].rays), (Some(true), Some(1.5), Some(7)));
+        assert_eq!(
+            (e[0].on, e[0].seconds, e[0].rays),
+            (Some(true), Some(1.5), Some(7))
+        );
         assert_eq!(plan_text(&m).as_deref(), Some("shadows on"));
         let a: serde_json::Value =
             serde_json::json!({"effects": [{"name": "glossy", "on": false, "reason": "rough"}]});
