@@ -9,10 +9,10 @@ use bake::cubemap::Cubemap;
 use compress::Model;
 use glam::{DMat3, DVec3};
 
+use crate::FrameParams;
 use crate::env::Environment;
 use crate::error::RenderError;
 use crate::validate::{keep_counts, validate_model};
-use crate::FrameParams;
 
 /// Pass 1: `L_g = V_gᵀ L` for the environment turned by `rot`, `N × 3`.
 pub fn project_light(model: &Model, env: &Environment, rot: DMat3) -> Vec<[f64; 3]> {

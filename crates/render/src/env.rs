@@ -336,9 +336,9 @@ impl Environment {
 
     /// `∫ L dω` over the sphere, RGB.
     pub fn total_energy(&self) -> [f64; 3] {
-        self.energy.iter().fold([0.0; 3], |a, e| {
-            [a[0] + e[0], a[1] + e[1], a[2] + e[2]]
-        })
+        self.energy
+            .iter()
+            .fold([0.0; 3], |a, e| [a[0] + e[0], a[1] + e[1], a[2] + e[2]])
     }
 
     /// Radiance seen along `dir` (not rotated): [`seamless_bilinear`] over the env cube.
@@ -424,7 +424,11 @@ impl SkyParams {
         }
         let low = (1.0 - (self.sun_elevation_deg as f64).to_radians().sin()).powi(4);
         let haze = (self.turbidity as f64 / 10.0).clamp(0.0, 1.0);
-        let tint = [1.0, 1.0 - 0.35 * low * (0.5 + haze), 1.0 - 0.7 * low * (0.5 + haze)];
+        let tint = [
+            1.0,
+            1.0 - 0.35 * low * (0.5 + haze),
+            1.0 - 0.7 * low * (0.5 + haze),
+        ];
         tint.map(|t| t * self.sun_intensity as f64)
     }
 
@@ -507,8 +511,8 @@ pub fn sky_environment_with_res(p: &SkyParams, res: usize) -> Environment {
             let rho = alpha * ((ri as f64 + 0.5) / RINGS as f64).sqrt();
             for si in 0..SECTORS {
                 let phi = 2.0 * PI * (si as f64 + 0.5 * (ri % 2) as f64) / SECTORS as f64;
-                let d = (dir * rho.cos() + (t1 * phi.cos() + t2 * phi.sin()) * rho.sin())
-                    .normalize();
+                let d =
+                    (dir * rho.cos() + (t1 * phi.cos() + t2 * phi.sin()) * rho.sin()).normalize();
                 splat.add(d, per);
             }
         }
@@ -542,9 +546,7 @@ pub fn environment_from_radiance(
         .iter()
         .position(|r| r.iter().any(|v| !v.is_finite() || *v < 0.0))
     {
-        return Err(bad(format!(
-            "texel {i} has a non-finite or negative value"
-        )));
+        return Err(bad(format!("texel {i} has a non-finite or negative value")));
     }
     let energy = radiance
         .iter()
@@ -563,10 +565,8 @@ mod tests {
         let mut rgb = Vec::new();
         for r in 0..h {
             for c in 0..w {
-                let d = lat_long_direction(
-                    (c as f64 + 0.5) / w as f64,
-                    (r as f64 + 0.5) / h as f64,
-                );
+                let d =
+                    lat_long_direction((c as f64 + 0.5) / w as f64, (r as f64 + 0.5) / h as f64);
                 rgb.push(f(d));
             }
         }
@@ -687,7 +687,8 @@ mod tests {
         for (face, (tc, tr)) in tiles.iter().enumerate() {
             for v in 0..f {
                 for u in 0..f {
-                    rgb[(tr * f + v) * 4 * f + tc * f + u] = fun(fine.direction(fine.index(face, v, u)));
+                    rgb[(tr * f + v) * 4 * f + tc * f + u] =
+                        fun(fine.direction(fine.index(face, v, u)));
                 }
             }
         }
@@ -698,11 +699,21 @@ mod tests {
         };
         assert_eq!(img.validate(Path::new("x")).unwrap(), EnvLayout::Cross);
         let env = Environment::from_image(&img, 8, Path::new("<test>")).unwrap();
-        for axis in [DVec3::X, DVec3::NEG_X, DVec3::Y, DVec3::NEG_Y, DVec3::Z, DVec3::NEG_Z] {
+        for axis in [
+            DVec3::X,
+            DVec3::NEG_X,
+            DVec3::Y,
+            DVec3::NEG_Y,
+            DVec3::Z,
+            DVec3::NEG_Z,
+        ] {
             let r = env.radiance(axis);
             let want = fun(axis);
             for c in 0..3 {
-                assert!((r[c] - want[c] as f64).abs() < 0.15, "{axis}: {r:?} vs {want:?}");
+                assert!(
+                    (r[c] - want[c] as f64).abs() < 0.15,
+                    "{axis}: {r:?} vs {want:?}"
+                );
             }
         }
     }
@@ -711,7 +722,11 @@ mod tests {
     fn bad_images_are_rejected() {
         let ok = lat_long(16, |_| [1.0; 3]);
         let p = Path::new("bad.exr");
-        for (v, word) in [(f32::NAN, "NaN"), (f32::INFINITY, "infinite"), (-1.0, "negative")] {
+        for (v, word) in [
+            (f32::NAN, "NaN"),
+            (f32::INFINITY, "infinite"),
+            (-1.0, "negative"),
+        ] {
             let mut img = ok.clone();
             img.rgb[5][1] = v;
             let err = img.validate(p).unwrap_err().to_string();
@@ -737,7 +752,8 @@ mod tests {
             let (t0, t1) = (PI * r as f64 / h as f64, PI * (r + 1) as f64 / h as f64);
             let dw = 2.0 * PI / w as f64 * (t0.cos() - t1.cos());
             for c in 0..w {
-                let d = lat_long_direction((c as f64 + 0.5) / w as f64, (r as f64 + 0.5) / h as f64);
+                let d =
+                    lat_long_direction((c as f64 + 0.5) / w as f64, (r as f64 + 0.5) / h as f64);
                 let v = p.sky_radiance(d);
                 for k in 0..3 {
                     dome[k] += v[k] * dw;
@@ -749,7 +765,11 @@ mod tests {
         let total = env.total_energy();
         for k in 0..3 {
             let want = dome[k] + sun[k];
-            assert!((total[k] / want - 1.0).abs() < 2e-3, "{k}: {} vs {want}", total[k]);
+            assert!(
+                (total[k] / want - 1.0).abs() < 2e-3,
+                "{k}: {} vs {want}",
+                total[k]
+            );
         }
         // The sun's energy ends up around the sun direction after projection.
         let cube = Cubemap::new(8);

@@ -95,7 +95,9 @@ impl Gpu {
         let Some(adapter) = adapters.into_iter().next() else {
             let why = match wanted {
                 Some(w) => format!(" whose name contains '{w}' (WGPU_ADAPTER_NAME)"),
-                None => format!(" for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"),
+                None => format!(
+                    " for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"
+                ),
             };
             return Err(RenderError::NoAdapter(why));
         };
@@ -103,7 +105,8 @@ impl Gpu {
         let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
         let mut limits = adapter.limits();
         if let Some(cap) = max_binding {
-            limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(cap);
+            limits.max_storage_buffer_binding_size =
+                limits.max_storage_buffer_binding_size.min(cap);
         }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("relight"),

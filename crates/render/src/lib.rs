@@ -21,8 +21,8 @@ pub mod tonemap;
 pub mod validate;
 
 pub use env::{
-    DEFAULT_ENV_RES, EnvImage, Environment, SkyParams, load_environment, read_env_image,
-    rotation, sky_environment,
+    DEFAULT_ENV_RES, EnvImage, Environment, SkyParams, load_environment, read_env_image, rotation,
+    sky_environment,
 };
 pub use error::RenderError;
 pub use gpu::{Gpu, gpu_tests_disabled};

@@ -223,17 +223,21 @@ fn storage(
     if bytes.len() < 16 {
         let mut padded = [0u8; 16];
         padded[..bytes.len()].copy_from_slice(bytes);
-        return Ok(device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: &padded,
-            usage,
-        }));
+        return Ok(
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: &padded,
+                usage,
+            }),
+        );
     }
-    Ok(device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some(label),
-        contents: bytes,
-        usage,
-    }))
+    Ok(
+        device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytes,
+            usage,
+        }),
+    )
 }
 
 fn zeroed(
@@ -347,7 +351,11 @@ fn read_mapped<T>(
     Ok(out)
 }
 
-fn pipeline(device: &wgpu::Device, module: &wgpu::ShaderModule, entry: &str) -> wgpu::ComputePipeline {
+fn pipeline(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    entry: &str,
+) -> wgpu::ComputePipeline {
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(entry),
         layout: None,
@@ -428,11 +436,23 @@ impl Relighter {
                 basis_t[k * lights + j] = model.basis[j * n_global + k];
             }
         }
-        let basis_buf = storage(device, "basis_t", bytemuck::cast_slice(&basis_t), su, bind_limit)?;
+        let basis_buf = storage(
+            device,
+            "basis_t",
+            bytemuck::cast_slice(&basis_t),
+            su,
+            bind_limit,
+        )?;
         drop(basis_t);
         let cube = Cubemap::new(model.cube as usize);
         let solid: Vec<f32> = cube.solid_angles().iter().map(|&w| w as f32).collect();
-        let solid_buf = storage(device, "solid_angle", bytemuck::cast_slice(&solid), su, bind_limit)?;
+        let solid_buf = storage(
+            device,
+            "solid_angle",
+            bytemuck::cast_slice(&solid),
+            su,
+            bind_limit,
+        )?;
         let l_energy = zeroed(
             device,
             "l_energy",
@@ -466,7 +486,11 @@ impl Relighter {
             });
             c_total += b.n as u64;
             if c_total > u32::MAX as u64 {
-                return Err(too_large("coefficient table", c_total * 16, u32::MAX as u64));
+                return Err(too_large(
+                    "coefficient table",
+                    c_total * 16,
+                    u32::MAX as u64,
+                ));
             }
         }
         let blocks_buf = storage(
@@ -476,7 +500,13 @@ impl Relighter {
             wgpu::BufferUsages::COPY_DST,
             bind_limit,
         )?;
-        let coeffs = zeroed(device, "coeffs", c_total * 16, wgpu::BufferUsages::STORAGE, bind_limit)?;
+        let coeffs = zeroed(
+            device,
+            "coeffs",
+            c_total * 16,
+            wgpu::BufferUsages::STORAGE,
+            bind_limit,
+        )?;
 
         // W row tiles, chunked.
         let mut w_packed = vec![Packed::default()];
@@ -492,7 +522,10 @@ impl Relighter {
                         bind_limit,
                     ));
                 }
-                if w_packed.last().is_some_and(|c| c.data.len() + need > chunk_floats) {
+                if w_packed
+                    .last()
+                    .is_some_and(|c| c.data.len() + need > chunk_floats)
+                {
                     w_packed.push(Packed::default());
                 }
                 let c = w_packed.last_mut().expect("one chunk at least");
@@ -527,7 +560,10 @@ impl Relighter {
                         bind_limit,
                     ));
                 }
-                if u_packed.last().is_some_and(|c| c.data.len() + need > chunk_floats) {
+                if u_packed
+                    .last()
+                    .is_some_and(|c| c.data.len() + need > chunk_floats)
+                {
                     u_packed.push(Packed::default());
                 }
                 let c = u_packed.last_mut().expect("one chunk at least");
@@ -553,7 +589,13 @@ impl Relighter {
                 }
             }
         }
-        let slots_buf = storage(device, "slots", bytemuck::cast_slice(&slots), su, bind_limit)?;
+        let slots_buf = storage(
+            device,
+            "slots",
+            bytemuck::cast_slice(&slots),
+            su,
+            bind_limit,
+        )?;
 
         let mut env_px = Vec::new();
         for (i, &m) in model.mask.iter().enumerate() {
@@ -566,12 +608,20 @@ impl Relighter {
             }
         }
         let clear_out = covered.iter().any(|c| !c);
-        let env_pixels = storage(device, "env_pixels", bytemuck::cast_slice(&env_px), su, bind_limit)?;
+        let env_pixels = storage(
+            device,
+            "env_pixels",
+            bytemuck::cast_slice(&env_px),
+            su,
+            bind_limit,
+        )?;
         let out = zeroed(
             device,
             "linear image",
             pixels as u64 * 16,
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
             bind_limit,
         )?;
 
@@ -615,20 +665,45 @@ impl Relighter {
             device,
             "project",
             &pipelines.project,
-            &[(0, &frame_buf), (3, &l_energy), (4, &basis_buf), (5, &solid_buf), (6, &lg)],
+            &[
+                (0, &frame_buf),
+                (3, &l_energy),
+                (4, &basis_buf),
+                (5, &solid_buf),
+                (6, &lg),
+            ],
         );
         let mut w_chunks = Vec::new();
         for (i, c) in w_packed.into_iter().enumerate() {
             if c.tiles.is_empty() {
                 continue;
             }
-            let tiles = storage(device, "w tiles", bytemuck::cast_slice(&c.tiles), su, bind_limit)?;
-            let data = storage(device, &format!("w chunk {i}"), bytemuck::cast_slice(&c.data), su, bind_limit)?;
+            let tiles = storage(
+                device,
+                "w tiles",
+                bytemuck::cast_slice(&c.tiles),
+                su,
+                bind_limit,
+            )?;
+            let data = storage(
+                device,
+                &format!("w chunk {i}"),
+                bytemuck::cast_slice(&c.data),
+                su,
+                bind_limit,
+            )?;
             let bind = bind(
                 device,
                 "block_coeffs",
                 &pipelines.coeffs,
-                &[(0, &frame_buf), (1, &blocks_buf), (2, &tiles), (3, &data), (4, &lg), (5, &coeffs)],
+                &[
+                    (0, &frame_buf),
+                    (1, &blocks_buf),
+                    (2, &tiles),
+                    (3, &data),
+                    (4, &lg),
+                    (5, &coeffs),
+                ],
             );
             w_chunks.push(Chunk {
                 tiles: c.tiles.len() as u32,
@@ -641,13 +716,32 @@ impl Relighter {
             if c.tiles.is_empty() {
                 continue;
             }
-            let tiles = storage(device, "u tiles", bytemuck::cast_slice(&c.tiles), su, bind_limit)?;
-            let data = storage(device, &format!("u chunk {i}"), bytemuck::cast_slice(&c.data), su, bind_limit)?;
+            let tiles = storage(
+                device,
+                "u tiles",
+                bytemuck::cast_slice(&c.tiles),
+                su,
+                bind_limit,
+            )?;
+            let data = storage(
+                device,
+                &format!("u chunk {i}"),
+                bytemuck::cast_slice(&c.data),
+                su,
+                bind_limit,
+            )?;
             let bind = bind(
                 device,
                 "surface",
                 &pipelines.surface,
-                &[(1, &blocks_buf), (2, &tiles), (3, &data), (4, &coeffs), (5, &slots_buf), (6, &out)],
+                &[
+                    (1, &blocks_buf),
+                    (2, &tiles),
+                    (3, &data),
+                    (4, &coeffs),
+                    (5, &slots_buf),
+                    (6, &out),
+                ],
             );
             u_chunks.push(Chunk {
                 tiles: c.tiles.len() as u32,
@@ -728,7 +822,10 @@ impl Relighter {
         })
     }
 
-    #[expect(clippy::too_many_arguments, reason = "internal helper shared by new and set_environment")]
+    #[expect(
+        clippy::too_many_arguments,
+        reason = "internal helper shared by new and set_environment"
+    )]
     fn env_buffers(
         device: &wgpu::Device,
         pipelines: &Pipelines,
@@ -752,14 +849,37 @@ impl Relighter {
             .iter()
             .map(|d| [d.x as f32, d.y as f32, d.z as f32, 0.0])
             .collect();
-        let dir_buf = storage(device, "env directions", bytemuck::cast_slice(&dirs), su, limit)?;
-        let energy_buf = storage(device, "env energy", bytemuck::cast_slice(&vec4(env.energies())), su, limit)?;
-        let rad_buf = storage(device, "env radiance", bytemuck::cast_slice(&vec4(env.radiances())), su, limit)?;
+        let dir_buf = storage(
+            device,
+            "env directions",
+            bytemuck::cast_slice(&dirs),
+            su,
+            limit,
+        )?;
+        let energy_buf = storage(
+            device,
+            "env energy",
+            bytemuck::cast_slice(&vec4(env.energies())),
+            su,
+            limit,
+        )?;
+        let rad_buf = storage(
+            device,
+            "env radiance",
+            bytemuck::cast_slice(&vec4(env.radiances())),
+            su,
+            limit,
+        )?;
         let splat_bind = bind(
             device,
             "splat",
             &pipelines.splat,
-            &[(0, frame_buf), (1, &dir_buf), (2, &energy_buf), (3, l_energy)],
+            &[
+                (0, frame_buf),
+                (1, &dir_buf),
+                (2, &energy_buf),
+                (3, l_energy),
+            ],
         );
         let background_bind = (n_env_pixels > 0).then(|| {
             bind(
@@ -786,7 +906,9 @@ impl Relighter {
         env: &Environment,
     ) -> Result<(), RenderError> {
         let limits = device.limits();
-        let limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let limit = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
         let bufs = scoped(device, "uploading the environment", || {
             Self::env_buffers(
                 device,
@@ -988,7 +1110,11 @@ impl Relighter {
     }
 
     /// The last frame's linear RGB image (before exposure and tone map).
-    pub fn read_linear(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Image, RenderError> {
+    pub fn read_linear(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+    ) -> Result<Image, RenderError> {
         let size = self.out.size();
         let staging = self.copy_out(device, queue, size, |enc, staging| {
             enc.copy_buffer_to_buffer(&self.out, 0, staging, 0, size);
@@ -1006,7 +1132,11 @@ impl Relighter {
     }
 
     /// The last frame after exposure, tone map and sRGB: RGBA8, row 0 at the top.
-    pub fn read_display(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<Vec<u8>, RenderError> {
+    pub fn read_display(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+    ) -> Result<Vec<u8>, RenderError> {
         let row = self.width * 4;
         let padded = row.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
         let size = padded as u64 * self.height as u64;

@@ -34,7 +34,10 @@ fn check(
     let (err, peak) = max_err(&img.rgb, &want);
     assert!(peak > 1e-3, "{what}: reference image is black");
     let rel = err / peak;
-    assert!(rel <= 1e-4, "{what}: max error {err} = {rel:e} of peak {peak}");
+    assert!(
+        rel <= 1e-4,
+        "{what}: max error {err} = {rel:e} of peak {peak}"
+    );
     rel
 }
 
@@ -59,7 +62,13 @@ fn gpu_matches_cpu_twin_on_hand_built_models() {
                 ..Default::default()
             },
         ] {
-            let rel = check(&gpu, &model, &sky, &params, &format!("seed {seed} {params:?}"));
+            let rel = check(
+                &gpu,
+                &model,
+                &sky,
+                &params,
+                &format!("seed {seed} {params:?}"),
+            );
             eprintln!("seed {seed}: rel error {rel:e}");
         }
     }
@@ -99,9 +108,18 @@ fn rotation_by_360_degrees_returns_the_same_image() {
     r.render(&gpu.device, &gpu.queue, &base).unwrap();
     let a = r.read_linear(&gpu.device, &gpu.queue).unwrap();
     for turned in [
-        FrameParams { yaw_deg: 380.0, ..base },
-        FrameParams { pitch_deg: 370.0, ..base },
-        FrameParams { roll_deg: 345.0, ..base },
+        FrameParams {
+            yaw_deg: 380.0,
+            ..base
+        },
+        FrameParams {
+            pitch_deg: 370.0,
+            ..base
+        },
+        FrameParams {
+            roll_deg: 345.0,
+            ..base
+        },
     ] {
         r.render(&gpu.device, &gpu.queue, &turned).unwrap();
         let b = r.read_linear(&gpu.device, &gpu.queue).unwrap();
@@ -111,7 +129,15 @@ fn rotation_by_360_degrees_returns_the_same_image() {
         assert!(err <= 1e-5 * peak, "{turned:?}: {err} of {peak}");
     }
     // And a different angle does change the image (the check can fail).
-    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 110.0, ..base }).unwrap();
+    r.render(
+        &gpu.device,
+        &gpu.queue,
+        &FrameParams {
+            yaw_deg: 110.0,
+            ..base
+        },
+    )
+    .unwrap();
     let c = r.read_linear(&gpu.device, &gpu.queue).unwrap();
     let a64: Vec<[f64; 3]> = a.rgb.iter().map(|p| p.map(|v| v as f64)).collect();
     let (err, peak) = max_err(&c.rgb, &a64);
@@ -138,19 +164,35 @@ fn yaw_90_equals_the_env_map_turned_by_a_quarter_width() {
     s.env_fraction = 0.3;
     let model = random_model(&s);
     let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
-    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 90.0, ..Default::default() })
-        .unwrap();
+    r.render(
+        &gpu.device,
+        &gpu.queue,
+        &FrameParams {
+            yaw_deg: 90.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let a = r.read_linear(&gpu.device, &gpu.queue).unwrap();
-    r.set_environment(&gpu.device, &gpu.queue, &env_turned).unwrap();
-    r.render(&gpu.device, &gpu.queue, &FrameParams::default()).unwrap();
+    r.set_environment(&gpu.device, &gpu.queue, &env_turned)
+        .unwrap();
+    r.render(&gpu.device, &gpu.queue, &FrameParams::default())
+        .unwrap();
     let b = r.read_linear(&gpu.device, &gpu.queue).unwrap();
     let b64: Vec<[f64; 3]> = b.rgb.iter().map(|p| p.map(|v| v as f64)).collect();
     let (err, peak) = max_err(&a.rgb, &b64);
     assert!(peak > 1e-3);
     assert!(err <= 1e-4 * peak, "yaw 90 vs turned file: {err} of {peak}");
     // Turning the other way is not the same (the check can fail).
-    r.render(&gpu.device, &gpu.queue, &FrameParams { yaw_deg: 180.0, ..Default::default() })
-        .unwrap();
+    r.render(
+        &gpu.device,
+        &gpu.queue,
+        &FrameParams {
+            yaw_deg: 180.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let c = r.read_linear(&gpu.device, &gpu.queue).unwrap();
     let (err, _) = max_err(&c.rgb, &b64);
     assert!(err > 1e-2 * peak);
@@ -178,7 +220,9 @@ fn turning_the_light_uploads_only_the_frame_uniform() {
         accuracy: Some(0.1),
         ..Default::default()
     };
-    let full = r.render(&gpu.device, &gpu.queue, &FrameParams::default()).unwrap();
+    let full = r
+        .render(&gpu.device, &gpu.queue, &FrameParams::default())
+        .unwrap();
     let s1 = r.render(&gpu.device, &gpu.queue, &p).unwrap();
     let s2 = r.render(&gpu.device, &gpu.queue, &p).unwrap();
     assert_eq!(r.buffer_writes() - start, 6 + 2 + 1);
@@ -193,7 +237,11 @@ fn display_output_matches_the_cpu_tone_map() {
     let model = random_model(&spec(9));
     let env = sky_environment_with_res(&SkyParams::default(), 16);
     let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
-    for (tm, ev) in [(Tonemap::Aces, 0.0), (Tonemap::Reinhard, 1.5), (Tonemap::None, -1.0)] {
+    for (tm, ev) in [
+        (Tonemap::Aces, 0.0),
+        (Tonemap::Reinhard, 1.5),
+        (Tonemap::None, -1.0),
+    ] {
         let p = FrameParams {
             exposure_ev: ev,
             tonemap: tm,
@@ -212,7 +260,10 @@ fn display_output_matches_the_cpu_tone_map() {
             .max()
             .unwrap();
         assert!(worst <= 1, "{tm:?}: off by {worst}");
-        assert!(disp.chunks(4).any(|p| p[0] > 10), "{tm:?}: display is black");
+        assert!(
+            disp.chunks(4).any(|p| p[0] > 10),
+            "{tm:?}: display is black"
+        );
     }
     let tex = r.output_texture();
     assert!(tex.usage().contains(wgpu::TextureUsages::TEXTURE_BINDING));
@@ -227,22 +278,36 @@ fn models_split_across_storage_bindings_render_the_same() {
     s.width = 64;
     s.height = 48;
     s.cube = 4;
-    s.n_global = 32;
+    s.n_global = 64;
     s.max_n = 30;
     let model = random_model(&s);
     let env = sky_environment_with_res(&SkyParams::default(), 16);
     let r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
     let (wc, uc) = r.chunks();
-    assert!(wc > 1 && uc > 1, "expected several chunks, got {wc} W and {uc} U");
+    assert!(
+        wc > 1 && uc > 1,
+        "expected several chunks, got {wc} W and {uc} U"
+    );
     drop(r);
-    check(&gpu, &model, &env, &FrameParams { yaw_deg: 77.0, ..Default::default() }, "split");
+    check(
+        &gpu,
+        &model,
+        &env,
+        &FrameParams {
+            yaw_deg: 77.0,
+            ..Default::default()
+        },
+        "split",
+    );
     // A global basis that cannot fit one binding is an error, not a clamp.
     let mut big = spec(14);
     big.cube = 16;
     big.n_global = 16;
     let model = random_model(&big);
     match Relighter::new(&gpu.device, &gpu.queue, &model, &env) {
-        Err(render::RenderError::TooLarge { what, .. }) => assert!(what.contains("basis"), "{what}"),
+        Err(render::RenderError::TooLarge { what, .. }) => {
+            assert!(what.contains("basis"), "{what}")
+        }
         Err(e) => panic!("unexpected error {e}"),
         Ok(_) => panic!("a basis larger than a binding was accepted"),
     }

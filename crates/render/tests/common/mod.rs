@@ -1,5 +1,9 @@
 //! Shared helpers of the render tests: hand-built models, the GPU, the data folder.
-#![allow(dead_code, reason = "each test binary uses a different subset")]
+#![allow(
+    dead_code,
+    unreachable_pub,
+    reason = "a helper module shared by test binaries, each using a subset"
+)]
 
 use std::path::PathBuf;
 
@@ -125,7 +129,13 @@ pub fn random_model(s: &Spec) -> Model {
         .map(|_| u8::from(rng.f64() >= s.env_fraction))
         .collect();
     m.albedo = (0..p)
-        .map(|_| [0.2 + 0.8 * rng.f64() as f32, 0.2 + 0.8 * rng.f64() as f32, 0.5])
+        .map(|_| {
+            [
+                0.2 + 0.8 * rng.f64() as f32,
+                0.2 + 0.8 * rng.f64() as f32,
+                0.5,
+            ]
+        })
         .collect();
     m.normal = (0..p)
         .map(|_| {
