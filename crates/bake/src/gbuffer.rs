@@ -110,7 +110,7 @@ pub(crate) fn shade_hit(scene: &Scene, hit: Hit, origin: Vec3A, dir: Vec3A, s_ma
         n,
         ng,
         refl,
-        shading: Shading::from_metal_rough(base, metallic, roughness, s_max),
+        shading: Shading::from_metal_rough(base, metallic, roughness, m.specular, s_max),
         tri: tri as u32,
     }
 }

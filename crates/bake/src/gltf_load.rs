@@ -274,6 +274,7 @@ fn convert_material(
         base_color: [f[0], f[1], f[2]],
         metallic: pbr.metallic_factor(),
         roughness: pbr.roughness_factor(),
+        specular: 1.0,
         name,
     }
 }

@@ -3,7 +3,8 @@
 //! # The mapping
 //!
 //! A glTF material gives a base colour `b` (factor × texture, linear RGB), a metallic value `m`
-//! and a perceptual roughness `r` (factor × texture). relight shades with
+//! and a perceptual roughness `r` (factor × texture); relight adds a dielectric specular scale
+//! `c` ([`Material::specular`], 1 for glTF, 0 for a pure Lambertian surface). It shades with
 //!
 //! ```text
 //! f_r(x, v, ω) = b · t(x, v, ω),
@@ -15,8 +16,9 @@
 //! - `α = r²` (the usual remapping of perceptual roughness),
 //! - `s = 2/α² − 2` (the Phong exponent whose lobe matches a Beckmann/GGX lobe of width `α`),
 //!   clamped above by [`max_exponent`] so the lobe is never narrower than a cubemap texel,
-//! - `k_d = 1 − m` (metals have no diffuse term),
-//! - `F0 = mix(0.04, b, m)` per channel, and `k_s = lum(F0) / max(lum(b), 0.02)` (Rec. 709
+//! - `k_d = (1 − m)(1 − 0.04 c)` (metals have no diffuse term; a dielectric's diffuse part
+//!   keeps what its specular reflection leaves),
+//! - `F0 = mix(0.04 c, b, m)` per channel, and `k_s = lum(F0) / max(lum(b), 0.02)` (Rec. 709
 //!   luminance).
 //!
 //! T rows are monochrome and the renderer multiplies by the pixel's albedo `a_x = b`, so the
@@ -173,6 +175,9 @@ pub struct Material {
     pub roughness: f32,
     /// Metallic (B) / roughness (G) texture, multiplied by the factors.
     pub metallic_roughness_texture: Option<TextureRef>,
+    /// Scale `c` of the dielectric reflectance `F0 = 0.04 c` (1 for glTF materials; 0 makes
+    /// a dielectric a pure Lambertian reflector of albedo `b`).
+    pub specular: f32,
 }
 
 impl Default for Material {
@@ -184,8 +189,7 @@ impl Default for Material {
 }
 
 impl Material {
-    /// A pure Lambertian material (roughness 1, dielectric: its faint broad lobe folds into
-    /// the Lambert term).
+    /// A pure Lambertian material of albedo `base_color` (`f_r = b/π`: no specular).
     pub fn lambert(base_color: [f32; 3]) -> Self {
         Self {
             name: String::new(),
@@ -194,14 +198,16 @@ impl Material {
             metallic: 0.0,
             roughness: 1.0,
             metallic_roughness_texture: None,
+            specular: 0.0,
         }
     }
 
-    /// A metallic-roughness material without textures.
+    /// A glTF metallic-roughness material without textures (dielectric `F0 = 0.04`).
     pub fn metal_rough(base_color: [f32; 3], metallic: f32, roughness: f32) -> Self {
         Self {
             metallic,
             roughness,
+            specular: 1.0,
             ..Self::lambert(base_color)
         }
     }
@@ -221,19 +227,20 @@ pub struct Shading {
 }
 
 impl Shading {
-    /// Shading of base colour `b`, metallic `m` and roughness `r` (module docs), with the
-    /// exponent clamped to `s_max`.
-    pub fn from_metal_rough(b: [f32; 3], m: f32, r: f32, s_max: f32) -> Self {
+    /// Shading of base colour `b`, metallic `m`, roughness `r` and specular scale `c` (module
+    /// docs), with the exponent clamped to `s_max`.
+    pub fn from_metal_rough(b: [f32; 3], m: f32, r: f32, c: f32, s_max: f32) -> Self {
         let sanitize = |v: f32, lo: f32, hi: f32| if v.is_finite() { v.clamp(lo, hi) } else { lo };
         let b = b.map(|c| sanitize(c, 0.0, 1.0));
         let m = sanitize(m, 0.0, 1.0);
         let r = sanitize(r, 0.0, 1.0);
+        let c = sanitize(c, 0.0, 25.0);
         let alpha = (r * r).max(1e-4);
         let s = (2.0 / (alpha * alpha) - 2.0).clamp(0.0, s_max);
-        let f0 = b.map(|c| 0.04 * (1.0 - m) + c * m);
+        let f0 = b.map(|ch| 0.04 * c * (1.0 - m) + ch * m);
         Self {
             albedo: b,
-            kd: 1.0 - m,
+            kd: (1.0 - m) * (1.0 - 0.04 * c).max(0.0),
             ks: luminance(f0) / luminance(b).max(0.02),
             s,
         }
@@ -274,20 +281,24 @@ mod tests {
     #[test]
     fn mapping_matches_the_documented_formulas() {
         // Metal: k_d = 0, k_s = 1 (F0 = b), α = 0.25 → s = 2/0.0625 − 2 = 30.
-        let m = Shading::from_metal_rough([0.9, 0.6, 0.3], 1.0, 0.5, 1e6);
+        let m = Shading::from_metal_rough([0.9, 0.6, 0.3], 1.0, 0.5, 1.0, 1e6);
         assert_eq!(m.kd, 0.0);
         assert!((m.ks - 1.0).abs() < 1e-6);
         assert!((m.s - 30.0).abs() < 1e-3);
         // White dielectric: k_s = 0.04.
-        let d = Shading::from_metal_rough([1.0, 1.0, 1.0], 0.0, 1.0, 1e6);
-        assert!((d.ks - 0.04).abs() < 1e-6 && d.kd == 1.0 && d.s == 0.0);
+        let d = Shading::from_metal_rough([1.0, 1.0, 1.0], 0.0, 1.0, 1.0, 1e6);
+        assert!((d.ks - 0.04).abs() < 1e-6 && (d.kd - 0.96).abs() < 1e-6 && d.s == 0.0);
+        // Folded, a white dielectric reflects exactly its albedo.
+        assert!((d.folded().kd - 1.0).abs() < 1e-6);
+        let l = Shading::from_metal_rough([0.5; 3], 0.0, 1.0, 0.0, 1e6);
+        assert!(l.ks == 0.0 && l.kd == 1.0);
         assert!(!d.lobe_matters());
         assert!(m.lobe_matters());
         // Clamping by the cube resolution.
-        let sharp = Shading::from_metal_rough([1.0; 3], 1.0, 0.0, max_exponent(4));
+        let sharp = Shading::from_metal_rough([1.0; 3], 1.0, 0.0, 1.0, max_exponent(4));
         assert!((sharp.s - max_exponent(4)).abs() < 1e-6);
         // NaN inputs are sanitised.
-        let n = Shading::from_metal_rough([f32::NAN; 3], f32::NAN, f32::NAN, 100.0);
+        let n = Shading::from_metal_rough([f32::NAN; 3], f32::NAN, f32::NAN, f32::NAN, 100.0);
         assert!(n.kd.is_finite() && n.ks.is_finite() && n.s.is_finite());
     }
 

@@ -165,7 +165,7 @@ pub fn decide(shadows: Toggle, glossy: Toggle, bounces: Bounces, ev: &Evidence) 
     let convex_reason = |c: &Option<Convexity>| match c {
         Some(Convexity::Convex { visible }) => Some(format!(
             "convex from the view: all vertices lie behind the planes of the {visible} visible \
-             triangles, so nothing can occlude a visible point"
+             triangles"
         )),
         Some(Convexity::NothingVisible) => Some("no pixel sees the scene".to_string()),
         _ => None,
@@ -174,7 +174,10 @@ pub fn decide(shadows: Toggle, glossy: Toggle, bounces: Bounces, ev: &Evidence) 
         Toggle::On => forced(true, "--shadows on"),
         Toggle::Off => forced(false, "--shadows off"),
         Toggle::Auto => match (&ev.convexity, convex_reason(&ev.convexity)) {
-            (_, Some(r)) => auto(false, r),
+            (_, Some(r)) => auto(
+                false,
+                format!("{r}, so nothing can occlude a visible point"),
+            ),
             (Some(Convexity::Occluder { tri, distance }), _) => auto(
                 true,
                 format!(
@@ -225,7 +228,13 @@ pub fn decide(shadows: Toggle, glossy: Toggle, bounces: Bounces, ev: &Evidence) 
         Bounces::Fixed(0) => (forced(false, "--bounces 0"), 0),
         Bounces::Fixed(n) => (forced(true, format!("--bounces {n}")), n),
         Bounces::Auto => match (convex_reason(&ev.convexity), ev.indirect_ratio) {
-            (Some(r), _) => (auto(false, r), 0),
+            (Some(r), _) => (
+                auto(
+                    false,
+                    format!("{r}, so no visible point sees other geometry"),
+                ),
+                0,
+            ),
             (None, Some(q)) if q > INTERREFLECTION_THRESHOLD => (
                 auto(
                     true,
