@@ -563,6 +563,12 @@ impl eframe::App for ViewerApp {
             .show(ui, |ui| {
                 egui::ScrollArea::vertical().show(ui, |ui| self.cost_panel(ui));
             });
+        if self.shown.is_some() {
+            egui::Panel::bottom("subdivision")
+                .resizable(true)
+                .default_size(160.0)
+                .show(ui, |ui| self.subdivision_panel(ui));
+        }
         egui::CentralPanel::default().show(ui, |ui| self.image_ui(ui));
 
         self.relight_if_changed();

@@ -48,7 +48,7 @@ pub(crate) fn draw_blocks(
 
 /// The `n_i` colour legend, one swatch per bin.
 pub(crate) fn legend(ui: &mut egui::Ui, legend: &Legend) {
-    ui.label("overlay colour = n_i, the local bases of the block");
+    ui.weak("colour = n_i, the block's local bases");
     ui.horizontal_wrapped(|ui| {
         for k in 0..legend.bins() {
             let (rect, _) = ui.allocate_exact_size(vec2(14.0, 14.0), egui::Sense::hover());
@@ -78,7 +78,7 @@ pub(crate) fn size_histogram(ui: &mut egui::Ui, bars: &[SizeBar]) {
         ui.weak("no blocks");
         return;
     }
-    let (painter, inner) = plot_frame(ui, 110.0);
+    let (painter, inner) = plot_frame(ui, 100.0);
     let text = ui.visuals().text_color();
     let font = egui::FontId::proportional(10.0);
     let max = bars.iter().map(|b| b.blocks).max().unwrap_or(1).max(1) as f32;
@@ -126,7 +126,7 @@ pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>)
         ui.weak("no blocks with bases");
         return;
     }
-    let (painter, inner) = plot_frame(ui, 110.0);
+    let (painter, inner) = plot_frame(ui, 100.0);
     let text = ui.visuals().text_color();
     let font = egui::FontId::proportional(10.0);
     let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, 0.0f32, f32::MIN);

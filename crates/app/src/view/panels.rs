@@ -277,7 +277,25 @@ impl ViewerApp {
         }
     }
 
-    /// Cost, subdivision and effect plan of the shown model.
+    /// The subdivision under the image: overlay legend, block-size histogram, dimensionality
+    /// versus patch area.
+    pub(crate) fn subdivision_panel(&mut self, ui: &mut egui::Ui) {
+        let Some(shown) = &self.shown else {
+            return;
+        };
+        let s = &shown.stats;
+        ui.columns(3, |cols| {
+            cols[0].strong("Subdivision");
+            cols[0].checkbox(&mut self.show_overlay, "overlay block boundaries");
+            super::overlay::legend(&mut cols[0], &s.legend);
+            cols[1].strong("Block sizes (paper Fig. 9d, e)");
+            super::overlay::size_histogram(&mut cols[1], &s.sizes);
+            cols[2].strong("Dimensionality n vs patch area p");
+            super::overlay::dim_plot(&mut cols[2], &s.dims, s.dim_slope);
+        });
+    }
+
+    /// Cost and effect plan of the shown model.
     pub(crate) fn cost_panel(&mut self, ui: &mut egui::Ui) {
         let Some(shown) = &self.shown else {
             ui.heading("Cost");
@@ -329,13 +347,6 @@ impl ViewerApp {
         ui.weak(&shown.origin);
         ui.weak(format!("adapter: {}", self.gpu.adapter));
         ui.separator();
-        ui.heading("Subdivision");
-        super::overlay::legend(ui, &s.legend);
-        ui.label("Block sizes (paper Fig. 9d, e)");
-        super::overlay::size_histogram(ui, &s.sizes);
-        ui.label("Dimensionality n vs patch area p");
-        super::overlay::dim_plot(ui, &s.dims, s.dim_slope);
-        ui.separator();
         ui.heading("Effect plan");
         if let Some(plan) = &s.plan {
             ui.add(egui::Label::new(egui::RichText::new(plan).small()).wrap());
@@ -349,6 +360,11 @@ impl ViewerApp {
                 Some(false) => "off",
                 None => "?",
             };
+            let how = match e.forced {
+                Some(true) => " (forced)",
+                Some(false) => " (auto)",
+                None => "",
+            };
             let mut cost = String::new();
             if let Some(sec) = e.seconds {
                 cost.push_str(&format!("{sec:.2} s"));
@@ -356,7 +372,7 @@ impl ViewerApp {
             if let Some(r) = e.rays {
                 cost.push_str(&format!(", {} rays", grouped(r)));
             }
-            ui.label(egui::RichText::new(format!("{}: {on} {cost}", e.name)).strong());
+            ui.label(egui::RichText::new(format!("{}: {on}{how}  {cost}", e.name)).strong());
             if !e.reason.is_empty() {
                 ui.weak(&e.reason);
             }

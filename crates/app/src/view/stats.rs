@@ -97,6 +97,8 @@ pub(crate) struct EffectLine {
     pub(crate) seconds: Option<f64>,
     /// Rays it cost.
     pub(crate) rays: Option<u64>,
+    /// Whether the setting was forced (`on`/`off`) rather than decided by the plan.
+    pub(crate) forced: Option<bool>,
 }
 
 /// Everything the panels show about a model.
@@ -242,27 +244,41 @@ fn dim_slope(blocks: &[compress::Block]) -> Option<f64> {
     (sxx > 1e-12).then(|| sxy / sxx)
 }
 
+/// The plan's own figures: a text plan as it is, or the scalar entries of an object plan
+/// (`bounces = 0, indirect_paths = 0`); per-effect entries go to [`effects`].
 fn plan_text(meta: &serde_json::Value) -> Option<String> {
     match meta.get("plan")? {
-        serde_json::Value::Null => None,
         serde_json::Value::String(s) => Some(s.clone()),
-        other => Some(serde_json::to_string_pretty(other).unwrap_or_default()),
+        serde_json::Value::Object(map) => {
+            let scalars: Vec<String> = map
+                .iter()
+                .filter(|(_, v)| !v.is_object() && !v.is_array())
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            (!scalars.is_empty()).then(|| scalars.join(", "))
+        }
+        _ => None,
     }
 }
 
-/// Effects from `meta.effects`: an object keyed by effect name, or an array of objects with a
-/// `name`.
+/// Effects from `meta.effects` (an object keyed by effect name, or an array of objects with a
+/// `name`), completed by the plan's entry of the same name (`forced`, `reason`).
 fn effects(meta: &serde_json::Value) -> Vec<EffectLine> {
-    let line = |name: String, v: &serde_json::Value| EffectLine {
-        name,
-        on: v.get("on").and_then(|x| x.as_bool()),
-        reason: v
-            .get("reason")
-            .and_then(|x| x.as_str())
-            .unwrap_or_default()
-            .to_string(),
-        seconds: v.get("seconds").and_then(|x| x.as_f64()),
-        rays: v.get("rays").and_then(|x| x.as_u64()),
+    let plan = meta.get("plan");
+    let line = |name: String, v: &serde_json::Value| {
+        let p = plan.and_then(|p| p.get(&name));
+        let get = |k: &str| v.get(k).or_else(|| p.and_then(|p| p.get(k)));
+        EffectLine {
+            on: get("on").and_then(|x| x.as_bool()),
+            reason: get("reason")
+                .and_then(|x| x.as_str())
+                .unwrap_or_default()
+                .to_string(),
+            seconds: v.get("seconds").and_then(|x| x.as_f64()),
+            rays: v.get("rays").and_then(|x| x.as_u64()),
+            forced: get("forced").and_then(|x| x.as_bool()),
+            name,
+        }
     };
     match meta.get("effects") {
         Some(serde_json::Value::Object(map)) => {
@@ -350,10 +366,14 @@ mod tests {
             (Some(true), Some(1.5), Some(7))
         );
         assert_eq!(plan_text(&m).as_deref(), Some("shadows on"));
-        let a: serde_json::Value =
-            serde_json::json!({"effects": [{"name": "glossy", "on": false, "reason": "rough"}]});
+        let a: serde_json::Value = serde_json::json!({
+            "plan": {"bounces": 0, "glossy": {"forced": true, "reason": "asked"}},
+            "effects": [{"name": "glossy", "on": false}]
+        });
         let e = effects(&a);
         assert_eq!((e[0].name.as_str(), e[0].on), ("glossy", Some(false)));
-        assert_eq!(plan_text(&a), None);
+        assert_eq!((e[0].forced, e[0].reason.as_str()), (Some(true), "asked"));
+        assert_eq!(plan_text(&a).as_deref(), Some("bounces = 0"));
+        assert_eq!(plan_text(&serde_json::json!({})), None);
     }
 }
