@@ -27,7 +27,7 @@ pub use env::{
 pub use error::RenderError;
 pub use gpu::{Gpu, gpu_tests_disabled};
 pub use output::{save_exr, save_png};
-pub use relighter::{FrameStats, Relighter};
+pub use relighter::{FrameStats, Relighter, STAGES};
 pub use tonemap::{Tonemap, tonemap_to_srgb8};
 pub use validate::{keep_counts, validate_model};
 

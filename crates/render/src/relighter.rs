@@ -26,6 +26,9 @@ use crate::{FrameParams, Image};
 pub const U_TILE: usize = 64;
 /// Rows of `W_i` per pass-2 workgroup.
 pub const W_TILE: usize = 32;
+/// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
+/// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
+pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
 /// How long a frame or readback may take before the device counts as lost.
 const GPU_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -114,8 +117,11 @@ const _: () = assert!(std::mem::size_of::<GpuEnvPixel>() == 16);
 /// What a frame cost.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameStats {
-    /// GPU time of all passes from timestamp queries, where the adapter has them.
+    /// GPU time of the frame (first pass begins → last pass ends) from timestamp queries,
+    /// where the adapter has them.
     pub gpu_ms: Option<f64>,
+    /// GPU time of each stage, in the order of [`STAGES`].
+    pub pass_ms: Option<[f64; 5]>,
     /// Submit → done, as seen by the host.
     pub wall_ms: f64,
     /// Model cost per active pixel with this frame's truncation, `Σ k_i (N + p_i) / P`.
@@ -757,17 +763,17 @@ impl Relighter {
                 set: device.create_query_set(&wgpu::QuerySetDescriptor {
                     label: Some("frame timestamps"),
                     ty: wgpu::QueryType::Timestamp,
-                    count: 2,
+                    count: 2 * STAGES.len() as u32,
                 }),
                 resolve: device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("timestamp resolve"),
-                    size: 16,
+                    size: 16 * STAGES.len() as u64,
                     usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
                     mapped_at_creation: false,
                 }),
                 readback: device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("timestamp readback"),
-                    size: 16,
+                    size: 16 * STAGES.len() as u64,
                     usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 }),
@@ -1007,63 +1013,82 @@ impl Relighter {
             if self.clear_out {
                 enc.clear_buffer(&self.out, 0, None);
             }
-            {
+            let max = self.max_groups;
+            let ts = self.timestamps.as_ref();
+            for (stage, label) in STAGES.iter().enumerate() {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("relight"),
-                    timestamp_writes: self.timestamps.as_ref().map(|t| {
-                        wgpu::ComputePassTimestampWrites {
-                            query_set: &t.set,
-                            beginning_of_pass_write_index: Some(0),
-                            end_of_pass_write_index: Some(1),
-                        }
+                    label: Some(label),
+                    timestamp_writes: ts.map(|t| wgpu::ComputePassTimestampWrites {
+                        query_set: &t.set,
+                        beginning_of_pass_write_index: Some(2 * stage as u32),
+                        end_of_pass_write_index: Some(2 * stage as u32 + 1),
                     }),
                 });
-                let max = self.max_groups;
-                pass.set_pipeline(&self.pipelines.splat);
-                pass.set_bind_group(0, &self.env.splat_bind, &[]);
-                dispatch(&mut pass, self.env.texels.div_ceil(64), max);
-                pass.set_pipeline(&self.pipelines.project);
-                pass.set_bind_group(0, &self.project_bind, &[]);
-                dispatch(&mut pass, self.n_global, max);
-                pass.set_pipeline(&self.pipelines.coeffs);
-                for c in &self.w_chunks {
-                    pass.set_bind_group(0, &c.bind, &[]);
-                    dispatch(&mut pass, c.tiles, max);
+                match stage {
+                    0 => {
+                        pass.set_pipeline(&self.pipelines.splat);
+                        pass.set_bind_group(0, &self.env.splat_bind, &[]);
+                        dispatch(&mut pass, self.env.texels.div_ceil(64), max);
+                        pass.set_pipeline(&self.pipelines.project);
+                        pass.set_bind_group(0, &self.project_bind, &[]);
+                        dispatch(&mut pass, self.n_global, max);
+                    }
+                    1 => {
+                        pass.set_pipeline(&self.pipelines.coeffs);
+                        for c in &self.w_chunks {
+                            pass.set_bind_group(0, &c.bind, &[]);
+                            dispatch(&mut pass, c.tiles, max);
+                        }
+                    }
+                    2 => {
+                        pass.set_pipeline(&self.pipelines.surface);
+                        for c in &self.u_chunks {
+                            pass.set_bind_group(0, &c.bind, &[]);
+                            dispatch(&mut pass, c.tiles, max);
+                        }
+                    }
+                    3 => {
+                        if let Some(bg) = &self.env.background_bind {
+                            pass.set_pipeline(&self.pipelines.background);
+                            pass.set_bind_group(0, bg, &[]);
+                            dispatch(&mut pass, self.n_env_pixels.div_ceil(64), max);
+                        }
+                    }
+                    _ => {
+                        pass.set_pipeline(&self.pipelines.tonemap);
+                        pass.set_bind_group(0, &self.tonemap_bind, &[]);
+                        pass.dispatch_workgroups(
+                            self.width.div_ceil(8),
+                            self.height.div_ceil(8),
+                            1,
+                        );
+                    }
                 }
-                pass.set_pipeline(&self.pipelines.surface);
-                for c in &self.u_chunks {
-                    pass.set_bind_group(0, &c.bind, &[]);
-                    dispatch(&mut pass, c.tiles, max);
-                }
-                if let Some(bg) = &self.env.background_bind {
-                    pass.set_pipeline(&self.pipelines.background);
-                    pass.set_bind_group(0, bg, &[]);
-                    dispatch(&mut pass, self.n_env_pixels.div_ceil(64), max);
-                }
-                pass.set_pipeline(&self.pipelines.tonemap);
-                pass.set_bind_group(0, &self.tonemap_bind, &[]);
-                pass.dispatch_workgroups(self.width.div_ceil(8), self.height.div_ceil(8), 1);
             }
-            if let Some(t) = &self.timestamps {
-                enc.resolve_query_set(&t.set, 0..2, &t.resolve, 0);
-                enc.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, 16);
+            if let Some(t) = ts {
+                let n = 2 * STAGES.len() as u32;
+                enc.resolve_query_set(&t.set, 0..n, &t.resolve, 0);
+                enc.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, n as u64 * 8);
             }
             let started = Instant::now();
             Ok((queue.submit([enc.finish()]), started))
         })?;
         wait(device, index)?;
         let wall_ms = started.elapsed().as_secs_f64() * 1e3;
-        let gpu_ms = match &mut self.timestamps {
+        let pass_ms = match &mut self.timestamps {
             Some(t) => {
                 if t.period_ns == 0.0 {
                     t.period_ns = queue.get_timestamp_period() as f64;
                 }
-                let period = t.period_ns;
-                let ticks = read_mapped(device, &t.readback, |b| {
-                    let v: &[u64] = bytemuck::cast_slice(b);
-                    v[1].wrapping_sub(v[0])
-                })?;
-                Some(ticks as f64 * period * 1e-6)
+                let ms = t.period_ns * 1e-6;
+                let stamps: Vec<u64> =
+                    read_mapped(device, &t.readback, |b| bytemuck::cast_slice(b).to_vec())?;
+                let mut out = [0.0; 5];
+                for (i, o) in out.iter_mut().enumerate() {
+                    *o = stamps[2 * i + 1].saturating_sub(stamps[2 * i]) as f64 * ms;
+                }
+                let total = stamps[2 * STAGES.len() - 1].saturating_sub(stamps[0]) as f64 * ms;
+                Some((total, out))
             }
             None => None,
         };
@@ -1076,7 +1101,8 @@ impl Relighter {
             &self.keep,
         );
         Ok(FrameStats {
-            gpu_ms,
+            gpu_ms: pass_ms.map(|p| p.0),
+            pass_ms: pass_ms.map(|p| p.1),
             wall_ms,
             cost_per_pixel: cost_total as f64 / self.active_pixels.max(1) as f64,
             cost_total,

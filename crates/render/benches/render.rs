@@ -1,0 +1,513 @@
+//! Frame time of the relighter against the cost model (paper eq. 19, `c = Σ n_i (N + p_i)`),
+//! with the baselines evaluated by the same shaders: dense `T·L` (V_g = I, one block with
+//! n = l), global PCA (one block, n = N), fixed blocks, and an adaptive-like block mix; plus a
+//! plain buffer copy as the bandwidth roofline. GPU time comes from timestamp queries where the
+//! adapter has them, otherwise submit → done.
+//!
+//! `cargo bench -p render` (add `RELIGHT_BENCH_1024=1` for 1024² runs; `RELIGHT_BENCH_HW=1`
+//! prefers a hardware adapter).
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::time::Duration;
+
+use common::{Rng, orthonormal};
+use compress::{Block, Model};
+use criterion::Criterion;
+use render::env::sky_environment;
+use render::gpu::AdapterPreference;
+use render::{FrameParams, Gpu, Relighter, SkyParams};
+
+const CUBE: u32 = 16;
+const N_GLOBAL: u32 = 128;
+
+/// Which synthetic model.
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    /// 16×16 super-tiles, each one 16² block (n 18–30) or four 8² blocks (n 5–15).
+    Adaptive,
+    /// Fixed square blocks of `size` with `n` bases each.
+    Fixed { size: u32, n: u32 },
+    /// One block of every pixel, n = N.
+    Global,
+    /// Dense T·L: V_g = I (N = l), one block with n = l and W = I.
+    Dense,
+}
+
+impl Kind {
+    fn name(&self) -> String {
+        match self {
+            Kind::Adaptive => "adaptive".into(),
+            Kind::Fixed { size, n } => format!("fixed{size}_n{n}"),
+            Kind::Global => "global_pca".into(),
+            Kind::Dense => "dense_TL".into(),
+        }
+    }
+}
+
+fn rect_pixels(res: u32, x0: u32, y0: u32, w: u32, h: u32) -> Vec<u32> {
+    (y0..y0 + h)
+        .flat_map(|y| (x0..x0 + w).map(move |x| y * res + x))
+        .collect()
+}
+
+fn push_block(
+    m: &mut Model,
+    rng: &mut Rng,
+    pixels: Vec<u32>,
+    n: u32,
+    rect: [u32; 4],
+    w_identity: bool,
+) {
+    let n_global = m.n_global as usize;
+    let b = Block {
+        x0: rect[0],
+        y0: rect[1],
+        w: rect[2],
+        h: rect[3],
+        p: pixels.len() as u32,
+        n,
+        pixel_offset: m.pixels.len() as u64,
+        u_offset: m.u.len() as u64,
+        w_offset: m.w.len() as u64,
+        sigma_offset: m.sigma.len() as u64,
+    };
+    let count = pixels.len() * n as usize;
+    m.u.extend((0..count).map(|_| rng.sym() as f32 * 0.1));
+    if w_identity {
+        for k in 0..n as usize {
+            m.w.extend((0..n_global).map(|j| f32::from(u8::from(j == k))));
+        }
+    } else {
+        m.w.extend((0..n as usize * n_global).map(|_| rng.sym() as f32));
+    }
+    let mut s = 1.0f32;
+    for _ in 0..n {
+        m.sigma.push(s);
+        s *= 0.9;
+    }
+    m.pixels.extend(pixels);
+    m.blocks.push(b);
+}
+
+fn synthetic(kind: Kind, res: u32, seed: u64) -> Model {
+    let mut rng = Rng::new(seed);
+    let lights = 6 * (CUBE * CUBE) as usize;
+    let p = (res * res) as usize;
+    let n_global = match kind {
+        Kind::Dense => lights as u32,
+        _ => N_GLOBAL,
+    };
+    let basis = match kind {
+        Kind::Dense => {
+            let mut b = vec![0.0f32; lights * lights];
+            for j in 0..lights {
+                b[j * lights + j] = 1.0;
+            }
+            b
+        }
+        _ => orthonormal(&mut rng, lights, n_global as usize),
+    };
+    let mut m = Model {
+        width: res,
+        height: res,
+        cube: CUBE,
+        n_global,
+        method: kind.name(),
+        basis,
+        albedo: vec![[0.8, 0.7, 0.6]; p],
+        mask: vec![1; p],
+        normal: vec![[0.0, 0.0, 1.0]; p],
+        ..Default::default()
+    };
+    match kind {
+        Kind::Adaptive => {
+            for ty in (0..res).step_by(16) {
+                for tx in (0..res).step_by(16) {
+                    if rng.below(2) == 0 {
+                        let n = 18 + rng.below(13) as u32;
+                        push_block(
+                            &mut m,
+                            &mut rng,
+                            rect_pixels(res, tx, ty, 16, 16),
+                            n,
+                            [tx, ty, 16, 16],
+                            false,
+                        );
+                    } else {
+                        for (dx, dy) in [(0, 0), (8, 0), (0, 8), (8, 8)] {
+                            let n = 5 + rng.below(11) as u32;
+                            let (x, y) = (tx + dx, ty + dy);
+                            push_block(
+                                &mut m,
+                                &mut rng,
+                                rect_pixels(res, x, y, 8, 8),
+                                n,
+                                [x, y, 8, 8],
+                                false,
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        Kind::Fixed { size, n } => {
+            for y in (0..res).step_by(size as usize) {
+                for x in (0..res).step_by(size as usize) {
+                    push_block(
+                        &mut m,
+                        &mut rng,
+                        rect_pixels(res, x, y, size, size),
+                        n,
+                        [x, y, size, size],
+                        false,
+                    );
+                }
+            }
+        }
+        Kind::Global => {
+            push_block(
+                &mut m,
+                &mut rng,
+                rect_pixels(res, 0, 0, res, res),
+                N_GLOBAL,
+                [0, 0, res, res],
+                false,
+            );
+        }
+        Kind::Dense => {
+            push_block(
+                &mut m,
+                &mut rng,
+                rect_pixels(res, 0, 0, res, res),
+                lights as u32,
+                [0, 0, res, res],
+                true,
+            );
+        }
+    }
+    m
+}
+
+struct Row {
+    name: String,
+    res: u32,
+    cost_total: u64,
+    cost_per_pixel: f64,
+    frame_ms: f64,
+    pass_ms: Option<[f64; 5]>,
+    surface_gbs: Option<f64>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn frame_time(stats: &render::FrameStats) -> f64 {
+    stats.gpu_ms.unwrap_or(stats.wall_ms)
+}
+
+fn bench_model(
+    c: &mut Criterion,
+    gpu: &Gpu,
+    env: &render::Environment,
+    kind: Kind,
+    res: u32,
+    rows: &mut Vec<Row>,
+) {
+    let model = synthetic(kind, res, 7 + res as u64);
+    let mut r = match Relighter::new(&gpu.device, &gpu.queue, &model, env) {
+        Ok(r) => r,
+        Err(e) => {
+            println!("{} {res}²: skipped ({e})", kind.name());
+            return;
+        }
+    };
+    drop(model);
+    let params = FrameParams::default();
+    let (dev, q) = (&gpu.device, &gpu.queue);
+    let mut group = c.benchmark_group(format!("frame/{}", kind.name()));
+    group.sample_size(10);
+    group.warm_up_time(Duration::from_millis(200));
+    group.measurement_time(Duration::from_secs(2));
+    let mut yaw = 0.0f32;
+    group.bench_function(format!("{res}x{res}"), |b| {
+        b.iter_custom(|iters| {
+            let mut total = 0.0;
+            for _ in 0..iters {
+                yaw += 1.0;
+                let s = r
+                    .render(
+                        dev,
+                        q,
+                        &FrameParams {
+                            yaw_deg: yaw,
+                            ..params
+                        },
+                    )
+                    .expect("frame");
+                total += frame_time(&s);
+            }
+            Duration::from_secs_f64(total * 1e-3)
+        })
+    });
+    group.finish();
+    // Our own median of a few frames for the summary, with the per-pass split.
+    let mut times = Vec::new();
+    let mut passes = Vec::new();
+    let mut last = None;
+    for i in 0..7 {
+        let s = r
+            .render(
+                dev,
+                q,
+                &FrameParams {
+                    yaw_deg: 10.0 * i as f32,
+                    ..params
+                },
+            )
+            .expect("frame");
+        times.push(frame_time(&s));
+        if let Some(p) = s.pass_ms {
+            passes.push(p);
+        }
+        last = Some(s);
+    }
+    let s = last.expect("frames ran");
+    let pass_ms = (!passes.is_empty()).then(|| {
+        let mut out = [0.0; 5];
+        for (i, o) in out.iter_mut().enumerate() {
+            let mut v: Vec<f64> = passes.iter().map(|p| p[i]).collect();
+            *o = median(&mut v);
+        }
+        out
+    });
+    let surface_gbs = pass_ms.map(|p| r.surface_bytes() as f64 / (p[2] * 1e-3) / 1e9);
+    rows.push(Row {
+        name: kind.name(),
+        res,
+        cost_total: s.cost_total,
+        cost_per_pixel: s.cost_per_pixel,
+        frame_ms: median(&mut times),
+        pass_ms,
+        surface_gbs,
+    });
+}
+
+/// GB/s (read + write) of the plain copy shader over `bytes`.
+fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
+    use wgpu::util::DeviceExt;
+    let dev = &gpu.device;
+    if !dev.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
+        return None;
+    }
+    let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("copy.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(render::shaders::COPY.into()),
+    });
+    let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("copy"),
+        layout: None,
+        module: &module,
+        entry_point: Some("copy"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let src = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("copy src"),
+        contents: &vec![1u8; bytes as usize],
+        usage: wgpu::BufferUsages::STORAGE,
+    });
+    let dst = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("copy dst"),
+        size: bytes,
+        usage: wgpu::BufferUsages::STORAGE,
+        mapped_at_creation: false,
+    });
+    let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("copy"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: src.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: dst.as_entire_binding(),
+            },
+        ],
+    });
+    let set = dev.create_query_set(&wgpu::QuerySetDescriptor {
+        label: Some("copy timestamps"),
+        ty: wgpu::QueryType::Timestamp,
+        count: 2,
+    });
+    let resolve = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("resolve"),
+        size: 16,
+        usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let read = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("read"),
+        size: 16,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let groups = (bytes / 16).div_ceil(256) as u32;
+    let max = dev.limits().max_compute_workgroups_per_dimension;
+    let (x, y) = (groups.min(max), groups.div_ceil(groups.min(max)));
+    let mut best = f64::MAX;
+    for _ in 0..7 {
+        let mut enc = dev.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("copy"),
+                timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                    query_set: &set,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
+            });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(x, y, 1);
+        }
+        enc.resolve_query_set(&set, 0..2, &resolve, 0);
+        enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+        gpu.queue.submit([enc.finish()]);
+        read.slice(..).map_async(wgpu::MapMode::Read, |_| {});
+        dev.poll(wgpu::PollType::wait_indefinitely()).expect("poll");
+        let t: Vec<u64> =
+            bytemuck::cast_slice(&read.slice(..).get_mapped_range().expect("map")).to_vec();
+        read.unmap();
+        let ms = (t[1] - t[0]) as f64 * gpu.queue.get_timestamp_period() as f64 * 1e-6;
+        best = best.min(ms);
+    }
+    Some(2.0 * bytes as f64 / (best * 1e-3) / 1e9)
+}
+
+fn r_squared(points: &[(f64, f64)]) -> f64 {
+    let n = points.len() as f64;
+    let mx = points.iter().map(|p| p.0).sum::<f64>() / n;
+    let my = points.iter().map(|p| p.1).sum::<f64>() / n;
+    let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    let syy: f64 = points.iter().map(|p| (p.1 - my).powi(2)).sum();
+    sxy * sxy / (sxx * syy)
+}
+
+fn main() {
+    let pref = if std::env::var("RELIGHT_BENCH_HW").is_ok() {
+        AdapterPreference::HighPerformance
+    } else {
+        AdapterPreference::Software
+    };
+    let gpu = Gpu::new(pref).expect("a GPU adapter (lavapipe in CI)");
+    println!(
+        "adapter: {} ({:?}, {:?}), timestamps: {}",
+        gpu.adapter_info.name,
+        gpu.adapter_info.backend,
+        gpu.adapter_info.device_type,
+        gpu.device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+    );
+    let env = sky_environment(&SkyParams::default());
+    let mut c = Criterion::default().configure_from_args();
+    let mut rows = Vec::new();
+    let mut sizes = vec![128, 256, 512];
+    if std::env::var("RELIGHT_BENCH_1024").is_ok() {
+        sizes.push(1024);
+    }
+    for &res in &sizes {
+        bench_model(&mut c, &gpu, &env, Kind::Adaptive, res, &mut rows);
+        bench_model(&mut c, &gpu, &env, Kind::Global, res, &mut rows);
+        bench_model(
+            &mut c,
+            &gpu,
+            &env,
+            Kind::Fixed { size: 8, n: 16 },
+            res,
+            &mut rows,
+        );
+        if res <= 256 {
+            bench_model(&mut c, &gpu, &env, Kind::Dense, res, &mut rows);
+        }
+    }
+    c.final_summary();
+
+    println!(
+        "\nR = {CUBE} (l = {}), N = {N_GLOBAL}; cost = Σ n_i (N + p_i) multiply-adds per channel (×3 for RGB)",
+        6 * CUBE * CUBE
+    );
+    println!(
+        "{:<14} {:>6} {:>14} {:>9} {:>10}   {:>7} {:>7} {:>7} {:>7} {:>7}  {:>8}",
+        "model",
+        "res",
+        "cost_total",
+        "c/p",
+        "frame ms",
+        "light",
+        "coeffs",
+        "surface",
+        "bg",
+        "tonemap",
+        "surf GB/s"
+    );
+    for r in &rows {
+        let p = r.pass_ms.unwrap_or([f64::NAN; 5]);
+        println!(
+            "{:<14} {:>6} {:>14} {:>9.1} {:>10.3}   {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3}  {:>8.2}",
+            r.name,
+            format!("{}²", r.res),
+            r.cost_total,
+            r.cost_per_pixel,
+            r.frame_ms,
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            r.surface_gbs.unwrap_or(f64::NAN)
+        );
+    }
+    let pts: Vec<(f64, f64)> = rows
+        .iter()
+        .map(|r| (r.cost_total as f64, r.frame_ms))
+        .collect();
+    println!(
+        "\ntime vs cost, straight line over all {} runs: r² = {:.4}",
+        pts.len(),
+        r_squared(&pts)
+    );
+    let find = |name: &str, res: u32| rows.iter().find(|r| r.name == name && r.res == res);
+    for (base, res) in [("global_pca", 512), ("dense_TL", 256)] {
+        if let (Some(a), Some(b)) = (find("adaptive", res), find(base, res)) {
+            let predicted = b.cost_total as f64 / a.cost_total as f64;
+            let measured = b.frame_ms / a.frame_ms;
+            println!(
+                "adaptive over {base} at {res}²: measured {measured:.2}×, cost model {predicted:.2}× → {:.0} %",
+                100.0 * measured / predicted
+            );
+        }
+    }
+    match copy_roofline(&gpu, 64 << 20) {
+        Some(copy) => {
+            println!("copy roofline (64 MiB, read + write): {copy:.2} GB/s");
+            for r in rows.iter().filter(|r| r.res == 512) {
+                if let Some(g) = r.surface_gbs {
+                    println!(
+                        "  surface pass of {} at 512²: {g:.2} GB/s = {:.0} % of copy",
+                        r.name,
+                        100.0 * g / copy
+                    );
+                }
+            }
+        }
+        None => println!("copy roofline: no timestamp queries on this adapter"),
+    }
+}

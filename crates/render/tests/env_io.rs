@@ -1,0 +1,237 @@
+//! CPU-only tests: env-map files (real ones from ../shared/data and bad ones), output files,
+//! the CPU twin against an explicit product, and run-time truncation.
+
+mod common;
+
+use std::f64::consts::PI;
+use std::path::PathBuf;
+
+use bake::cubemap::Cubemap;
+use common::{Spec, random_model};
+use render::env::{Environment, rotation, sky_environment_with_res};
+use render::{FrameParams, Image, RenderError, SkyParams, cpu, keep_counts};
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("render-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn lat_long_integral(img: &render::EnvImage) -> [f64; 3] {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let mut acc = [0.0; 3];
+    for r in 0..h {
+        let (t0, t1) = (PI * r as f64 / h as f64, PI * (r + 1) as f64 / h as f64);
+        let dw = 2.0 * PI / w as f64 * (t0.cos() - t1.cos());
+        for c in 0..w {
+            for k in 0..3 {
+                acc[k] += img.rgb[r * w + c][k] as f64 * dw;
+            }
+        }
+    }
+    acc
+}
+
+#[test]
+fn real_env_map_projection_keeps_its_energy() {
+    let path = common::envmap("spiaggia_di_mondello_1k.hdr");
+    let img = render::read_env_image(&path).unwrap();
+    assert_eq!(img.width, 2 * img.height);
+    let source = lat_long_integral(&img);
+    let env = Environment::from_image(&img, 64, &path).unwrap();
+    let cube = Cubemap::new(16);
+    for rot in [rotation(0.0, 0.0, 0.0), rotation(123.0, 31.0, -7.0)] {
+        let l = env.project(&cube, rot);
+        for k in 0..3 {
+            let got: f64 = l
+                .iter()
+                .zip(cube.solid_angles())
+                .map(|(v, w)| v[k] * w)
+                .sum();
+            assert!(
+                (got / source[k] - 1.0).abs() < 1e-9,
+                "{k}: {got} vs {}",
+                source[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_env_files_are_clear_errors() {
+    // Written with our own EXR writer, read back through the loader.
+    let cases: [(&str, u32, u32, f32, &str); 4] = [
+        ("nan.exr", 8, 4, f32::NAN, "NaN"),
+        ("inf.exr", 8, 4, f32::INFINITY, "infinite"),
+        ("neg.exr", 8, 4, -0.5, "negative"),
+        ("aspect.exr", 9, 4, 1.0, "neither"),
+    ];
+    for (name, w, h, v, word) in cases {
+        let mut rgb = vec![[0.5f32; 3]; (w * h) as usize];
+        rgb[3][1] = v;
+        let p = temp(name);
+        render::save_exr(
+            &p,
+            &Image {
+                width: w,
+                height: h,
+                rgb,
+            },
+        )
+        .unwrap();
+        let err = render::load_environment(&p).expect_err("accepted a bad env map");
+        assert!(
+            matches!(err, RenderError::BadEnvironment { .. }),
+            "{name}: {err}"
+        );
+        assert!(err.to_string().contains(word), "{name}: {err}");
+    }
+    let missing = render::load_environment(&temp("missing.hdr"))
+        .err()
+        .unwrap();
+    assert!(matches!(missing, RenderError::Read { .. }), "{missing}");
+    let p = temp("env.png");
+    std::fs::write(&p, b"not an env map").unwrap();
+    assert!(render::load_environment(&p).is_err());
+}
+
+#[test]
+fn exr_and_png_outputs_round_trip() {
+    let (w, h) = (7u32, 5u32);
+    let rgb: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| [i as f32 * 0.25, 1e3, 1e-4 * i as f32])
+        .collect();
+    let img = Image {
+        width: w,
+        height: h,
+        rgb: rgb.clone(),
+    };
+    let p = temp("out.exr");
+    render::save_exr(&p, &img).unwrap();
+    let back = render::read_env_image(&p).err();
+    // 7×5 is no env map, but the pixels must read back bit-exact through exr directly.
+    assert!(back.is_some());
+    let read = exr::prelude::read_first_rgba_layer_from_file(
+        &p,
+        |res, _| vec![[0.0f32; 3]; res.width() * res.height()],
+        move |px: &mut Vec<[f32; 3]>, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+            px[pos.y() * w as usize + pos.x()] = [r, g, b];
+        },
+    )
+    .unwrap();
+    assert_eq!(read.layer_data.channel_data.pixels, rgb);
+    let bytes: Vec<u8> = (0..w * h * 4).map(|i| (i * 7 % 256) as u8).collect();
+    let p = temp("out.png");
+    render::save_png(&p, w, h, &bytes).unwrap();
+    let png = image::open(&p).unwrap().into_rgba8();
+    assert_eq!(png.into_raw(), bytes);
+    assert!(render::save_png(&p, w, h, &bytes[1..]).is_err());
+    // No temporary files are left beside the outputs.
+    let leftovers = std::fs::read_dir(p.parent().unwrap())
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .contains(".tmp-")
+        })
+        .count();
+    assert_eq!(leftovers, 0);
+}
+
+#[test]
+fn cpu_twin_equals_the_explicit_product() {
+    // B_x = a_x ⊙ (U_i W_i V_gᵀ L)_x formed as a full row of T̃ = U W V_gᵀ per pixel.
+    let model = random_model(&Spec {
+        width: 12,
+        height: 10,
+        cube: 4,
+        n_global: 20,
+        block_sizes: vec![(4, 4), (8, 2)],
+        max_n: 9,
+        env_fraction: 0.2,
+        seed: 99,
+    });
+    let env = sky_environment_with_res(&SkyParams::default(), 16);
+    let params = FrameParams {
+        yaw_deg: 40.0,
+        pitch_deg: 15.0,
+        ..Default::default()
+    };
+    let got = cpu::render(&model, &env, &params).unwrap();
+    let rot = params.rotation();
+    let cube = Cubemap::new(4);
+    let l = env.project(&cube, rot);
+    let (n_g, lights) = (model.n_global as usize, model.lights());
+    let mut want = vec![[0.0f64; 3]; got.len()];
+    for b in &model.blocks {
+        let n = b.n as usize;
+        for q in 0..b.p as usize {
+            let px = model.pixels[b.pixel_offset as usize + q] as usize;
+            let mut acc = [0.0; 3];
+            for j in 0..lights {
+                let mut t = 0.0;
+                for k in 0..n {
+                    let u = model.u[b.u_offset as usize + q * n + k] as f64;
+                    for m in 0..n_g {
+                        t += u
+                            * model.w[b.w_offset as usize + k * n_g + m] as f64
+                            * model.basis[j * n_g + m] as f64;
+                    }
+                }
+                for c in 0..3 {
+                    acc[c] += t * l[j][c];
+                }
+            }
+            let a = model.albedo[px];
+            want[px] = [
+                acc[0] * a[0] as f64,
+                acc[1] * a[1] as f64,
+                acc[2] * a[2] as f64,
+            ];
+        }
+    }
+    for (i, m) in model.mask.iter().enumerate() {
+        if *m == 0 {
+            let v = model.normal[i];
+            let d = glam::DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+            want[i] = env.radiance(rot.transpose() * d);
+        }
+    }
+    let peak = want.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    assert!(peak > 1e-3);
+    for (g, w) in got.iter().zip(&want) {
+        for c in 0..3 {
+            assert!((g[c] - w[c]).abs() <= 1e-10 * peak, "{g:?} vs {w:?}");
+        }
+    }
+}
+
+#[test]
+fn truncation_keeps_the_smallest_count_within_the_fraction() {
+    let mut model = random_model(&Spec {
+        width: 8,
+        height: 8,
+        cube: 2,
+        n_global: 4,
+        block_sizes: vec![(8, 8)],
+        max_n: 4,
+        env_fraction: 0.0,
+        seed: 1,
+    });
+    // One block with σ = 4, 2, 1, 1: σ² = 16, 4, 1, 1 (total 22).
+    model.blocks.truncate(1);
+    let b = &mut model.blocks[0];
+    b.n = 4;
+    b.sigma_offset = 0;
+    model.sigma = vec![4.0, 2.0, 1.0, 1.0];
+    let k = |a: Option<f32>| keep_counts(&model, a)[0];
+    assert_eq!(k(None), 4);
+    assert_eq!(k(Some(0.0)), 4);
+    assert_eq!(k(Some(1.0 / 22.0)), 3); // drop the last (1)
+    assert_eq!(k(Some(2.0 / 22.0)), 2); // drop 1 + 1
+    assert_eq!(k(Some(5.9 / 22.0)), 2); // 6/22 is not yet allowed
+    assert_eq!(k(Some(6.0 / 22.0)), 1);
+    assert_eq!(k(Some(1.0)), 0);
+}
