@@ -11,6 +11,9 @@ use anyhow::Context;
 use eframe::egui;
 use serde_json::json;
 
+/// Rows per light in the random sample the global basis of a bake started here is fitted to.
+const SAMPLE_ROWS_PER_LIGHT: usize = 6;
+
 /// Progress of a job, as the window shows it.
 #[derive(Clone, Debug)]
 pub(crate) struct JobProgress {
@@ -295,11 +298,17 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
     sink.set("preparing the bake", 0, 0);
     let baker = bake::Baker::new(&scene, &settings).context("preparing the bake")?;
     let t_setup = t_start.elapsed().as_secs_f64();
+    let defaults = compress::CompressSettings::default();
     let cs = compress::CompressSettings {
         tolerance: req.tolerance,
         method,
         seed: 1,
-        ..Default::default()
+        // The default 2048 rows miss glossy highlights of the default scene at 128² and R = 16
+        // (the global basis then loses 23 % of ‖T‖); a few rows per light fit it.
+        sample_rows: defaults
+            .sample_rows
+            .max(SAMPLE_ROWS_PER_LIGHT * baker.cubemap().lights()),
+        ..defaults
     };
     let source = crate::source::BakeSource { baker: &baker };
     let progress = |p: compress::Progress| sink.set(p.stage, p.done, p.total);
@@ -313,6 +322,7 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
             "width": settings.width, "height": settings.height, "cube": settings.cube,
             "texel_samples": settings.texel_samples, "camera_samples": settings.camera_samples,
             "shadows": req.shadows, "glossy": req.glossy, "bounces": req.bounces, "seed": cs.seed,
+            "sample_rows": cs.sample_rows,
         },
         "plan": baker.plan(),
         "effects": baker.effect_report(),
