@@ -208,6 +208,12 @@ fn view_renders_turns_the_light_and_draws_the_subdivision() {
         "overlay",
         &["--yaw", "0", "--overlay", "--simulate-drag"],
     );
+    let d = view(
+        &dir,
+        &model,
+        "truncated",
+        &["--yaw", "0", "--accuracy", "0.2"],
+    );
 
     // The window is the size asked for and the model is the one baked.
     assert_eq!(a.stats["width"], 48);
@@ -267,6 +273,17 @@ fn view_renders_turns_the_light_and_draws_the_subdivision() {
         (1..=2).contains(&relights),
         "{relights} relight passes in {frames} frames with a still light"
     );
+
+    // Run-time truncation drops bases: the frame costs less and the image changes.
+    let cost = |v: &View| v.stats["cost_per_pixel"].as_f64().expect("cost_per_pixel");
+    assert!(
+        cost(&d) < 0.9 * cost(&a),
+        "dropping 20 % of each block's energy left c/p at {} (full model {})",
+        cost(&d),
+        cost(&a)
+    );
+    let pd = d.shot.region(image_rect(&d.stats));
+    assert!(pa != pd, "truncating the bases did not change the image");
 
     // The overlay draws block boundaries in its palette; without it those colours are absent.
     let pal = palette(&c.stats);

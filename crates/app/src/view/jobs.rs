@@ -187,7 +187,7 @@ impl BakeRequest {
             return None;
         }
         let key = format!(
-            "{} {}x{} R{} eps{} {} {} {} {}",
+            "{} rows/l {SAMPLE_ROWS_PER_LIGHT} {}x{} R{} eps{} {} {} {} {}",
             env!("CARGO_PKG_VERSION"),
             self.width,
             self.height,
