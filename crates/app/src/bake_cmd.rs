@@ -1,0 +1,145 @@
+//! `relight bake`: scene → effect plan → transport rows → compressed model.
+
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use serde_json::json;
+
+use crate::cli::{BakeArgs, parse_res};
+use crate::pipeline::progress_bar;
+use crate::source::BakeSource;
+
+/// Largest uncompressed T that `--raw` writes (it is held in memory once).
+const RAW_LIMIT_BYTES: usize = 2 << 30;
+
+pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
+    let (width, height) = parse_res(&args.res)?;
+    let v = |a: Option<[f32; 3]>| a.map(glam::Vec3::from_array);
+    Ok(bake::BakeSettings {
+        width,
+        height,
+        cube: args.cube,
+        texel_samples: args.texel_samples,
+        camera_samples: args.camera_samples,
+        shadows: args.shadows.parse().map_err(anyhow::Error::msg)?,
+        glossy: args.glossy.parse().map_err(anyhow::Error::msg)?,
+        bounces: args.bounces.parse().map_err(anyhow::Error::msg)?,
+        camera: bake::CameraOverride {
+            eye: v(args.eye),
+            target: v(args.target),
+            up: v(args.up),
+            fov_deg: args.fov,
+        },
+    })
+}
+
+pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
+    let t_start = Instant::now();
+    let settings = settings(args)?;
+    let method: compress::Method = args.method.parse().map_err(anyhow::Error::msg)?;
+    let scene = if args.scene == "default" {
+        bake::default_scene()
+    } else {
+        bake::load_scene(std::path::Path::new(&args.scene))
+            .with_context(|| format!("loading scene {}", args.scene))?
+    };
+    let baker = bake::Baker::new(&scene, &settings).context("preparing the bake")?;
+    let t_setup = t_start.elapsed().as_secs_f64();
+    if !args.quiet {
+        eprintln!("{}", baker.plan());
+    }
+
+    let cs = compress::CompressSettings {
+        tolerance: args.tolerance,
+        energy: args.energy,
+        method,
+        seed: args.seed,
+        ..Default::default()
+    };
+
+    let g = baker.gbuffer();
+    let (pixels, lights) = (
+        g.width as usize * g.height as usize,
+        baker.cubemap().lights(),
+    );
+    // `--raw`: trace T once into memory, write it, and compress exactly those rows.
+    let dense = match &args.raw {
+        Some(path) => {
+            let bytes = pixels.saturating_mul(lights).saturating_mul(4);
+            if bytes > RAW_LIMIT_BYTES {
+                bail!(
+                    "--raw would hold the uncompressed T of {pixels} pixels × {lights} lights = {:.1} GiB; \
+                     it is meant for small images (limit {} GiB)",
+                    bytes as f64 / (1u64 << 30) as f64,
+                    RAW_LIMIT_BYTES >> 30
+                );
+            }
+            let mut t = vec![0f32; pixels * lights];
+            let all: Vec<u32> = (0..pixels as u32).collect();
+            let bar = progress_bar(args.quiet, "tracing T", pixels as u64);
+            for (chunk, out) in all.chunks(4096).zip(t.chunks_mut(4096 * lights)) {
+                baker.rows(chunk, out)?;
+                bar.inc(chunk.len() as u64);
+            }
+            bar.finish_and_clear();
+            crate::npy::write_f32_rows(path, pixels, lights, 4096, |first, out| {
+                out.copy_from_slice(&t[first * lights..first * lights + out.len()]);
+                Ok(())
+            })?;
+            Some(compress::DenseSource {
+                width: g.width as usize,
+                height: g.height as usize,
+                lights,
+                t,
+                mask: g.mask.iter().map(|&m| m != 0).collect(),
+            })
+        }
+        None => None,
+    };
+
+    let (mut model, report) = match &dense {
+        Some(d) => crate::pipeline::compress_with_progress(d, &baker, &cs, args.quiet)?,
+        None => {
+            let source = BakeSource { baker: &baker };
+            crate::pipeline::compress_with_progress(&source, &baker, &cs, args.quiet)?
+        }
+    };
+    let t_bake_compress = t_start.elapsed().as_secs_f64() - t_setup;
+
+    model.albedo = g.albedo.clone();
+    model.normal = g.normal.clone();
+    let effects = baker.effect_report();
+    let rays = baker.rays_traced();
+    let meta = json!({
+        "scene": args.scene,
+        "settings": {
+            "width": settings.width, "height": settings.height, "cube": settings.cube,
+            "texel_samples": settings.texel_samples, "camera_samples": settings.camera_samples,
+            "shadows": args.shadows, "glossy": args.glossy, "bounces": args.bounces,
+            "seed": args.seed,
+        },
+        "plan": baker.plan(),
+        "effects": effects,
+        "report": report,
+        "rays": rays,
+        "seconds": { "setup": t_setup, "bake_and_compress": t_bake_compress },
+    });
+    model.meta_json = meta.to_string();
+    model
+        .write(&args.output)
+        .with_context(|| format!("writing {}", args.output.display()))?;
+
+    let summary = crate::info_cmd::summary(&model, Some(t_start.elapsed().as_secs_f64()));
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else if !args.quiet {
+        eprintln!("{}", crate::info_cmd::describe(&model));
+        eprintln!(
+            "wrote {} in {:.1} s ({} rays)",
+            args.output.display(),
+            t_start.elapsed().as_secs_f64(),
+            rays
+        );
+    }
+    Ok(())
+}

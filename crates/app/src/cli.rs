@@ -1,0 +1,194 @@
+//! Command-line interface (DESIGN §9). Every flag has a default that works.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// All-frequency relighting with locally low-dimensional light transport.
+#[derive(Parser, Debug)]
+#[command(name = "relight", version, about, long_about = None)]
+pub(crate) struct Cli {
+    #[command(subcommand)]
+    pub(crate) command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub(crate) enum Command {
+    /// Bake the light transport of a scene and compress it into a .relight model.
+    Bake(BakeArgs),
+    /// Print a model's header, effect plan, blocks and cost.
+    Info(InfoArgs),
+    /// Relight a model under an environment map (or the built-in sky) and save the image.
+    Render(RenderArgs),
+    /// Open the desktop relighter (no argument: the default scene, baked once and cached).
+    View(crate::view::ViewArgs),
+}
+
+/// `relight bake`.
+#[derive(Args, Debug)]
+pub(crate) struct BakeArgs {
+    /// A .gltf / .glb file, or `default` for the built-in scene.
+    pub(crate) scene: String,
+    /// Output model file.
+    #[arg(short, long, default_value = "scene.relight")]
+    pub(crate) output: PathBuf,
+    /// Image width and height in pixels (square), or WxH.
+    #[arg(long, default_value = "256")]
+    pub(crate) res: String,
+    /// Cubemap resolution R (the light domain has 6·R² texels).
+    #[arg(long, default_value_t = 32)]
+    pub(crate) cube: usize,
+    /// Relative Frobenius error ε the model may have (‖T − T̃‖ ≤ ε‖T‖).
+    #[arg(long, default_value_t = 0.05)]
+    pub(crate) tolerance: f64,
+    /// Energy fraction kept by the global basis (default 1 − ε²/2).
+    #[arg(long)]
+    pub(crate) energy: Option<f64>,
+    /// adaptive | global | blocks:B | cpca:K | cpca-adaptive
+    #[arg(long, default_value = "adaptive")]
+    pub(crate) method: String,
+    /// Cast shadow rays: auto (only if geometry can occlude) | on | off
+    #[arg(long, default_value = "auto")]
+    pub(crate) shadows: String,
+    /// Evaluate the glossy (Phong) lobe: auto | on | off
+    #[arg(long, default_value = "auto")]
+    pub(crate) glossy: String,
+    /// Interreflection bounces: auto | 0 | 1 | 2
+    #[arg(long, default_value = "auto")]
+    pub(crate) bounces: String,
+    /// Stratified sub-texel samples per light texel (reduces shadow aliasing).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) texel_samples: u32,
+    /// Camera samples per pixel (anti-aliasing).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) camera_samples: u32,
+    /// Camera position X,Y,Z (overrides the file's camera / automatic framing).
+    #[arg(long, value_parser = parse_vec3)]
+    pub(crate) eye: Option<[f32; 3]>,
+    /// Camera target X,Y,Z.
+    #[arg(long, value_parser = parse_vec3)]
+    pub(crate) target: Option<[f32; 3]>,
+    /// Camera up vector X,Y,Z.
+    #[arg(long, value_parser = parse_vec3)]
+    pub(crate) up: Option<[f32; 3]>,
+    /// Vertical field of view in degrees.
+    #[arg(long)]
+    pub(crate) fov: Option<f32>,
+    /// Also write the uncompressed T (P × l f32, row-major, .npy) — small images only.
+    #[arg(long)]
+    pub(crate) raw: Option<PathBuf>,
+    /// Seed of the random row sample for the global basis.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub(crate) quiet: bool,
+}
+
+/// `relight info`.
+#[derive(Args, Debug)]
+pub(crate) struct InfoArgs {
+    /// Model file.
+    pub(crate) model: PathBuf,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// `relight render`.
+#[derive(Args, Debug)]
+pub(crate) struct RenderArgs {
+    /// Model file.
+    pub(crate) model: PathBuf,
+    /// Environment map (.exr / .hdr, lat-long or cube), or `sky` for the built-in sky.
+    #[arg(long, default_value = "sky")]
+    pub(crate) env: String,
+    /// Turn the environment about +Y, in degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub(crate) yaw: f32,
+    /// Tilt the environment about +X, in degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub(crate) pitch: f32,
+    /// Roll the environment about +Z, in degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub(crate) roll: f32,
+    /// Exposure in stops.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub(crate) exposure: f32,
+    /// aces | reinhard | none
+    #[arg(long, default_value = "aces")]
+    pub(crate) tonemap: String,
+    /// Run-time truncation: the fraction of each block's squared singular values that may be
+    /// dropped (0 keeps every basis; larger is faster and less accurate).
+    #[arg(long)]
+    pub(crate) accuracy: Option<f32>,
+    /// Output image: .png (tone-mapped sRGB) or .exr (linear).
+    #[arg(short, long, default_value = "render.png")]
+    pub(crate) output: PathBuf,
+    /// Evaluate with the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub(crate) cpu: bool,
+    /// Uncompressed T (.npy from `bake --raw`) to measure the image error against T·L.
+    #[arg(long)]
+    pub(crate) reference: Option<PathBuf>,
+    /// Sun elevation of the built-in sky, degrees.
+    #[arg(long, default_value_t = 35.0, allow_hyphen_values = true)]
+    pub(crate) sun_elevation: f32,
+    /// Sun azimuth of the built-in sky, degrees (0 = towards −Z, 90 = towards +X).
+    #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
+    pub(crate) sun_azimuth: f32,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("expected X,Y,Z, got `{s}`"));
+    }
+    let mut v = [0.0f32; 3];
+    for (dst, p) in v.iter_mut().zip(&parts) {
+        *dst = p.parse().map_err(|_| format!("`{p}` is not a number"))?;
+        if !dst.is_finite() {
+            return Err(format!("`{p}` is not finite"));
+        }
+    }
+    Ok(v)
+}
+
+/// Parses `256` or `320x240` into (width, height).
+pub(crate) fn parse_res(s: &str) -> anyhow::Result<(u32, u32)> {
+    let (w, h) = match s.split_once(['x', 'X']) {
+        Some((w, h)) => (w.trim().parse::<u32>()?, h.trim().parse::<u32>()?),
+        None => {
+            let n = s.trim().parse::<u32>()?;
+            (n, n)
+        }
+    };
+    anyhow::ensure!(w > 0 && h > 0, "image size {w}×{h} has no pixels");
+    Ok((w, h))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resolutions_parse() {
+        assert_eq!(parse_res("64").unwrap(), (64, 64));
+        assert_eq!(parse_res("320x240").unwrap(), (320, 240));
+        assert!(parse_res("0").is_err());
+        assert!(parse_res("abc").is_err());
+    }
+
+    #[test]
+    fn vectors_parse() {
+        assert_eq!(parse_vec3("1, 2,3").unwrap(), [1.0, 2.0, 3.0]);
+        assert!(parse_vec3("1,2").is_err());
+        assert!(parse_vec3("1,nan,2").is_err());
+    }
+}

@@ -1,0 +1,131 @@
+//! `relight info`: what a model holds and what it costs.
+
+use anyhow::Context;
+use serde_json::{Value, json};
+
+use crate::cli::InfoArgs;
+
+pub(crate) fn run(args: &InfoArgs) -> anyhow::Result<()> {
+    let bytes = std::fs::metadata(&args.model)
+        .with_context(|| format!("reading {}", args.model.display()))?
+        .len();
+    let model = compress::Model::read(&args.model)
+        .with_context(|| format!("reading {}", args.model.display()))?;
+    let mut summary = summary(&model, None);
+    summary["bytes"] = json!(bytes);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!("{}", args.model.display());
+        println!("{}", describe(&model));
+    }
+    Ok(())
+}
+
+fn meta(model: &compress::Model) -> Value {
+    serde_json::from_str(&model.meta_json).unwrap_or(Value::Null)
+}
+
+/// The DESIGN §9 summary keys of a model (`bake --json`, `info --json`).
+pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Value {
+    let meta = meta(model);
+    let report = &meta["report"];
+    let mut seconds = report["seconds"].clone();
+    if !seconds.is_object() {
+        seconds = json!({});
+    }
+    if let Some(t) = total_seconds {
+        seconds["total"] = json!(t);
+    }
+    if let Some(b) = meta["seconds"]["bake_and_compress"].as_f64() {
+        seconds["bake"] = json!(b);
+    }
+    let mut effects = serde_json::Map::new();
+    if let Some(list) = meta["effects"].as_array() {
+        for e in list {
+            if let Some(name) = e["name"].as_str() {
+                effects.insert(
+                    name.to_string(),
+                    json!({ "on": e["on"], "reason": e["reason"], "seconds": e["seconds"], "rays": e["rays"] }),
+                );
+            }
+        }
+    }
+    json!({
+        "width": model.width,
+        "height": model.height,
+        "cube": model.cube,
+        "lights": model.lights(),
+        "N": model.n_global,
+        "method": model.method,
+        "tolerance": model.tolerance,
+        "blocks": model.blocks.len(),
+        "active_pixels": model.active_pixels(),
+        "cost_per_pixel": model.cost_per_pixel(),
+        "cost_total": model.cost_total(),
+        "rel_error": model.error.rel_error,
+        "global_loss": model.error.global_loss / model.error.norm_t.max(f64::MIN_POSITIVE),
+        "global_pca_cost_per_pixel": model.n_global,
+        "dense_cost_per_pixel": model.lights(),
+        "bytes": model.to_bytes().len(),
+        "seconds": seconds,
+        "rays": meta["rays"],
+        "effects": effects,
+        "scene": meta["scene"],
+        "mu": report["estimate"]["mu"],
+        "p_star": report["estimate"]["p_star"],
+    })
+}
+
+/// Human-readable description of a model.
+pub(crate) fn describe(model: &compress::Model) -> String {
+    let meta = meta(model);
+    let p = model.active_pixels();
+    let n_max = model.blocks.iter().map(|b| b.n).max().unwrap_or(0);
+    let mean_n = if model.blocks.is_empty() {
+        0.0
+    } else {
+        model.blocks.iter().map(|b| b.n as f64).sum::<f64>() / model.blocks.len() as f64
+    };
+    let mut s = format!(
+        "image {}×{} ({} surface pixels), cubemap R = {} (l = {}), method {}, tolerance {}\n\
+         global basis N = {}; {} blocks, n mean {:.1}, max {}\n\
+         cost {:.1} multiply-adds per pixel ({:.3e} per frame): {:.1}× less than global PCA (N), \
+         {:.1}× less than dense T·L (l)\n\
+         achieved relative error ‖T − T̃‖/‖T‖ = {:.4}",
+        model.width,
+        model.height,
+        p,
+        model.cube,
+        model.lights(),
+        model.method,
+        model.tolerance,
+        model.n_global,
+        model.blocks.len(),
+        mean_n,
+        n_max,
+        model.cost_per_pixel(),
+        model.cost_total() as f64,
+        model.n_global as f64 / model.cost_per_pixel().max(1e-12),
+        model.lights() as f64 / model.cost_per_pixel().max(1e-12),
+        model.error.rel_error,
+    );
+    s.push_str("\neffect plan (what the scene calls for, and what it cost to bake):");
+    if let Some(list) = meta["effects"].as_array() {
+        for e in list {
+            s.push_str(&format!(
+                "\n  {:<16} {:<3} {:>8.2} s {:>12} rays  {}",
+                e["name"].as_str().unwrap_or("?"),
+                if e["on"].as_bool().unwrap_or(false) {
+                    "on"
+                } else {
+                    "off"
+                },
+                e["seconds"].as_f64().unwrap_or(0.0),
+                e["rays"].as_u64().unwrap_or(0),
+                e["reason"].as_str().unwrap_or(""),
+            ));
+        }
+    }
+    s
+}

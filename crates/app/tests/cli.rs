@@ -1,0 +1,192 @@
+//! The `relight` binary end to end: bake → info → render, the `--json` keys of DESIGN §9, and
+//! clear errors on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn relight(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args(args)
+        .output()
+        .expect("the relight binary runs")
+}
+
+fn ok_json(args: &[&str]) -> Value {
+    let out = relight(args);
+    assert!(
+        out.status.success(),
+        "relight {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("--json prints JSON on stdout")
+}
+
+fn failure(args: &[&str]) -> String {
+    let out = relight(args);
+    assert!(!out.status.success(), "relight {args:?} should fail");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !err.contains("panicked"),
+        "relight {args:?} panicked:\n{err}"
+    );
+    err
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("relight-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn data(rel: &str) -> String {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data")
+        .join(rel);
+    assert!(p.exists(), "test data {} missing", p.display());
+    p.display().to_string()
+}
+
+#[test]
+fn bake_info_render_round_trip() {
+    let model = tmp("default.relight");
+    let raw = tmp("default.npy");
+    let (m, r) = (model.to_str().unwrap(), raw.to_str().unwrap());
+    let bake = ok_json(&[
+        "bake",
+        "default",
+        "--res",
+        "32",
+        "--cube",
+        "8",
+        "--tolerance",
+        "0.05",
+        "-o",
+        m,
+        "--raw",
+        r,
+        "--json",
+        "--quiet",
+    ]);
+    for key in [
+        "width",
+        "height",
+        "cube",
+        "lights",
+        "N",
+        "method",
+        "tolerance",
+        "blocks",
+        "cost_per_pixel",
+        "cost_total",
+        "rel_error",
+        "global_pca_cost_per_pixel",
+        "bytes",
+        "seconds",
+        "rays",
+        "effects",
+    ] {
+        assert!(!bake[key].is_null(), "bake --json lacks `{key}`: {bake}");
+    }
+    assert_eq!(bake["lights"], 6 * 8 * 8);
+    assert!(bake["rel_error"].as_f64().unwrap() <= 0.05 + 1e-9);
+    for effect in ["shadows", "glossy", "interreflection"] {
+        let e = &bake["effects"][effect];
+        assert!(
+            e["on"].is_boolean() && e["reason"].is_string(),
+            "effect {effect}: {e}"
+        );
+    }
+    // The default scene has a blocker over a ground plane and a glossy sphere.
+    assert_eq!(bake["effects"]["shadows"]["on"], true);
+    assert_eq!(bake["effects"]["glossy"]["on"], true);
+
+    let info = ok_json(&["info", m, "--json"]);
+    assert_eq!(info["N"], bake["N"]);
+    assert_eq!(info["blocks"], bake["blocks"]);
+    assert_eq!(info["cost_per_pixel"], bake["cost_per_pixel"]);
+
+    let png = tmp("default.png");
+    let env = data("envmaps/potsdamer_platz_1k.hdr");
+    let cpu = ok_json(&[
+        "render",
+        m,
+        "--env",
+        &env,
+        "--cpu",
+        "--reference",
+        r,
+        "-o",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    let e = cpu["rel_error"]
+        .as_f64()
+        .expect("render --reference reports rel_error");
+    assert!(e < 0.1, "relit image error {e} against T·L");
+    let img = std::fs::read(&png).unwrap();
+    assert_eq!(&img[1..4], b"PNG");
+
+    let exr = tmp("default.exr");
+    let gpu = ok_json(&[
+        "render",
+        m,
+        "--yaw",
+        "90",
+        "-o",
+        exr.to_str().unwrap(),
+        "--json",
+    ]);
+    for key in [
+        "width",
+        "height",
+        "adapter",
+        "backend",
+        "frame_ms",
+        "cost_per_pixel",
+    ] {
+        assert!(!gpu[key].is_null(), "render --json lacks `{key}`: {gpu}");
+    }
+}
+
+#[test]
+fn bad_input_gets_a_clear_error() {
+    let err = failure(&[
+        "bake",
+        "/nonexistent/scene.glb",
+        "-o",
+        tmp("x.relight").to_str().unwrap(),
+    ]);
+    assert!(err.contains("scene.glb"), "{err}");
+
+    let err = failure(&[
+        "bake",
+        "default",
+        "--res",
+        "200000",
+        "-o",
+        tmp("y.relight").to_str().unwrap(),
+    ]);
+    assert!(
+        err.to_lowercase().contains("memory") || err.contains("GiB"),
+        "{err}"
+    );
+
+    let truncated = tmp("truncated.relight");
+    std::fs::write(&truncated, b"RELIGHT\0 not really a model").unwrap();
+    let err = failure(&["info", truncated.to_str().unwrap()]);
+    assert!(err.contains("truncated.relight"), "{err}");
+
+    let err = failure(&[
+        "render",
+        truncated.to_str().unwrap(),
+        "-o",
+        tmp("z.png").to_str().unwrap(),
+    ]);
+    assert!(err.contains("truncated.relight"), "{err}");
+    assert!(
+        !tmp("z.png").exists(),
+        "a failed render left an image behind"
+    );
+}

@@ -1,0 +1,106 @@
+//! bake → compress on real scenes: the compressed model against the uncompressed T it came from.
+
+use compress::{CompressSettings, Method};
+use relight_tests::{bake_dense, data_dir, reconstruct, rel_frobenius, small};
+
+fn no_progress(_: compress::Progress) {}
+
+fn check_tolerances(scene: &bake::Scene, width: u32, cube: usize) -> anyhow::Result<()> {
+    let (_baker, dense) = bake_dense(scene, &small(width, cube))?;
+    for tol in [0.2, 0.1, 0.05, 0.02] {
+        let cs = CompressSettings {
+            tolerance: tol,
+            ..Default::default()
+        };
+        let (model, _report) = compress::compress(&dense, &cs, &no_progress)?;
+        let measured = rel_frobenius(&model, &reconstruct(&model), &dense.t);
+        assert!(
+            measured <= tol * (1.0 + 1e-6),
+            "tolerance {tol}: measured ‖T − T̃‖/‖T‖ = {measured}"
+        );
+        assert!(
+            (measured - model.error.rel_error).abs() <= 1e-4 * tol.max(measured),
+            "tolerance {tol}: measured {measured} but the model reports {}",
+            model.error.rel_error
+        );
+        assert!(
+            model.cost_per_pixel() < model.n_global as f64,
+            "tolerance {tol}: adaptive cost {} per pixel is not below N = {}",
+            model.cost_per_pixel(),
+            model.n_global
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn default_scene_meets_every_tolerance() -> anyhow::Result<()> {
+    check_tolerances(&bake::default_scene(), 48, 8)
+}
+
+#[test]
+fn real_scene_meets_every_tolerance() -> anyhow::Result<()> {
+    let scene = bake::load_scene(&data_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
+    check_tolerances(&scene, 40, 8)
+}
+
+/// Sweeps fixed block sizes and CPCA cluster counts (paper Fig. 9a, b) and checks that the
+/// adaptive quadtree lands near the bottom of both curves, and that the predicted p* is within a
+/// factor 2 of the best fixed block size.
+fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow::Result<()> {
+    let (_baker, dense) = bake_dense(scene, &small(width, cube))?;
+    let cost = |method: Method| -> anyhow::Result<(f64, compress::CompressReport)> {
+        let cs = CompressSettings {
+            tolerance: 0.05,
+            method,
+            ..Default::default()
+        };
+        let (model, report) = compress::compress(&dense, &cs, &no_progress)?;
+        Ok((model.cost_per_pixel(), report))
+    };
+    let (adaptive, report) = cost(Method::Adaptive)?;
+    let mut best_fixed = (f64::INFINITY, 0);
+    for b in [2, 4, 8, 16, 32] {
+        let (c, _) = cost(Method::Blocks(b))?;
+        eprintln!("blocks:{b:<3} cost/pixel {c:.2}");
+        if c < best_fixed.0 {
+            best_fixed = (c, b);
+        }
+    }
+    let mut best_cpca = f64::INFINITY;
+    for k in [4, 16, 64] {
+        let (c, _) = cost(Method::Cpca(k))?;
+        eprintln!("cpca:{k:<4} cost/pixel {c:.2}");
+        best_cpca = best_cpca.min(c);
+    }
+    eprintln!(
+        "adaptive {adaptive:.2}, best fixed {:.2} (B = {}), best CPCA {best_cpca:.2}, p* = {:?}",
+        best_fixed.0, best_fixed.1, report.estimate.p_star
+    );
+    assert!(
+        adaptive < best_fixed.0,
+        "adaptive {adaptive} ≥ best fixed {best_fixed:?}"
+    );
+    assert!(
+        adaptive < best_cpca * 1.1,
+        "adaptive {adaptive} ≫ best CPCA {best_cpca}"
+    );
+    let p_best = (best_fixed.1 * best_fixed.1) as f64;
+    let p_star = report.estimate.p_star.unwrap_or(f64::NAN);
+    assert!(
+        p_star.is_finite() && p_star / p_best <= 2.0 && p_best / p_star <= 2.0,
+        "predicted p* = {p_star} vs best fixed block of {p_best} pixels"
+    );
+    Ok(())
+}
+
+#[test]
+fn adaptive_is_near_the_minimum_on_the_default_scene() -> anyhow::Result<()> {
+    adaptive_beats_sweeps(&bake::default_scene(), 64, 8)
+}
+
+#[test]
+fn adaptive_is_near_the_minimum_on_a_real_scene() -> anyhow::Result<()> {
+    let scene = bake::load_scene(&data_dir().join("scenes/TransmissionTest.glb"))?;
+    adaptive_beats_sweeps(&scene, 64, 8)
+}
