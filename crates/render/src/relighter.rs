@@ -19,7 +19,7 @@ use wgpu::util::DeviceExt;
 use crate::env::Environment;
 use crate::error::RenderError;
 use crate::shaders;
-use crate::validate::{cost_with_keep, keep_counts, validate_model};
+use crate::validate::{cost_with_keep, keep_counts_of, validate_model};
 use crate::{FrameParams, Image};
 
 /// Pixels per pass-3 workgroup (one tile of `U_i`).
@@ -185,6 +185,7 @@ pub struct Relighter {
     gpu_blocks: Vec<GpuBlock>,
     accuracy: Option<f32>,
     keep: Vec<u32>,
+    cost_total: u64,
     pipelines: Pipelines,
     frame_buf: wgpu::Buffer,
     blocks_buf: wgpu::Buffer,
@@ -645,7 +646,7 @@ impl Relighter {
             usage: wgpu::TextureUsages::STORAGE_BINDING
                 | wgpu::TextureUsages::TEXTURE_BINDING
                 | wgpu::TextureUsages::COPY_SRC,
-            view_formats: &[],
+            view_formats: &[wgpu::TextureFormat::Rgba8UnormSrgb],
         });
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         let tonemap_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -805,6 +806,7 @@ impl Relighter {
             sigma: model.sigma.clone(),
             gpu_blocks,
             accuracy: None,
+            cost_total: model.cost_total(),
             keep,
             pipelines,
             frame_buf,
@@ -970,15 +972,8 @@ impl Relighter {
             }
         }
         if params.accuracy != self.accuracy {
-            let model = Model {
-                n_global: self.n_global,
-                blocks: std::mem::take(&mut self.model_blocks),
-                sigma: std::mem::take(&mut self.sigma),
-                ..Default::default()
-            };
-            self.keep = keep_counts(&model, params.accuracy);
-            self.model_blocks = model.blocks;
-            self.sigma = model.sigma;
+            self.keep = keep_counts_of(&self.model_blocks, &self.sigma, params.accuracy);
+            self.cost_total = cost_with_keep(&self.model_blocks, self.n_global, &self.keep);
             for (g, &k) in self.gpu_blocks.iter_mut().zip(&self.keep) {
                 g.keep = k;
             }
@@ -1092,14 +1087,7 @@ impl Relighter {
             }
             None => None,
         };
-        let cost_total = cost_with_keep(
-            &Model {
-                n_global: self.n_global,
-                blocks: self.model_blocks.clone(),
-                ..Default::default()
-            },
-            &self.keep,
-        );
+        let cost_total = self.cost_total;
         Ok(FrameStats {
             gpu_ms: pass_ms.map(|p| p.0),
             pass_ms: pass_ms.map(|p| p.1),
@@ -1199,10 +1187,22 @@ impl Relighter {
         })
     }
 
-    /// The display texture (`Rgba8Unorm` holding sRGB-encoded values; `TEXTURE_BINDING`), for
-    /// showing in egui.
+    /// The display texture: `Rgba8Unorm` holding sRGB-encoded values (the tone map writes it
+    /// as a storage texture), usable as `TEXTURE_BINDING` and `COPY_SRC`. Its view formats
+    /// include `Rgba8UnormSrgb`; see [`output_view_srgb`](Self::output_view_srgb).
     pub fn output_texture(&self) -> &wgpu::Texture {
         &self.texture
+    }
+
+    /// A view of the display texture as `Rgba8UnormSrgb`, so that sampling returns linear
+    /// values (what egui-wgpu's shader expects of a registered native texture).
+    pub fn output_view_srgb(&self) -> wgpu::TextureView {
+        self.texture.create_view(&wgpu::TextureViewDescriptor {
+            label: Some("display (sRGB view)"),
+            format: Some(wgpu::TextureFormat::Rgba8UnormSrgb),
+            usage: Some(wgpu::TextureUsages::TEXTURE_BINDING),
+            ..Default::default()
+        })
     }
 
     /// Host → GPU uploads since [`new`](Self::new): every `queue.write_buffer` (one per frame

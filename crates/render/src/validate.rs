@@ -1,7 +1,7 @@
 //! Consistency checks of a [`Model`] before anything indexes into it, so that a damaged or
 //! hand-made model is an error, never a panic or an out-of-bounds GPU read.
 
-use compress::Model;
+use compress::{Block, Model};
 
 use crate::error::RenderError;
 
@@ -90,15 +90,20 @@ pub fn validate_model(m: &Model) -> Result<(), RenderError> {
 /// Per block, how many local bases to use: all of them for `None`; otherwise the smallest
 /// `k_i ≤ n_i` whose discarded squared singular values stay within the fraction `accuracy`
 /// of the block's total, `Σ_{m ≥ k_i} σ_m² ≤ accuracy · Σ_m σ_m²` (0 keeps every basis with
-/// a non-zero σ, 1 keeps none).
+/// a non-zero σ, 1 keeps none). The model must have passed [`validate_model`].
 pub fn keep_counts(m: &Model, accuracy: Option<f32>) -> Vec<u32> {
-    m.blocks
+    keep_counts_of(&m.blocks, &m.sigma, accuracy)
+}
+
+/// [`keep_counts`] from a block table and its singular values.
+pub fn keep_counts_of(blocks: &[Block], sigma: &[f32], accuracy: Option<f32>) -> Vec<u32> {
+    blocks
         .iter()
         .map(|b| {
             let Some(f) = accuracy else { return b.n };
             let f = f.clamp(0.0, 1.0) as f64;
             let off = b.sigma_offset as usize;
-            let s = &m.sigma[off..off + b.n as usize];
+            let s = &sigma[off..off + b.n as usize];
             let mut suffix = vec![0.0f64; s.len() + 1];
             for k in (0..s.len()).rev() {
                 suffix[k] = suffix[k + 1] + (s[k] as f64) * (s[k] as f64);
@@ -111,11 +116,12 @@ pub fn keep_counts(m: &Model, accuracy: Option<f32>) -> Vec<u32> {
         .collect()
 }
 
-/// Cost `Σ k_i (N + p_i)` in multiply-adds of the blocks with `keep` bases each.
-pub fn cost_with_keep(m: &Model, keep: &[u32]) -> u64 {
-    m.blocks
+/// Cost `Σ k_i (N + p_i)` in multiply-adds (per colour channel) of the blocks with `keep`
+/// bases each.
+pub fn cost_with_keep(blocks: &[Block], n_global: u32, keep: &[u32]) -> u64 {
+    blocks
         .iter()
         .zip(keep)
-        .map(|(b, &k)| k as u64 * (m.n_global as u64 + b.p as u64))
+        .map(|(b, &k)| k as u64 * (n_global as u64 + b.p as u64))
         .sum()
 }

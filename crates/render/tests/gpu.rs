@@ -267,6 +267,8 @@ fn display_output_matches_the_cpu_tone_map() {
     }
     let tex = r.output_texture();
     assert!(tex.usage().contains(wgpu::TextureUsages::TEXTURE_BINDING));
+    let view = r.output_view_srgb();
+    drop(view);
 }
 
 #[test]
@@ -342,4 +344,20 @@ fn bad_models_are_clear_errors() {
         assert!(err.to_string().contains(word), "{word}: {err}");
         assert!(cpu::render(&m, &env, &FrameParams::default()).is_err());
     }
+}
+
+#[test]
+fn a_lost_device_is_an_error_not_a_panic() {
+    let Some(gpu) = common::gpu() else { return };
+    let model = random_model(&spec(4));
+    let env = sky_environment_with_res(&SkyParams::default(), 8);
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+    r.render(&gpu.device, &gpu.queue, &FrameParams::default())
+        .unwrap();
+    gpu.device.destroy();
+    let err = r
+        .render(&gpu.device, &gpu.queue, &FrameParams::default())
+        .expect_err("rendered on a destroyed device");
+    eprintln!("{err}");
+    assert!(r.read_linear(&gpu.device, &gpu.queue).is_err());
 }
