@@ -76,7 +76,7 @@ fn bases_of(
     x: MatRef<'_, f64>,
     clusters: &[Vec<usize>],
     m: Option<usize>,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<(Vec<Mat<f64>>, f64), CompressError> {
     let specs: Vec<(Mat<f64>, Spectrum)> = clusters
         .par_iter()
@@ -111,7 +111,7 @@ fn cluster(
     rows: &[usize],
     k: usize,
     iters: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     seed: u64,
 ) -> Result<Vec<Vec<usize>>, CompressError> {
     let mut rng = Pcg64::seed_from_u64(seed);
@@ -178,14 +178,21 @@ fn leaf_of(
     pixels: &[u32],
     rows: &mut [usize],
     width: u32,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<Leaf, CompressError> {
     rows.sort_unstable();
     let xc = gather_rows(x, rows);
     let spec = factor(xc.as_ref(), ctx.path)?;
     let px: Vec<u32> = rows.iter().map(|&r| pixels[r]).collect();
     let k = spec.smallest_n(ctx.tau_keep * rows.len() as f64);
-    Ok(Leaf::new(bounding(&px, width), px, xc.as_ref(), &spec, k))
+    Ok(Leaf::new(
+        bounding(&px, width),
+        px,
+        xc.as_ref(),
+        &spec,
+        k,
+        ctx.gram.as_ref(),
+    ))
 }
 
 /// CPCA with `k` clusters over all rows of `x` (`pixels[i]` is row `i`'s pixel).
@@ -195,7 +202,7 @@ pub(crate) fn cpca(
     width: u32,
     k: usize,
     iters: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     seed: u64,
 ) -> Result<Vec<Leaf>, CompressError> {
     let rows: Vec<usize> = (0..x.nrows()).collect();
@@ -214,7 +221,7 @@ fn split_two(
     spec: &Spectrum,
     n: usize,
     iters: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<Vec<Vec<usize>>, CompressError> {
     let col = if spec.sigma.len() > 1 && spec.sigma[1] > 0.0 {
         1
@@ -259,7 +266,7 @@ pub(crate) fn cpca_adaptive(
     width: u32,
     initial: usize,
     iters: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     seed: u64,
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let rows: Vec<usize> = (0..x.nrows()).collect();
@@ -281,7 +288,7 @@ fn best_split(
     x: MatRef<'_, f64>,
     c: Vec<usize>,
     iters: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     stats: &mut TreeStats,
 ) -> Result<(f64, Vec<Vec<usize>>), CompressError> {
     let min_size = (ctx.min_block * ctx.min_block).max(1);

@@ -13,7 +13,8 @@
 
 use faer::MatRef;
 
-use crate::linalg::{Spectrum, to_f32_rows};
+use crate::basis::quad_form_rows;
+use crate::linalg::{Spectrum, matmul, to_f32_rows};
 use crate::model::Block;
 use crate::rows::Rect;
 
@@ -38,22 +39,49 @@ pub(crate) struct Leaf {
 
 impl Leaf {
     /// Keeps the first `k` vectors of `spec` for the rows `x` of `pixels`.
+    ///
+    /// The tails are exact for the stored basis even though its f32 columns are orthonormal
+    /// only to ~1e-8: with `G = V_gᵀV_g`, keeping `W_n = U_nᵀX` loses
+    /// `E − Σ_{k<n} (2‖w_k‖² − w_k G w_kᵀ)` of `‖T‖²` beyond the global loss, where
+    /// `E = 2‖X‖² − Σ x G xᵀ` is what the block can recover at most. These are `σ_k²` up to
+    /// that rounding, and make `global loss² + Σ tails` the exact `‖T − T̃‖²`.
     pub(crate) fn new(
         rect: Rect,
         pixels: Vec<u32>,
         x: MatRef<'_, f64>,
         spec: &Spectrum,
         k: usize,
+        gram: MatRef<'_, f64>,
     ) -> Leaf {
         let k = k.min(spec.sigma.len());
         let w = spec.coefficients(x, k);
+        let e = (2.0 * x.squared_norm_l2() - quad_form_rows(x, gram)).max(0.0);
+        let wg = matmul(w.as_ref(), gram);
+        let mut tails = Vec::with_capacity(k + 1);
+        let mut captured = 0.0;
+        tails.push(e);
+        for r in 0..k {
+            let mut gain = 0.0;
+            for j in 0..w.ncols() {
+                gain += w[(r, j)] * (2.0 * w[(r, j)] - wg[(r, j)]);
+            }
+            captured += gain;
+            tails.push((e - captured).max(0.0));
+        }
+        // Keeping every vector of a complete spectrum loses nothing.
+        if k == spec.sigma.len() && spec.tails[k] == 0.0 && k > 0 {
+            tails[k] = 0.0;
+        }
+        for j in (0..k).rev() {
+            tails[j] = tails[j].max(tails[j + 1]);
+        }
         Leaf {
             rect,
             pixels,
             u: to_f32_rows(spec.u.as_ref(), k),
             w: to_f32_rows(w.as_ref(), w.ncols()),
             sigma: spec.sigma[..k].to_vec(),
-            tails: spec.tails[..=k].to_vec(),
+            tails,
         }
     }
 

@@ -185,13 +185,13 @@ pub fn compress(
 
     // 2. μ estimate (§5.1).
     let t0 = Instant::now();
-    if settings.mu_centres > 0 {
+    if let Some(step) = basis.sample.len().checked_div(settings.mu_centres) {
         progress(Progress {
             stage: "mu estimate",
             done: 0,
             total: 1,
         });
-        let step = (basis.sample.len() / settings.mu_centres).max(1);
+        let step = step.max(1);
         let centres: Vec<u32> = basis
             .sample
             .iter()
@@ -212,6 +212,7 @@ pub fn compress(
 
     let ctx = BlockCtx {
         n_global,
+        gram: &basis.gram,
         tau: tau_est,
         tau_keep: tau_est * KEEP,
         min_block: settings.min_block,
@@ -219,7 +220,8 @@ pub fn compress(
     };
     let (leaves, sums, stats) = match settings.method {
         Method::Adaptive | Method::Blocks(_) => {
-            let pass = |ctx: &BlockCtx| streamed(source, settings, &basis, ctx, &timers, progress);
+            let pass =
+                |ctx: &BlockCtx<'_>| streamed(source, settings, &basis, ctx, &timers, progress);
             let t0 = Instant::now();
             let (leaves, sums, stats) = pass(&ctx)?;
             report.seconds.tiles = t0.elapsed().as_secs_f64();
@@ -398,14 +400,15 @@ fn no_budget(loss2: f64, norm2: f64, tolerance: f64) -> CompressError {
     }
 }
 
-/// `ε² ‖T‖² − ‖T (I − V Vᵀ)‖²`, refusing when the global loss alone exceeds the tolerance (up to
+/// `ε² ‖T‖² − ‖T (I − V Vᵀ)‖²` (squared), refusing when the global loss alone exceeds the tolerance (up to
 /// 1e-12 of ‖T‖², f64 rounding of the sums).
 fn exact_budget(s: &Sums, eps2: f64, tolerance: f64) -> Result<f64, CompressError> {
     let b = eps2 * s.norm2 - s.loss2;
     if b < -1e-12 * s.norm2 {
         return Err(no_budget(s.loss2, s.norm2, tolerance));
     }
-    Ok(b.max(0.0))
+    // 1e-12 ‖T‖² of slack for the rounding of the f64 sums (so that ε = 1 gives the empty model).
+    Ok(b.max(0.0) + 1e-12 * s.norm2)
 }
 
 type Streamed = (Vec<Leaf>, Sums, TreeStats);
@@ -416,7 +419,7 @@ fn streamed(
     source: &dyn TransportSource,
     settings: &CompressSettings,
     basis: &GlobalBasis,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     timers: &Timers,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Streamed, CompressError> {

@@ -117,10 +117,8 @@ impl CompressSettings {
         if !(0.0..=1.0).contains(&self.tolerance) {
             return bad(format!("tolerance {} is not in [0, 1]", self.tolerance));
         }
-        if let Some(e) = self.energy {
-            if !(e > 0.0 && e <= 1.0) {
-                return bad(format!("energy {e} is not in (0, 1]"));
-            }
+        if let Some(e) = self.energy.filter(|e| !(*e > 0.0 && *e <= 1.0)) {
+            return bad(format!("energy {e} is not in (0, 1]"));
         }
         if self.tile == 0 || self.min_block == 0 {
             return bad("tile and min_block must be positive".into());

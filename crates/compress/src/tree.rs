@@ -65,8 +65,10 @@ impl TreeStats {
 
 /// Per-pixel budgets and limits shared by every block of a pass.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct BlockCtx {
+pub(crate) struct BlockCtx<'a> {
     pub n_global: usize,
+    /// `V_gᵀ V_g` of the stored basis, for the exact loss accounting of [`Leaf`].
+    pub gram: &'a faer::Mat<f64>,
     /// Per-pixel squared-error budget the split decisions use.
     pub tau: f64,
     /// Per-pixel budget whose vectors a leaf keeps (`≤ tau`).
@@ -113,7 +115,7 @@ fn node(
     tile: &TileData,
     width: u32,
     rect: Rect,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<Option<Node>, CompressError> {
     let rows: Vec<usize> = tile
         .pixels
@@ -135,11 +137,18 @@ fn node(
     }))
 }
 
-fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx) -> Leaf {
+fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx<'_>) -> Leaf {
     let p = nd.rows.len();
     let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
     let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
-    Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k)
+    Leaf::new(
+        nd.rect,
+        pixels,
+        nd.x.as_ref(),
+        &nd.spec,
+        k,
+        ctx.gram.as_ref(),
+    )
 }
 
 /// Adaptive quadtree over one tile (paper §4.2). A block is split when `d = c − c′ > 0`, where
@@ -150,7 +159,7 @@ fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx) -> Leaf {
 pub(crate) fn quadtree(
     tile: &TileData,
     width: u32,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let mut stats = TreeStats::default();
     let Some(root) = node(tile, width, tile.rect, ctx)? else {
@@ -165,7 +174,7 @@ fn best_subtree(
     tile: &TileData,
     width: u32,
     nd: Node,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
     stats: &mut TreeStats,
 ) -> Result<(f64, Vec<Leaf>), CompressError> {
     let p = nd.rows.len();
@@ -215,7 +224,7 @@ pub(crate) fn fixed_blocks(
     tile: &TileData,
     width: u32,
     b: usize,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<Vec<Leaf>, CompressError> {
     let mut leaves = Vec::new();
     let r = tile.rect;
@@ -240,9 +249,9 @@ pub(crate) fn single_leaf(
     rect: Rect,
     pixels: Vec<u32>,
     x: MatRef<'_, f64>,
-    ctx: &BlockCtx,
+    ctx: &BlockCtx<'_>,
 ) -> Result<Leaf, CompressError> {
     let spec = factor(x, ctx.path)?;
     let k = spec.smallest_n(ctx.tau_keep * pixels.len() as f64);
-    Ok(Leaf::new(rect, pixels, x, &spec, k))
+    Ok(Leaf::new(rect, pixels, x, &spec, k, ctx.gram.as_ref()))
 }

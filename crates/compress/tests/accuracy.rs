@@ -60,3 +60,52 @@ fn every_method_meets_the_tolerance() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// N from nested stratified samples (¼, ½, all of 2048 rows) is stable.
+#[test]
+fn global_basis_count_is_stable_in_the_sample_size() -> anyhow::Result<()> {
+    let src = structured(64, 64, 6, 40.0);
+    let s = CompressSettings {
+        method: Method::Blocks(8),
+        mu_centres: 0,
+        ..Default::default()
+    };
+    let (_, r) = compress(&src, &s, &|_| {})?;
+    eprintln!("{:?}", r.n_by_sample);
+    assert_eq!(r.n_by_sample.len(), 3);
+    let (half, full) = (r.n_by_sample[1][1] as f64, r.n_by_sample[2][1] as f64);
+    assert!(
+        (full - half).abs() <= 0.1 * full,
+        "N {half} at half the sample vs {full}"
+    );
+    assert!(r.rel_error <= 0.05);
+    Ok(())
+}
+
+/// Pixels outside the mask are never compressed, and the error is measured over active pixels.
+#[test]
+fn masked_pixels_are_left_out() -> anyhow::Result<()> {
+    let mut src = structured(16, 16, 4, 30.0);
+    src.mask = (0..256).map(|p| (p % 16) * (p / 16) % 5 != 1).collect();
+    for method in [
+        Method::Adaptive,
+        Method::Blocks(4),
+        Method::Cpca(4),
+        Method::CpcaAdaptive,
+        Method::Global,
+    ] {
+        let s = CompressSettings {
+            method,
+            tile: 16,
+            ..Default::default()
+        };
+        let (m, r) = compress(&src, &s, &|_| {})?;
+        let active = src.mask.iter().filter(|&&a| a).count();
+        assert_eq!(m.active_pixels(), active);
+        assert_eq!(m.blocks.iter().map(|b| b.p as usize).sum::<usize>(), active);
+        assert!(m.pixels.iter().all(|&p| src.mask[p as usize]));
+        assert!(common::measured_error(&src, &m) <= 0.05 + 1e-7);
+        assert!(r.rel_error <= 0.05);
+    }
+    Ok(())
+}

@@ -1,0 +1,95 @@
+//! The d-metric (paper eqs. 19–23) decides splits as the equations say.
+
+use compress::tree::{cost, d_metric, mu, split_gain};
+use compress::{CompressSettings, DenseSource, Method, compress};
+
+#[test]
+fn d_metric_matches_the_closed_form() {
+    // μ = 12/(4·10) = 0.3: d = 0.7·10·64 + (1 − 1.2)·10·100 = 448 − 200 = 248.
+    assert!((d_metric(10, 64, &[3, 3, 3, 3], 100) - 248.0).abs() < 1e-9);
+    // μ = 0.8: d = 0.2·640 + (1 − 3.2)·1000 = −2072.
+    assert!((d_metric(10, 64, &[8, 8, 8, 8], 100) + 2072.0).abs() < 1e-9);
+    assert_eq!(mu(10, &[8, 8, 8, 8]), Some(0.8));
+    assert_eq!(mu(0, &[0, 0]), None);
+    assert_eq!(d_metric(0, 64, &[0, 0, 0, 0], 100), 0.0);
+    // With equal children, c − c′ (eq. 22) equals eq. (23).
+    for nj in [[1, 2, 3, 4], [5, 5, 5, 5], [0, 9, 2, 7]] {
+        let ch: Vec<(usize, usize)> = nj.iter().map(|&n| (n, 16)).collect();
+        assert!((split_gain(6, 64, &ch, 50) - d_metric(6, 64, &nj, 50)).abs() < 1e-9);
+    }
+    assert_eq!(cost(3, 10, 7), 51.0);
+}
+
+/// 4 × 4 image, 6 lights. Each pixel's row is a combination of four orthogonal light patterns.
+fn image(rows: impl Fn(usize, usize) -> [f32; 4]) -> DenseSource {
+    let l = 6;
+    let mut t = vec![0.0f32; 16 * l];
+    for y in 0..4 {
+        for x in 0..4 {
+            let c = rows(x, y);
+            for k in 0..4 {
+                t[(y * 4 + x) * l + k] = c[k];
+            }
+        }
+    }
+    DenseSource {
+        width: 4,
+        height: 4,
+        lights: l,
+        t,
+        mask: Vec::new(),
+    }
+}
+
+fn settings() -> CompressSettings {
+    CompressSettings {
+        tolerance: 1e-4,
+        tile: 4,
+        min_block: 2,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn splitting_pays_when_each_quadrant_is_rank_one() -> anyhow::Result<()> {
+    // Quadrant q uses pattern q only: parent n = 4, children n = 1, μ = 1/4,
+    // d = (3/4)·4·16 + 0 = 48 > 0.
+    let src = image(|x, y| {
+        let q = (y / 2) * 2 + x / 2;
+        let mut c = [0.0; 4];
+        c[q] = 1.0 + (x + 3 * y) as f32 * 0.1;
+        c
+    });
+    assert!(d_metric(4, 16, &[1, 1, 1, 1], 4) > 0.0);
+    let (m, r) = compress(&src, &settings(), &|_| {})?;
+    assert_eq!(m.n_global, 4);
+    assert_eq!(m.blocks.len(), 4, "{:?}", m.blocks);
+    assert!(m.blocks.iter().all(|b| b.n == 1 && b.p == 4));
+    assert_eq!(m.cost_total(), 4 * (4 + 4));
+    assert_eq!(r.splits_taken, 1);
+    Ok(())
+}
+
+#[test]
+fn splitting_does_not_pay_when_every_quadrant_is_full_rank() -> anyhow::Result<()> {
+    // Every quadrant holds all four patterns: children n = 4, μ = 1, d = (1 − 4)·4·4 < 0.
+    let src = image(|x, y| {
+        let mut c = [0.1; 4];
+        c[x % 2 + 2 * (y % 2)] = 1.0 + (x + y) as f32 * 0.05;
+        c
+    });
+    assert!(d_metric(4, 16, &[4, 4, 4, 4], 4) < 0.0);
+    let (m, r) = compress(&src, &settings(), &|_| {})?;
+    assert_eq!(m.blocks.len(), 1, "{:?}", m.blocks);
+    assert_eq!((m.blocks[0].n, m.blocks[0].p), (4, 16));
+    assert_eq!(r.splits_taken, 0);
+    assert!(r.splits_tried >= 1);
+    // The same matrix cut into fixed 2 × 2 blocks costs more, as d < 0 said.
+    let fixed = CompressSettings {
+        method: Method::Blocks(2),
+        ..settings()
+    };
+    let (mf, _) = compress(&src, &fixed, &|_| {})?;
+    assert!(mf.cost_total() > m.cost_total());
+    Ok(())
+}
