@@ -109,3 +109,48 @@ fn masked_pixels_are_left_out() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// A small sample misjudges the budget; the bound still holds (via the exact re-truncation or
+/// the second pass), or the compression refuses because the basis itself loses too much.
+#[test]
+fn small_samples_keep_the_guarantee() -> anyhow::Result<()> {
+    let src = structured(32, 32, 6, 40.0);
+    let mut passes = 0;
+    for (sample_rows, energy) in [
+        (24, None),
+        (48, None),
+        (96, None),
+        (24, Some(0.99999)),
+        (200, Some(0.9995)),
+    ] {
+        let s = CompressSettings {
+            sample_rows,
+            energy,
+            tolerance: 0.05,
+            tile: 16,
+            ..Default::default()
+        };
+        match compress(&src, &s, &|_| {}) {
+            Ok((m, r)) => {
+                let e = measured_error(&src, &m);
+                eprintln!(
+                    "sample {sample_rows}: N {} est. loss {:.4} true {:.4} second pass {} error {e:.5}",
+                    r.n_global,
+                    r.global_loss_estimate / r.norm_t,
+                    r.global_loss / r.norm_t,
+                    r.second_pass
+                );
+                assert!(e <= 0.05 * (1.0 + 1e-6));
+                assert!((e - r.rel_error).abs() < 1e-7);
+                passes += usize::from(r.second_pass);
+            }
+            Err(compress::CompressError::NoBlockBudget { global_rel, .. }) => {
+                eprintln!("sample {sample_rows}: refused, global loss {global_rel}");
+                assert!(global_rel > 0.05);
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    eprintln!("second passes: {passes}");
+    Ok(())
+}

@@ -1,0 +1,243 @@
+//! Compression time split (global basis, projection, block factorisations) and the cost of
+//! every method on a procedural scene with real structure: a ground plane under a cubemap,
+//! Lambert plus a Phong lobe on the left half, cast shadows of three floating spheres, and a
+//! masked-out corner. Also the Gram-versus-SVD choice per block shape.
+//!
+//! `cargo bench -p compress --bench compress` (env: `RES` = 256, `CUBE` = 32,
+//! `METHODS` = "adaptive,blocks:8,blocks:16,global,cpca-adaptive,cpca:64", `TOL` = 0.05).
+
+use std::time::Instant;
+
+use compress::linalg::{FactorPath, factor};
+use compress::{CompressSettings, Method, SourceError, TransportSource, compress};
+use faer::Mat;
+use rayon::prelude::*;
+
+struct Plane {
+    res: usize,
+    dirs: Vec<[f64; 3]>,
+    solid: Vec<f64>,
+}
+
+const SPHERES: [([f64; 3], f64); 3] = [
+    ([-0.6, 0.5, 0.2], 0.45),
+    ([0.8, 0.35, -0.5], 0.3),
+    ([0.2, 0.25, 0.9], 0.22),
+];
+
+impl Plane {
+    fn new(res: usize, cube: usize) -> Plane {
+        let mut dirs = Vec::new();
+        let mut solid = Vec::new();
+        for face in 0..6 {
+            for v in 0..cube {
+                for u in 0..cube {
+                    let a = 2.0 * (u as f64 + 0.5) / cube as f64 - 1.0;
+                    let b = 2.0 * (v as f64 + 0.5) / cube as f64 - 1.0;
+                    let d = match face {
+                        0 => [1.0, -b, -a],
+                        1 => [-1.0, -b, a],
+                        2 => [a, 1.0, b],
+                        3 => [a, -1.0, -b],
+                        4 => [a, -b, 1.0],
+                        _ => [-a, -b, -1.0],
+                    };
+                    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    dirs.push([d[0] / n, d[1] / n, d[2] / n]);
+                    let r2 = 1.0 + a * a + b * b;
+                    solid.push((2.0 / cube as f64).powi(2) / (r2 * r2.sqrt()));
+                }
+            }
+        }
+        Plane { res, dirs, solid }
+    }
+
+    fn row(&self, pixel: usize, out: &mut [f32]) {
+        let (x, y) = (pixel % self.res, pixel / self.res);
+        let px = 4.0 * ((x as f64 + 0.5) / self.res as f64 - 0.5);
+        let pz = 4.0 * ((y as f64 + 0.5) / self.res as f64 - 0.5);
+        let p = [px, 0.0, pz];
+        let cam = [0.0, 5.0, 3.0];
+        let v = {
+            let d = [cam[0] - p[0], cam[1] - p[1], cam[2] - p[2]];
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            [d[0] / n, d[1] / n, d[2] / n]
+        };
+        let refl = [-v[0], v[1], -v[2]];
+        let glossy = x < self.res / 2;
+        for (j, o) in out.iter_mut().enumerate() {
+            let w = self.dirs[j];
+            let cos = w[1];
+            if cos <= 0.0 {
+                *o = 0.0;
+                continue;
+            }
+            let blocked = SPHERES.iter().any(|&(c, r)| {
+                let oc = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+                let b = oc[0] * w[0] + oc[1] * w[1] + oc[2] * w[2];
+                let cc = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - r * r;
+                b < 0.0 && b * b > cc
+            });
+            if blocked {
+                *o = 0.0;
+                continue;
+            }
+            let mut f = 0.7 / std::f64::consts::PI;
+            if glossy {
+                let rc = (refl[0] * w[0] + refl[1] * w[1] + refl[2] * w[2]).max(0.0);
+                f += 0.3 * 32.0 / (2.0 * std::f64::consts::PI) * rc.powi(30);
+            }
+            *o = (f * cos * self.solid[j]) as f32;
+        }
+    }
+}
+
+impl TransportSource for Plane {
+    fn width(&self) -> usize {
+        self.res
+    }
+    fn height(&self) -> usize {
+        self.res
+    }
+    fn lights(&self) -> usize {
+        self.dirs.len()
+    }
+    fn active(&self, pixel: usize) -> bool {
+        let (x, y) = (pixel % self.res, pixel / self.res);
+        // The top-right corner sees the sky directly.
+        !(x > self.res * 3 / 4 && y < self.res / 8)
+    }
+    fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), SourceError> {
+        let l = self.dirs.len();
+        out.par_chunks_mut(l)
+            .zip(pixels.par_iter())
+            .for_each(|(o, &p)| self.row(p as usize, o));
+        Ok(())
+    }
+}
+
+fn env(name: &str, default: &str) -> String {
+    std::env::var(name).unwrap_or_else(|_| default.to_string())
+}
+
+fn main() -> anyhow::Result<()> {
+    // `cargo bench` passes `--bench`; nothing else is parsed.
+    let res: usize = env("RES", "256").parse()?;
+    let cube: usize = env("CUBE", "32").parse()?;
+    let tol: f64 = env("TOL", "0.05").parse()?;
+    let methods = env(
+        "METHODS",
+        "adaptive,blocks:8,blocks:16,global,cpca-adaptive,cpca:64",
+    );
+    let src = Plane::new(res, cube);
+    println!(
+        "scene: plane + 3 sphere shadows, {res}×{res}, R = {cube} (l = {}), ε = {tol}, {} threads",
+        src.lights(),
+        rayon::current_num_threads()
+    );
+
+    // Row generation alone (the "bake" of this procedural source).
+    let all: Vec<u32> = (0..(res * res) as u32)
+        .filter(|&p| src.active(p as usize))
+        .collect();
+    let t0 = Instant::now();
+    let mut buf = vec![0.0f32; 1024 * src.lights()];
+    for chunk in all.chunks(1024) {
+        src.rows(chunk, &mut buf[..chunk.len() * src.lights()])
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    println!(
+        "row generation for all {} active pixels: {:.2} s",
+        all.len(),
+        t0.elapsed().as_secs_f64()
+    );
+
+    println!(
+        "{:<14} {:>4} {:>6} {:>8} {:>8} {:>8} {:>9} | {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} s",
+        "method",
+        "N",
+        "blocks",
+        "cost/px",
+        "N-term",
+        "p-term",
+        "rel.err",
+        "basis",
+        "mu",
+        "tiles",
+        "rows",
+        "proj",
+        "blocks",
+        "total"
+    );
+    for m in methods.split(',') {
+        let method: Method = m.parse()?;
+        let s = CompressSettings {
+            method,
+            tolerance: tol,
+            ..Default::default()
+        };
+        let (_, r) = compress(&src, &s, &|_| {})?;
+        let p = r.active_pixels as f64;
+        println!(
+            "{:<14} {:>4} {:>6} {:>8.2} {:>8.2} {:>8.2} {:>9.6} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2}{}",
+            m,
+            r.n_global,
+            r.blocks,
+            r.cost_per_pixel,
+            r.cost_global_term as f64 / p,
+            r.cost_pixel_term as f64 / p,
+            r.rel_error,
+            r.seconds.global_basis,
+            r.seconds.mu_estimate,
+            r.seconds.tiles,
+            r.seconds.rows,
+            r.seconds.projection,
+            r.seconds.blocks + r.seconds.clustering,
+            r.seconds.total,
+            if r.second_pass { "  (second pass)" } else { "" }
+        );
+        if method == Method::Adaptive {
+            println!(
+                "  estimate: slope {:?} μ {:?} p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
+                r.estimate.slope,
+                r.estimate.mu,
+                r.estimate.p_star,
+                r.estimate.p_star_binary,
+                r.estimate.predicted_clusters,
+                r.mu_measured,
+                r.n_by_sample
+            );
+        }
+    }
+
+    // Gram/eigen versus thin SVD per block shape (p × N), both in f64.
+    println!("\nfactor path per block shape (ms per block, max |σ_gram − σ_svd| / σ_max):");
+    let n = 200;
+    for p in [4usize, 16, 64, 200, 256, 1024, 4096] {
+        let x = Mat::from_fn(p, n, |i, j| {
+            (((i * 31 + j * 17) % 97) as f64 / 97.0).powi(3) + if i == j { 1.0 } else { 0.0 }
+        });
+        let reps = (20_000 / p).clamp(1, 200);
+        let time = |path| -> anyhow::Result<(f64, Vec<f64>)> {
+            let t = Instant::now();
+            let mut s = Vec::new();
+            for _ in 0..reps {
+                s = factor(x.as_ref(), path)?.sigma;
+            }
+            Ok((t.elapsed().as_secs_f64() * 1e3 / reps as f64, s))
+        };
+        let (tg, sg) = time(FactorPath::Gram)?;
+        let (ts, ss) = time(FactorPath::Svd)?;
+        let gap = sg
+            .iter()
+            .zip(&ss)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+            / ss[0];
+        let auto = if p <= n { "gram" } else { "svd" };
+        println!(
+            "  p {p:>5} × N {n}: gram {tg:>9.3} ms  svd {ts:>9.3} ms  gap {gap:.1e}  (auto: {auto})"
+        );
+    }
+    Ok(())
+}
