@@ -4,7 +4,8 @@
 //! (with `KHR_texture_transform`), and the first camera met in the scene's node order.
 //!
 //! Extensions the engine cannot honour (`KHR_lights_punctual` lights, sheen, transmission,
-//! emission, variants, morph targets, skins) are ignored with a warning, never an error.
+//! emission, variants) are ignored with a warning, never an error; morph targets and skins are
+//! ignored (the bind pose is baked).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -18,7 +19,7 @@ use crate::material::{Material, Texture, TextureRef, UvTransform};
 use crate::scene::{MeshData, Scene};
 
 /// Extensions whose effect on a static bake relight reproduces.
-const HONOURED: &[&str] = &["KHR_texture_transform", "KHR_materials_emissive_strength"];
+const HONOURED: &[&str] = &["KHR_texture_transform"];
 
 /// Loads a `.gltf` or `.glb` scene.
 pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {

@@ -1,0 +1,167 @@
+//! Bake throughput (`cargo bench -p bake`).
+//!
+//! Questions, one group each: rays/s of `Baker::rows` against a bare obvhs occlusion loop
+//! over the same rays (the bake should lose ≤ 20 % to everything that is not the ray query),
+//! 1 thread against 2, and the largest shared scene. Before the criterion groups, the full
+//! 256², R = 32 default-scene bake runs once and prints the headline figure (set
+//! `BAKE_BENCH_QUICK=1` to skip it).
+//!
+//! Measured numbers: see the README / the bake report (filled in from a run of this file).
+
+use std::hint::black_box;
+use std::path::Path;
+use std::time::Instant;
+
+use bake::{BakeSettings, Baker, load_scene};
+use criterion::{Criterion, Throughput};
+
+const TILE: u32 = 32;
+
+fn settings() -> BakeSettings {
+    BakeSettings {
+        width: 256,
+        height: 256,
+        cube: 32,
+        ..BakeSettings::default()
+    }
+}
+
+/// Pixels of the `TILE × TILE` tile at tile coordinates `(ty, tx)` of a `width`-wide image.
+fn tile(width: u32, ty: u32, tx: u32) -> Vec<u32> {
+    (0..TILE * TILE)
+        .map(|k| (ty * TILE + k / TILE) * width + tx * TILE + k % TILE)
+        .collect()
+}
+
+/// Rays of the direct term that `rows` traces for `pixels` (measured by the bare loop).
+fn rays_of(baker: &Baker, pixels: &[u32]) -> u64 {
+    baker.occlusion_only(pixels).map(|r| r.0).unwrap_or(0)
+}
+
+fn headline() -> anyhow::Result<()> {
+    let scene = bake::default_scene();
+    let t0 = Instant::now();
+    let baker = Baker::new(&scene, &settings())?;
+    let setup = t0.elapsed().as_secs_f64();
+    println!("{}", baker.plan());
+    let l = baker.cubemap().lights();
+    let tiles = 256 / TILE;
+    let mut out = vec![0.0f32; (TILE * TILE) as usize * l];
+    let before = baker.rays_traced();
+    let t1 = Instant::now();
+    let mut checksum = 0.0f64;
+    for ty in 0..tiles {
+        for tx in 0..tiles {
+            baker.rows(&tile(256, ty, tx), &mut out)?;
+            checksum += out.iter().map(|&v| v as f64).sum::<f64>();
+        }
+    }
+    let bake_s = t1.elapsed().as_secs_f64();
+    let rays = baker.rays_traced() - before;
+    let all: Vec<u32> = (0..256 * 256).collect();
+    let t2 = Instant::now();
+    let (bare_rays, occluded) = baker.occlusion_only(&all)?;
+    let bare_s = t2.elapsed().as_secs_f64();
+    println!(
+        "headline: default scene 256x256, R=32 (l={l}), {} threads: setup {setup:.2} s, \
+         full bake {bake_s:.2} s, {rays} rays, {:.2} Mrays/s (Σ T = {checksum:.1})",
+        rayon::current_num_threads(),
+        rays as f64 / bake_s * 1e-6
+    );
+    println!(
+        "headline: bare obvhs occlusion loop over the same {bare_rays} rays ({occluded} occluded): \
+         {bare_s:.2} s, {:.2} Mrays/s; bake/bare time = {:.3} (non-ray-query overhead {:.1} %)",
+        bare_rays as f64 / bare_s * 1e-6,
+        bake_s / bare_s,
+        100.0 * (1.0 - bare_s / bake_s)
+    );
+    for e in baker.effect_report() {
+        println!(
+            "headline: effect {:<16} on={} seconds={:.2} rays={}",
+            e.name, e.on, e.seconds, e.rays
+        );
+    }
+    Ok(())
+}
+
+fn bench_default(c: &mut Criterion) {
+    let scene = bake::default_scene();
+    let Ok(baker) = Baker::new(&scene, &settings()) else {
+        return;
+    };
+    let l = baker.cubemap().lights();
+    // A tile across the plant's shadow and the sphere (rows 128..160, columns 96..128).
+    let pixels = tile(256, 4, 3);
+    let rays = rays_of(&baker, &pixels);
+    let mut out = vec![0.0f32; pixels.len() * l];
+    let mut g = c.benchmark_group("default_256_R32_tile32");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(rays));
+    g.bench_function("bake_rows", |b| {
+        b.iter(|| baker.rows(black_box(&pixels), &mut out))
+    });
+    g.bench_function("bare_obvhs_occlusion", |b| {
+        b.iter(|| baker.occlusion_only(black_box(&pixels)))
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("threads_default_tile32");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(rays));
+    for threads in [1usize, 2] {
+        let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(threads).build() else {
+            continue;
+        };
+        g.bench_function(format!("{threads}_threads"), |b| {
+            b.iter(|| pool.install(|| baker.rows(black_box(&pixels), &mut out)))
+        });
+    }
+    g.finish();
+}
+
+fn bench_largest(c: &mut Criterion) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/scenes/MetalRoughSpheresNoTextures.glb");
+    let t0 = Instant::now();
+    let Ok(scene) = load_scene(&path) else {
+        println!("largest scene not found at {}", path.display());
+        return;
+    };
+    let load = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let Ok(baker) = Baker::new(&scene, &settings()) else {
+        return;
+    };
+    println!(
+        "MetalRoughSpheresNoTextures: {} tris, load {load:.2} s, BVH + G-buffer + plan {:.2} s\n{}",
+        scene.triangle_count(),
+        t1.elapsed().as_secs_f64(),
+        baker.plan()
+    );
+    let l = baker.cubemap().lights();
+    // The centre tile of the image (the sphere grid).
+    let pixels = tile(256, 4, 4);
+    let rays = rays_of(&baker, &pixels);
+    let mut out = vec![0.0f32; pixels.len() * l];
+    let mut g = c.benchmark_group("metal_rough_spheres_256_R32_tile32");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(rays));
+    g.bench_function("bake_rows", |b| {
+        b.iter(|| baker.rows(black_box(&pixels), &mut out))
+    });
+    g.bench_function("bare_obvhs_occlusion", |b| {
+        b.iter(|| baker.occlusion_only(black_box(&pixels)))
+    });
+    g.finish();
+}
+
+fn main() -> anyhow::Result<()> {
+    if std::env::var_os("BAKE_BENCH_QUICK").is_none() {
+        headline()?;
+    }
+    let mut c = Criterion::default().configure_from_args();
+    bench_default(&mut c);
+    bench_largest(&mut c);
+    c.final_summary();
+    Ok(())
+}
