@@ -61,6 +61,8 @@ pub(crate) struct Shown {
     pub(crate) origin: String,
     /// `relighter.buffer_writes()` right after the upload.
     pub(crate) writes_after_load: u64,
+    /// The block overlay at its last on-screen size.
+    pub(crate) overlay: Option<super::overlay::OverlayTexture>,
 }
 
 /// What the model job hands back: the model uploaded on the job's thread.
@@ -69,6 +71,8 @@ pub(crate) struct Uploaded {
     blocks: Vec<compress::Block>,
     relighter: render::Relighter,
     origin: String,
+    /// The environment the model was uploaded with.
+    env: Arc<render::Environment>,
 }
 
 /// The bake settings dialog (for a glTF, or to re-bake the default scene).
@@ -297,6 +301,7 @@ impl ViewerApp {
                 blocks: model.blocks.clone(),
                 relighter,
                 origin,
+                env,
             })
         }));
     }
@@ -350,12 +355,17 @@ impl ViewerApp {
             blocks,
             mut relighter,
             origin,
+            env: used,
         } = up;
-        // The model may have been uploaded with an environment that has changed since.
-        if let Some(env) = &self.env
-            && let Err(e) = relighter.set_environment(&self.gpu.device, &self.gpu.queue, env)
-        {
-            self.report_error(format!("setting the environment: {e:#}"));
+        // The environment may have changed while the model was loading.
+        match &self.env {
+            Some(env) if !Arc::ptr_eq(env, &used) => {
+                if let Err(e) = relighter.set_environment(&self.gpu.device, &self.gpu.queue, env) {
+                    self.report_error(format!("setting the environment: {e:#}"));
+                }
+            }
+            Some(_) => {}
+            None => self.env = Some(used),
         }
         let view = relighter
             .output_texture()
@@ -384,6 +394,7 @@ impl ViewerApp {
             texture,
             origin,
             writes_after_load,
+            overlay: None,
         });
         self.last_params = None;
     }
@@ -436,7 +447,7 @@ impl ViewerApp {
     /// The central image: the relit texture, letterboxed, with drag to turn the light and the
     /// block overlay on top.
     fn image_ui(&mut self, ui: &mut egui::Ui) {
-        let Some(shown) = &self.shown else {
+        let Some(shown) = &mut self.shown else {
             self.image_rect = None;
             ui.centered_and_justified(|ui| match &self.model_job {
                 Some(job) => ui.label(format!("{} …", job.title)),
@@ -467,7 +478,14 @@ impl ViewerApp {
             egui::Color32::WHITE,
         );
         if self.show_overlay {
-            super::overlay::draw_blocks(&painter, rect, &shown.stats, &shown.blocks, ppp);
+            super::overlay::draw_blocks(
+                ui,
+                &painter,
+                rect,
+                &shown.stats,
+                &shown.blocks,
+                &mut shown.overlay,
+            );
         }
         if response.dragged() {
             let d = response.drag_delta();

@@ -13,6 +13,8 @@ use serde_json::json;
 
 /// Rows per light in the random sample the global basis of a bake started here is fitted to.
 const SAMPLE_ROWS_PER_LIGHT: usize = 6;
+/// Cap on that sample: its f64 SVD grows with rows × lights².
+const MAX_SAMPLE_ROWS: usize = 16_384;
 
 /// Progress of a job, as the window shows it.
 #[derive(Clone, Debug)]
@@ -307,7 +309,7 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
         // (the global basis then loses 23 % of ‖T‖); a few rows per light fit it.
         sample_rows: defaults
             .sample_rows
-            .max(SAMPLE_ROWS_PER_LIGHT * baker.cubemap().lights()),
+            .max((SAMPLE_ROWS_PER_LIGHT * baker.cubemap().lights()).min(MAX_SAMPLE_ROWS)),
         ..defaults
     };
     let source = crate::source::BakeSource { baker: &baker };

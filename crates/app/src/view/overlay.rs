@@ -6,43 +6,87 @@ use eframe::egui::{self, Color32, Pos2, Rect, Stroke, pos2, vec2};
 use super::light::LightState;
 use super::stats::{DimPoint, Legend, SizeBar};
 
-/// Width of a block boundary in physical pixels (odd widths would straddle pixel centres).
+/// Width of a block boundary in physical pixels.
 const LINE_PX: f32 = 2.0;
 
 fn color(c: [u8; 3]) -> Color32 {
     Color32::from_rgb(c[0], c[1], c[2])
 }
 
-/// Draws each block's rectangle boundary over `image` (the screen rectangle of the whole model
-/// image), in the legend colour of its `n_i`. Lines are axis-aligned filled rectangles snapped
-/// to physical pixels, so their centre pixels carry the exact palette colour.
+/// The block boundaries as an image of `size = [w, h]` physical pixels covering the whole
+/// model image: each block's rectangle outline, [`LINE_PX`] wide and inside the block (so
+/// neighbours do not paint over each other), in the legend colour of its `n_i`; transparent
+/// elsewhere. Drawn as one texture at 1:1, so every line pixel has the exact palette colour and
+/// thousands of blocks cost one quad.
+pub(crate) fn rasterize_blocks(
+    size: [usize; 2],
+    model_size: [u32; 2],
+    blocks: &[compress::Block],
+    legend: &Legend,
+) -> egui::ColorImage {
+    let [w, h] = size;
+    let mut image = egui::ColorImage::filled(size, Color32::TRANSPARENT);
+    let sx = w as f64 / model_size[0].max(1) as f64;
+    let sy = h as f64 / model_size[1].max(1) as f64;
+    let t = LINE_PX as usize;
+    for b in blocks.iter().filter(|b| b.w > 0 && b.h > 0) {
+        let c = color(legend.color(b.n));
+        let x0 = ((b.x0 as f64 * sx).round() as usize).min(w);
+        let y0 = ((b.y0 as f64 * sy).round() as usize).min(h);
+        let x1 = (((b.x0 + b.w) as f64 * sx).round() as usize).min(w);
+        let y1 = (((b.y0 + b.h) as f64 * sy).round() as usize).min(h);
+        if x1 <= x0 || y1 <= y0 {
+            continue;
+        }
+        let (tx, ty) = (t.min((x1 - x0).div_ceil(2)), t.min((y1 - y0).div_ceil(2)));
+        for y in y0..y1 {
+            let row = &mut image.pixels[y * w..(y + 1) * w];
+            if y < y0 + ty || y >= y1 - ty {
+                row[x0..x1].fill(c);
+            } else {
+                row[x0..x0 + tx].fill(c);
+                row[x1 - tx..x1].fill(c);
+            }
+        }
+    }
+    image
+}
+
+/// The overlay texture of one model at one on-screen size.
+pub(crate) struct OverlayTexture {
+    size: [usize; 2],
+    texture: egui::TextureHandle,
+}
+
+/// Draws the block overlay over `image` (the screen rectangle of the whole model image),
+/// re-rasterizing it only when the image's size in physical pixels changed.
 pub(crate) fn draw_blocks(
+    ui: &egui::Ui,
     painter: &egui::Painter,
     image: Rect,
     stats: &super::stats::ModelStats,
     blocks: &[compress::Block],
-    pixels_per_point: f32,
+    cache: &mut Option<OverlayTexture>,
 ) {
-    let sx = image.width() / stats.width.max(1) as f32;
-    let sy = image.height() / stats.height.max(1) as f32;
-    let t = LINE_PX / pixels_per_point;
-    let snap = |v: f32| (v * pixels_per_point).round() / pixels_per_point;
-    for b in blocks.iter().filter(|b| b.w > 0 && b.h > 0) {
-        let c = color(stats.legend.color(b.n));
-        let x0 = snap(image.min.x + b.x0 as f32 * sx);
-        let y0 = snap(image.min.y + b.y0 as f32 * sy);
-        let x1 = snap(image.min.x + (b.x0 + b.w) as f32 * sx);
-        let y1 = snap(image.min.y + (b.y0 + b.h) as f32 * sy);
-        // Inside the block, so neighbours do not paint over each other.
-        let t = t.min((x1 - x0) / 2.0).min((y1 - y0) / 2.0);
-        for r in [
-            Rect::from_min_max(pos2(x0, y0), pos2(x1, y0 + t)),
-            Rect::from_min_max(pos2(x0, y1 - t), pos2(x1, y1)),
-            Rect::from_min_max(pos2(x0, y0), pos2(x0 + t, y1)),
-            Rect::from_min_max(pos2(x1 - t, y0), pos2(x1, y1)),
-        ] {
-            painter.rect_filled(r, 0.0, c);
-        }
+    let ppp = ui.ctx().pixels_per_point();
+    let size = [
+        (image.width() * ppp).round().max(1.0) as usize,
+        (image.height() * ppp).round().max(1.0) as usize,
+    ];
+    if cache.as_ref().is_none_or(|c| c.size != size) {
+        let img = rasterize_blocks(size, [stats.width, stats.height], blocks, &stats.legend);
+        let texture = ui
+            .ctx()
+            .load_texture("block-overlay", img, egui::TextureOptions::NEAREST);
+        *cache = Some(OverlayTexture { size, texture });
+    }
+    if let Some(c) = cache {
+        painter.image(
+            c.texture.id(),
+            image,
+            Rect::from_min_max(pos2(0.0, 0.0), pos2(1.0, 1.0)),
+            Color32::WHITE,
+        );
     }
 }
 
@@ -216,4 +260,49 @@ pub(crate) fn sun_dial(
     let p = c + vec2(dir[0] * scale, dir[2] * scale);
     painter.circle_filled(p, 5.0, Color32::from_rgb(255, 210, 60));
     ui.weak(format!("sun after rotation: {elev:.0}° above the horizon"));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn block(x0: u32, y0: u32, w: u32, h: u32, n: u32) -> compress::Block {
+        compress::Block {
+            x0,
+            y0,
+            w,
+            h,
+            p: w * h,
+            n,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn outlines_are_inside_each_block_in_its_colour() {
+        // Two 2×2 blocks side by side in a 4×2 model, drawn at 4 screen pixels per pixel.
+        let legend = Legend::new(1, 8);
+        let blocks = [block(0, 0, 2, 2, 1), block(2, 0, 2, 2, 8)];
+        let img = rasterize_blocks([16, 8], [4, 2], &blocks, &legend);
+        let at = |x: usize, y: usize| img.pixels[y * 16 + x];
+        let (a, b) = (color(legend.color(1)), color(legend.color(8)));
+        assert_ne!(a, b);
+        for y in 0..8 {
+            assert_eq!(at(0, y), a);
+            assert_eq!(at(7, y), a, "right edge of the left block, row {y}");
+            assert_eq!(at(8, y), b, "left edge of the right block, row {y}");
+            assert_eq!(at(15, y), b);
+        }
+        for x in 0..16 {
+            assert_eq!(at(x, 1), if x < 8 { a } else { b });
+            assert_eq!(at(x, 6), if x < 8 { a } else { b });
+        }
+        // Interiors stay transparent.
+        assert_eq!(at(3, 3), Color32::TRANSPARENT);
+        assert_eq!(at(12, 4), Color32::TRANSPARENT);
+        assert_eq!(at(2, 2), Color32::TRANSPARENT);
+        // An empty block draws nothing and nothing breaks at the image edge.
+        let img = rasterize_blocks([3, 3], [4, 2], &[block(3, 1, 0, 1, 1)], &legend);
+        assert!(img.pixels.iter().all(|&p| p == Color32::TRANSPARENT));
+    }
 }
