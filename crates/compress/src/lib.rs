@@ -8,6 +8,18 @@
 //! blocks) and Sloan et al. 2003 (clustered PCA).
 //!
 //! `compress` is pure linear algebra: it knows nothing of scenes or GPUs.
+//!
+//! Pipeline ([`compress`]): a stratified random sample of rows gives the global basis `V_g`
+//! (energy `1 − ε²/2`, [`CompressSettings::energy`] overrides); every tile of rows is fetched
+//! from the [`TransportSource`], projected (`X = T V_g`) and factored by the chosen
+//! [`Method`]; a final truncation makes `‖T − T̃‖_F ≤ ε ‖T‖_F` exact (see `leaf.rs`: each leaf
+//! keeps spare vectors and exact tail energies, so the budget, which needs `‖T‖_F` and the
+//! global loss over every row, is applied after the pass; if the spares do not suffice the
+//! pass is repeated once with the exact budget).
+//!
+//! Model contents: per block, `U_i` (`p_i × n_i`, orthonormal columns), `W_i = U_iᵀ X_i =
+//! S_i V_iᵀ` (`n_i × N`) and exactly `n_i` singular values (descending), so the renderer can
+//! truncate a block to its first `k ≤ n_i` vectors at run time.
 
 pub mod analysis;
 mod basis;

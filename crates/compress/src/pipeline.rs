@@ -105,6 +105,9 @@ pub struct CompressReport {
     pub global_loss_estimate: f64,
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
+    /// Times the whole compression was repeated with a 4× larger sample because the global
+    /// basis lost more than the tolerance (default energy only).
+    pub sample_retries: usize,
 }
 
 /// Compresses the transport matrix of `source` (DESIGN §5).
@@ -113,7 +116,39 @@ pub struct CompressReport {
 /// rounding of `U_i` and `W_i` adds about 1e-7 relative. Errors: invalid settings, a source
 /// failure, a non-finite entry, no active pixel, or (when `energy` is given, or the sample
 /// misses most of T) a global loss that leaves no budget for the blocks.
+///
+/// With the default energy, a sample that misses so much of `T` that the global loss alone
+/// exceeds the tolerance is not an error: the compression is repeated with a sample four times
+/// larger (at most all active rows, whose exact fit always leaves half the budget), and
+/// `sample_retries` in the report says how often.
 pub fn compress(
+    source: &dyn TransportSource,
+    settings: &CompressSettings,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(Model, CompressReport), CompressError> {
+    let t_start = Instant::now();
+    let mut s = settings.clone();
+    let mut retries = 0;
+    loop {
+        match compress_once(source, &s, progress) {
+            Err(CompressError::NoBlockBudget { .. })
+                if settings.energy.is_none()
+                    && s.sample_rows < source.width() * source.height() =>
+            {
+                s.sample_rows = s.sample_rows.saturating_mul(4);
+                retries += 1;
+            }
+            Ok((m, mut r)) => {
+                r.sample_retries = retries;
+                r.seconds.total = t_start.elapsed().as_secs_f64();
+                return Ok((m, r));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+fn compress_once(
     source: &dyn TransportSource,
     settings: &CompressSettings,
     progress: &(dyn Fn(Progress) + Sync),

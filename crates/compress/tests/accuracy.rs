@@ -110,12 +110,13 @@ fn masked_pixels_are_left_out() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A small sample misjudges the budget; the bound still holds (via the exact re-truncation or
-/// the second pass), or the compression refuses because the basis itself loses too much.
+/// A small sample misjudges the budget; the bound still holds (via the exact re-truncation,
+/// the second pass, or a retry with a larger sample), and an explicit energy that leaves no
+/// budget is refused.
 #[test]
 fn small_samples_keep_the_guarantee() -> anyhow::Result<()> {
     let src = structured(32, 32, 6, 40.0);
-    let mut passes = 0;
+    let (mut passes, mut retries) = (0, 0);
     for (sample_rows, energy) in [
         (24, None),
         (48, None),
@@ -134,23 +135,30 @@ fn small_samples_keep_the_guarantee() -> anyhow::Result<()> {
             Ok((m, r)) => {
                 let e = measured_error(&src, &m);
                 eprintln!(
-                    "sample {sample_rows}: N {} est. loss {:.4} true {:.4} second pass {} error {e:.5}",
+                    "sample {sample_rows}: N {} est. loss {:.4} true {:.4} second pass {} retries {} error {e:.5}",
                     r.n_global,
                     r.global_loss_estimate / r.norm_t,
                     r.global_loss / r.norm_t,
-                    r.second_pass
+                    r.second_pass,
+                    r.sample_retries
                 );
                 assert!(e <= 0.05 * (1.0 + 1e-6));
                 assert!((e - r.rel_error).abs() < 1e-7);
                 passes += usize::from(r.second_pass);
+                retries += r.sample_retries;
+                assert!(energy.is_none() || r.sample_retries == 0);
             }
             Err(compress::CompressError::NoBlockBudget { global_rel, .. }) => {
                 eprintln!("sample {sample_rows}: refused, global loss {global_rel}");
+                assert!(energy.is_some(), "the default energy must not refuse");
                 assert!(global_rel > 0.05);
             }
             Err(e) => return Err(e.into()),
         }
     }
-    eprintln!("second passes: {passes}");
+    assert!(
+        passes >= 1 && retries >= 1,
+        "the fallbacks were not exercised"
+    );
     Ok(())
 }

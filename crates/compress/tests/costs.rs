@@ -46,6 +46,18 @@ fn adaptive_beats_the_best_fixed_block_and_cpca() -> anyhow::Result<()> {
     }
     eprintln!("best fixed {best_fixed:?} best cpca {best_cpca:?}");
     assert!(adaptive < rep.n_global as f64);
+    // §5.1: the predicted optimal block side √p* is within a factor 2 of the best fixed side
+    // (the sweep has only powers of two, so the area ratio reaches 4 between two sizes).
+    let p_star = rep
+        .estimate
+        .p_star
+        .ok_or_else(|| anyhow::anyhow!("no p* estimate"))?;
+    let b_best = best_fixed.1 as f64;
+    eprintln!("√p* {:.1} vs best fixed side {b_best}", p_star.sqrt());
+    assert!(
+        p_star.sqrt() >= b_best / 2.0 && p_star.sqrt() <= 2.0 * b_best,
+        "p* {p_star} vs best side {b_best}"
+    );
     assert!(
         adaptive <= best_fixed.0,
         "adaptive {adaptive} > best fixed {best_fixed:?}"
