@@ -2,9 +2,9 @@
 //!
 //! Questions, one group each: rays/s of `Baker::rows` against a bare obvhs occlusion loop
 //! over the same rays (the bake should lose ≤ 20 % to everything that is not the ray query),
-//! 1 thread against 2, and the largest shared scene. Before the criterion groups, the full
-//! 256², R = 32 default-scene bake runs once and prints the headline figure (set
-//! `BAKE_BENCH_QUICK=1` to skip it).
+//! 1 thread against 2, and the largest shared scene. Before the criterion groups, a
+//! 1-vs-2-thread run prints wall and CPU time, and the full 256², R = 32 default-scene bake
+//! runs once and prints the headline figure (set `BAKE_BENCH_QUICK=1` to skip it).
 //!
 //! Measured numbers: see the README / the bake report (filled in from a run of this file).
 
@@ -84,6 +84,70 @@ fn headline() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Process CPU seconds (user + system) from `/proc/self/stat`, at clock-tick resolution.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    let fields: Vec<&str> = stat
+        .rsplit_once(')')
+        .map(|(_, rest)| rest.split_whitespace().collect())
+        .unwrap_or_default();
+    let tick = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    // Fields 14 and 15 of stat (utime, stime) are at 11 and 12 after the command name.
+    (tick(11) + tick(12)) / 100.0
+}
+
+/// 1 thread against 2 on the same four tiles: wall-clock speedup, and CPU seconds per ray
+/// (equal CPU per ray means the parallel version does no extra work, so on an idle machine
+/// the speedup is the thread count).
+fn thread_scaling() -> anyhow::Result<()> {
+    let baker = Baker::new(&bake::default_scene(), &settings())?;
+    let l = baker.cubemap().lights();
+    let tiles: Vec<Vec<u32>> = (3..5)
+        .flat_map(|ty| (3..5).map(move |tx| tile(256, ty, tx)))
+        .collect();
+    let mut out = vec![0.0f32; (TILE * TILE) as usize * l];
+    let mut wall = Vec::new();
+    for threads in [1usize, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        let r0 = baker.rays_traced();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
+        pool.install(|| -> anyhow::Result<()> {
+            for t in &tiles {
+                baker.rows(t, &mut out)?;
+            }
+            Ok(())
+        })?;
+        let (w, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
+        let rays = baker.rays_traced() - r0;
+        println!(
+            "threads: {threads} thread(s): {w:.2} s wall, {cpu:.2} s CPU, {:.2} Mrays/s, \
+             {:.1} ns CPU per ray",
+            rays as f64 / w * 1e-6,
+            cpu / rays as f64 * 1e9
+        );
+        wall.push(w);
+    }
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "threads: speedup 2 vs 1 = {:.2}x (load average {})",
+        wall[0] / wall[1],
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    Ok(())
+}
+
 fn bench_default(c: &mut Criterion) {
     let scene = bake::default_scene();
     let Ok(baker) = Baker::new(&scene, &settings()) else {
@@ -156,6 +220,7 @@ fn bench_largest(c: &mut Criterion) {
 }
 
 fn main() -> anyhow::Result<()> {
+    thread_scaling()?;
     if std::env::var_os("BAKE_BENCH_QUICK").is_none() {
         headline()?;
     }

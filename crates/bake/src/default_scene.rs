@@ -52,13 +52,13 @@ pub fn default_scene() -> Scene {
     let at = Mat4::from_translation(base + Vec3::new(0.0, 1.1, 0.0));
     add(&mut scene, "stem", &pos, None, &idx, stem, at);
 
-    let (pos, nrm, idx) = leaf_mesh(0.62, 0.2, 10);
+    let (pos, nrm, idx) = leaf_mesh(1.0, 0.34, 10);
     for i in 0..LEAVES {
         let f = i as f32 / (LEAVES - 1) as f32;
-        let height = 0.45 + 1.75 * f;
+        let height = 0.35 + 1.6 * f;
         let yaw = i as f32 * 137.507_77f32.to_radians();
-        let pitch = (-25.0 - 25.0 * (1.0 - f)).to_radians();
-        let scale = 1.0 - 0.45 * f;
+        let pitch = (-5.0 - 30.0 * (1.0 - f)).to_radians();
+        let scale = 1.0 - 0.5 * f;
         let m = Mat4::from_scale_rotation_translation(
             Vec3::splat(scale),
             Quat::from_rotation_y(yaw) * Quat::from_rotation_z(pitch),
