@@ -315,6 +315,7 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
     let source = crate::source::BakeSource { baker: &baker };
     let progress = |p: compress::Progress| sink.set(p.stage, p.done, p.total);
     let (mut model, report) = compress::compress(&source, &cs, &progress)?;
+    let dims = dimensionality(&source, &model, sink);
     let g = baker.gbuffer();
     model.albedo = g.albedo.clone();
     model.normal = g.normal.clone();
@@ -334,10 +335,45 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
             "setup": t_setup,
             "bake_and_compress": t_start.elapsed().as_secs_f64() - t_setup,
         },
+        "dimensionality": dims,
         "baked_by": "relight view",
     })
     .to_string();
     Ok(model)
+}
+
+/// Energy fraction the dimensionality curves count (paper Fig. 7 uses 99.95 %).
+const DIM_ENERGY: f64 = 0.9995;
+/// Patch sides of the dimensionality curves.
+const DIM_SIDES: [usize; 5] = [2, 4, 8, 16, 32];
+
+/// Dimensionality of the raw transport versus patch area (paper Fig. 7) around the image
+/// centre and around the centre of the block with the most bases, for the viewer's plot. The
+/// rows are traced again, a few thousand of them; a failure leaves the plot to the blocks.
+fn dimensionality(
+    source: &dyn compress::TransportSource,
+    model: &compress::Model,
+    sink: &ProgressSink,
+) -> serde_json::Value {
+    let (w, h) = (model.width as usize, model.height as usize);
+    let sides: Vec<usize> = DIM_SIDES.into_iter().filter(|&s| s <= w.min(h)).collect();
+    let mut centres = vec![(w / 2, h / 2)];
+    if let Some(b) = model.blocks.iter().max_by_key(|b| b.n) {
+        let c = ((b.x0 + b.w / 2) as usize, (b.y0 + b.h / 2) as usize);
+        if c != centres[0] {
+            centres.push(c);
+        }
+    }
+    let mut out = Vec::new();
+    for (k, &c) in centres.iter().enumerate() {
+        sink.set("dimensionality vs area", k, centres.len());
+        if let Ok(curve) = compress::analysis::dimensionality_vs_area(source, c, &sides, DIM_ENERGY)
+            && !curve.points.is_empty()
+        {
+            out.push(json!({"centre": [c.0, c.1], "energy": DIM_ENERGY, "curve": curve}));
+        }
+    }
+    serde_json::Value::Array(out)
 }
 
 #[cfg(test)]

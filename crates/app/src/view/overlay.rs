@@ -4,7 +4,7 @@
 use eframe::egui::{self, Color32, Pos2, Rect, Stroke, pos2, vec2};
 
 use super::light::LightState;
-use super::stats::{DimPoint, Legend, SizeBar};
+use super::stats::{DimSeries, Legend, SizeBar};
 
 /// Width of a block boundary in physical pixels.
 const LINE_PX: f32 = 2.0;
@@ -159,22 +159,32 @@ pub(crate) fn size_histogram(ui: &mut egui::Ui, bars: &[SizeBar]) {
     ui.weak("bars: blocks per side (px); dots: share of pixels");
 }
 
-/// `log₂ n` against `log₂ p` for the model's blocks, with the fitted slope.
-pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>) {
-    let pts: Vec<(f32, f32)> = dims
-        .iter()
-        .filter(|d| d.mean_n > 0.0)
-        .map(|d| ((d.area as f32).log2(), (d.mean_n as f32).log2()))
-        .collect();
-    if pts.is_empty() {
-        ui.weak("no blocks with bases");
+/// Colours of the dimensionality series.
+const SERIES: [Color32; 3] = [
+    Color32::from_rgb(120, 200, 140),
+    Color32::from_rgb(240, 170, 60),
+    Color32::from_rgb(150, 160, 255),
+];
+
+/// `log₂ n` against `log₂ p` for each series, with its fitted slope.
+pub(crate) fn dim_plot(ui: &mut egui::Ui, series: &[DimSeries]) {
+    let log = |s: &DimSeries| -> Vec<(f32, f32)> {
+        s.points
+            .iter()
+            .filter(|p| p.0 > 0.0 && p.1 > 0.0)
+            .map(|p| ((p.0 as f32).log2(), (p.1 as f32).log2()))
+            .collect()
+    };
+    let all: Vec<Vec<(f32, f32)>> = series.iter().map(log).collect();
+    if all.iter().all(Vec::is_empty) {
+        ui.weak("no dimensionality data");
         return;
     }
     let (painter, inner) = plot_frame(ui, 100.0);
     let text = ui.visuals().text_color();
     let font = egui::FontId::proportional(10.0);
     let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, 0.0f32, f32::MIN);
-    for &(x, y) in &pts {
+    for &(x, y) in all.iter().flatten() {
         x0 = x0.min(x);
         x1 = x1.max(x);
         y0 = y0.min(y);
@@ -187,18 +197,32 @@ pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>)
             inner.max.y - (y - y0) / (y1 - y0) * inner.height(),
         )
     };
-    for &(x, y) in &pts {
-        painter.circle_filled(map(x, y), 3.0, Color32::from_rgb(120, 200, 140));
-    }
-    if let Some(s) = slope {
-        // The fit passes through the mean of the points (in log₂, the slope is the same).
-        let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
-        let (mx, my) = (mx / pts.len() as f32, my / pts.len() as f32);
-        let line = |x: f32| my + s as f32 * (x - mx);
-        painter.line_segment(
-            [map(x0, line(x0)), map(x1, line(x1))],
-            Stroke::new(1.5, Color32::from_rgb(240, 170, 60)),
-        );
+    for (k, (s, pts)) in series.iter().zip(&all).enumerate() {
+        let c = SERIES[k % SERIES.len()];
+        if pts.is_empty() {
+            continue;
+        }
+        if s.connect {
+            let line: Vec<Pos2> = pts.iter().map(|&(x, y)| map(x, y)).collect();
+            painter.add(egui::Shape::line(line, Stroke::new(1.0, c)));
+        }
+        for &(x, y) in pts {
+            painter.circle_filled(map(x, y), 2.5, c);
+        }
+        if let Some(slope) = s.slope {
+            // The least-squares line passes through the mean of the points.
+            let (mx, my) = pts.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0, a.1 + p.1));
+            let (mx, my) = (mx / pts.len() as f32, my / pts.len() as f32);
+            let fit = |x: f32| my + slope as f32 * (x - mx);
+            let (a, b) = (pts[0].0, pts[pts.len() - 1].0);
+            let (a, b) = if s.connect { (a, b) } else { (x0, x1) };
+            painter.add(egui::Shape::dashed_line(
+                &[map(a, fit(a)), map(b, fit(b))],
+                Stroke::new(1.0, c),
+                4.0,
+                3.0,
+            ));
+        }
     }
     painter.text(
         pos2(inner.center().x, inner.max.y + 1.0),
@@ -214,12 +238,13 @@ pub(crate) fn dim_plot(ui: &mut egui::Ui, dims: &[DimPoint], slope: Option<f64>)
         font,
         text,
     );
-    match slope {
-        Some(s) => ui.label(format!(
-            "slope d log n / d log p = {s:.3} (1 = no locality, 0 = constant)"
-        )),
-        None => ui.weak("slope: needs blocks of two sizes"),
-    };
+    for (k, s) in series.iter().enumerate() {
+        let slope = s
+            .slope
+            .map_or("slope –".to_string(), |v| format!("slope {v:.2}"));
+        ui.colored_label(SERIES[k % SERIES.len()], format!("{}: {slope}", s.label));
+    }
+    ui.weak("slope of log n on log p: 1 = no locality, 0 = constant");
 }
 
 /// A top-down dial of the sky: the circle is the horizon, the centre the zenith; the dot is

@@ -291,7 +291,7 @@ impl ViewerApp {
             cols[1].strong("Block sizes (paper Fig. 9d, e)");
             super::overlay::size_histogram(&mut cols[1], &s.sizes);
             cols[2].strong("Dimensionality n vs patch area p");
-            super::overlay::dim_plot(&mut cols[2], &s.dims, s.dim_slope);
+            super::overlay::dim_plot(&mut cols[2], &s.dims);
         });
     }
 

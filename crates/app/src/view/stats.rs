@@ -80,8 +80,19 @@ pub(crate) struct DimPoint {
     pub(crate) area: u32,
     /// Mean `n_i` of the blocks of that area.
     pub(crate) mean_n: f64,
-    /// Number of blocks averaged.
-    pub(crate) count: usize,
+}
+
+/// A dimensionality curve for the plot: `(area p, n)` points and their log–log slope.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct DimSeries {
+    /// What the points are ("raw T at (64, 64)", "blocks").
+    pub(crate) label: String,
+    /// `(p, n)` points.
+    pub(crate) points: Vec<(f64, f64)>,
+    /// Least-squares slope of `ln n` on `ln p`.
+    pub(crate) slope: Option<f64>,
+    /// Whether the points form one curve (growing patches) rather than a scatter.
+    pub(crate) connect: bool,
 }
 
 /// One effect of the plan, as stored in the model's `meta_json`.
@@ -132,10 +143,9 @@ pub(crate) struct ModelStats {
     pub(crate) legend: Legend,
     /// Block-size histogram, by ascending side.
     pub(crate) sizes: Vec<SizeBar>,
-    /// Dimensionality by area, ascending area.
-    pub(crate) dims: Vec<DimPoint>,
-    /// Least-squares slope of `log n_i` against `log p_i` over blocks with `n_i > 0`.
-    pub(crate) dim_slope: Option<f64>,
+    /// Dimensionality versus patch area: the raw-transport curves a bake measured (paper
+    /// Fig. 7, in `meta_json.dimensionality`), else the model's blocks (`n_i` against `p_i`).
+    pub(crate) dims: Vec<DimSeries>,
     /// Effect plan text, if the model has one.
     pub(crate) plan: Option<String>,
     /// The effects and their bake cost.
@@ -165,8 +175,7 @@ impl ModelStats {
             rel_error: model.error.rel_error,
             legend: Legend::new(n_min, n_max),
             sizes: size_histogram(blocks),
-            dims: dims_by_area(blocks),
-            dim_slope: dim_slope(blocks),
+            dims: dim_series(&meta, blocks),
             plan: plan_text(&meta),
             effects: effects(&meta),
         }
@@ -221,9 +230,51 @@ fn dims_by_area(blocks: &[compress::Block]) -> Vec<DimPoint> {
         .map(|(area, (sum, count))| DimPoint {
             area,
             mean_n: sum as f64 / count as f64,
-            count,
         })
         .collect()
+}
+
+/// The curves of `meta.dimensionality` (as written by the app's bake: a list of
+/// `{centre: [x, y], curve: {points: [{area, n}], slope}}`), else one series from the blocks.
+fn dim_series(meta: &serde_json::Value, blocks: &[compress::Block]) -> Vec<DimSeries> {
+    let measured: Vec<DimSeries> = meta
+        .get("dimensionality")
+        .and_then(|d| d.as_array())
+        .into_iter()
+        .flatten()
+        .filter_map(|c| {
+            let centre = c.get("centre")?.as_array()?;
+            let curve = c.get("curve")?;
+            let points = curve
+                .get("points")?
+                .as_array()?
+                .iter()
+                .filter_map(|p| Some((p.get("area")?.as_f64()?, p.get("n")?.as_f64()?)))
+                .collect();
+            Some(DimSeries {
+                label: format!(
+                    "raw T at ({}, {})",
+                    centre.first()?.as_u64()?,
+                    centre.get(1)?.as_u64()?
+                ),
+                points,
+                slope: curve.get("slope").and_then(|s| s.as_f64()),
+                connect: true,
+            })
+        })
+        .collect();
+    if !measured.is_empty() {
+        return measured;
+    }
+    vec![DimSeries {
+        label: "blocks n_i vs p_i".to_string(),
+        points: dims_by_area(blocks)
+            .iter()
+            .map(|d| (d.area as f64, d.mean_n))
+            .collect(),
+        slope: dim_slope(blocks),
+        connect: false,
+    }]
 }
 
 /// Least-squares slope of `ln n` on `ln p`; `None` with fewer than two distinct areas.
@@ -349,7 +400,26 @@ mod tests {
         assert_eq!(dim_slope(&[block(16, 4), block(16, 8)]), None);
         let d = dims_by_area(&bl);
         assert_eq!(d.len(), 3);
-        assert_eq!((d[1].area, d[1].mean_n, d[1].count), (256, 8.0, 2));
+        assert_eq!((d[1].area, d[1].mean_n), (256, 8.0));
+        let fallback = dim_series(&serde_json::Value::Null, &bl);
+        assert_eq!(fallback.len(), 1);
+        assert_eq!(fallback[0].points.len(), 3);
+        assert!(!fallback[0].connect);
+    }
+
+    #[test]
+    fn measured_curves_come_from_meta() {
+        let meta = serde_json::json!({"dimensionality": [{
+            "centre": [10, 20],
+            "energy": 0.9995,
+            "curve": {"points": [{"size": 2.0, "area": 4, "n": 3}, {"size": 4.0, "area": 16, "n": 6}],
+                      "slope": 0.5}
+        }]});
+        let s = dim_series(&meta, &[block(16, 4)]);
+        assert_eq!(s.len(), 1);
+        assert_eq!(s[0].label, "raw T at (10, 20)");
+        assert_eq!(s[0].points, vec![(4.0, 3.0), (16.0, 6.0)]);
+        assert_eq!((s[0].slope, s[0].connect), (Some(0.5), true));
     }
 
     #[test]
