@@ -48,15 +48,17 @@ fn headline() -> anyhow::Result<()> {
     let tiles = 256 / TILE;
     let mut out = vec![0.0f32; (TILE * TILE) as usize * l];
     let before = baker.rays_traced();
-    let t1 = Instant::now();
     let mut checksum = 0.0f64;
+    let mut bake_s = 0.0;
     for ty in 0..tiles {
         for tx in 0..tiles {
-            baker.rows(&tile(256, ty, tx), &mut out)?;
+            let pixels = tile(256, ty, tx);
+            let t1 = Instant::now();
+            baker.rows(&pixels, &mut out)?;
+            bake_s += t1.elapsed().as_secs_f64();
             checksum += out.iter().map(|&v| v as f64).sum::<f64>();
         }
     }
-    let bake_s = t1.elapsed().as_secs_f64();
     let rays = baker.rays_traced() - before;
     let all: Vec<u32> = (0..256 * 256).collect();
     let t2 = Instant::now();

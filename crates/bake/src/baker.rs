@@ -438,8 +438,37 @@ impl Baker {
         let x = &s.surface;
         let lights = &self.lights;
         let shadows = self.plan.shadows.on;
+        let per = lights.per_texel;
+        let w = s.weight;
         let t0 = Instant::now();
         let mut rays = 0;
+        if !s.lobe {
+            // One fused pass: visibility and the Lambert term (its time counts as shadows).
+            let kd = x.shading.folded().kd * INV_PI * w;
+            for (j, r) in row.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                for i in j * per..(j + 1) * per {
+                    let d = lights.dirs[i];
+                    let c = x.n.dot(d);
+                    if c > 0.0 {
+                        if shadows {
+                            rays += 1;
+                            if self.bvh.occluded(self.bvh.offset(x.p, x.ng, d), d) {
+                                continue;
+                            }
+                        }
+                        acc += c * lights.omegas[i];
+                    }
+                }
+                *r += kd * acc;
+            }
+            if shadows {
+                local.shadow_rays += rays;
+                local.shadow_ns += t0.elapsed().as_nanos() as u64;
+            }
+            return;
+        }
+        // Visibility first, then the lobe, so each effect's time is measured apart.
         for (v, &d) in vis.iter_mut().zip(&lights.dirs) {
             *v = x.n.dot(d) > 0.0;
             if shadows && *v {
@@ -451,37 +480,22 @@ impl Baker {
             local.shadow_rays += rays;
             local.shadow_ns += t0.elapsed().as_nanos() as u64;
         }
-        let per = lights.per_texel;
-        let w = s.weight;
-        if s.lobe {
-            let t1 = Instant::now();
-            let sh = x.shading;
-            let kd = sh.kd * INV_PI;
-            for (j, r) in row.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for i in j * per..(j + 1) * per {
-                    if vis[i] {
-                        let d = lights.dirs[i];
-                        local.phong += 1;
-                        let f = kd + sh.ks * Shading::phong(sh.s, x.refl.dot(d));
-                        acc += f * x.n.dot(d) * lights.omegas[i];
-                    }
+        let t1 = Instant::now();
+        let sh = x.shading;
+        let kd = sh.kd * INV_PI;
+        for (j, r) in row.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for i in j * per..(j + 1) * per {
+                if vis[i] {
+                    let d = lights.dirs[i];
+                    local.phong += 1;
+                    let f = kd + sh.ks * Shading::phong(sh.s, x.refl.dot(d));
+                    acc += f * x.n.dot(d) * lights.omegas[i];
                 }
-                *r += w * acc;
             }
-            local.glossy_ns += t1.elapsed().as_nanos() as u64;
-        } else {
-            let kd = x.shading.folded().kd * INV_PI * w;
-            for (j, r) in row.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for i in j * per..(j + 1) * per {
-                    if vis[i] {
-                        acc += x.n.dot(lights.dirs[i]) * lights.omegas[i];
-                    }
-                }
-                *r += kd * acc;
-            }
+            *r += w * acc;
         }
+        local.glossy_ns += t1.elapsed().as_nanos() as u64;
     }
 
     fn indirect(&self, px: usize, k: usize, s: &CameraSample, row: &mut [f32], local: &mut Local) {
