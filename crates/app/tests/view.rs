@@ -183,7 +183,7 @@ fn view(dir: &Path, model: &Path, name: &str, extra: &[&str]) -> View {
 
 #[test]
 fn view_renders_turns_the_light_and_draws_the_subdivision() {
-    if std::env::var("RELIGHT_NO_GPU").is_ok_and(|v| v == "1") {
+    if render::gpu_tests_disabled() {
         eprintln!("RELIGHT_NO_GPU=1: skipping the Xvfb window test");
         return;
     }
