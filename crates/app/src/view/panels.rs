@@ -322,11 +322,13 @@ impl ViewerApp {
                 row("blocks", format!("{}", s.blocks));
                 row("c/p (mult-adds/px)", format!("{cpp:.2}"));
                 row("mult-adds/frame", format!("{} per channel", grouped(total)));
-                row(
-                    "vs global PCA N/(c/p)",
-                    format!("{:.2}×", s.speedup_global(cpp)),
-                );
-                row("vs dense l/(c/p)", format!("{:.1}×", s.speedup_dense(cpp)));
+                if cpp > 0.0 {
+                    let g = s.speedup_global(cpp);
+                    row("vs global PCA N/(c/p)", format!("{g:.2}×"));
+                    row("vs dense l/(c/p)", format!("{:.1}×", s.speedup_dense(cpp)));
+                } else {
+                    row("speed-up", "– (no bases)".to_string());
+                }
                 let t = self.timing;
                 if let Some(f) = t.stats {
                     match f.gpu_ms {
