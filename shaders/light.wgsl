@@ -47,10 +47,10 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     }
 }
 
-const PROJECT_WG: u32 = 256u;
+const PROJECT_WG: u32 = 64u;
 var<workgroup> partial: array<vec3<f32>, PROJECT_WG>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(64)
 fn project(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,

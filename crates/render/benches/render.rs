@@ -195,9 +195,13 @@ struct Row {
     res: u32,
     cost_total: u64,
     cost_per_pixel: f64,
+    /// Median frame time (timestamps on hardware, submit → done on a CPU adapter).
     frame_ms: f64,
-    pass_ms: Option<[f64; 5]>,
-    surface_gbs: Option<f64>,
+    /// Median frame time from timestamps, where the adapter has them.
+    ts_ms: Option<f64>,
+    /// Each stage alone, submit → done, best of 5.
+    stage_ms: [f64; 5],
+    surface_gbs: f64,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -205,8 +209,13 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-fn frame_time(stats: &render::FrameStats) -> f64 {
-    stats.gpu_ms.unwrap_or(stats.wall_ms)
+/// lavapipe's timestamps do not bracket the work of a pass: on a CPU adapter, time frames
+/// submit → done; elsewhere use the timestamps where the adapter has them.
+fn frame_time(stats: &render::FrameStats, cpu_adapter: bool) -> f64 {
+    match stats.gpu_ms {
+        Some(ms) if !cpu_adapter => ms,
+        _ => stats.wall_ms,
+    }
 }
 
 fn bench_model(
@@ -228,6 +237,7 @@ fn bench_model(
     drop(model);
     let params = FrameParams::default();
     let (dev, q) = (&gpu.device, &gpu.queue);
+    let cpu_adapter = gpu.adapter_info.device_type == wgpu::DeviceType::Cpu;
     let mut group = c.benchmark_group(format!("frame/{}", kind.name()));
     group.sample_size(10);
     group.warm_up_time(Duration::from_millis(200));
@@ -248,15 +258,15 @@ fn bench_model(
                         },
                     )
                     .expect("frame");
-                total += frame_time(&s);
+                total += frame_time(&s, cpu_adapter);
             }
             Duration::from_secs_f64(total * 1e-3)
         })
     });
     group.finish();
-    // Our own median of a few frames for the summary, with the per-pass split.
+    // Our own median of a few frames for the summary, and each stage on its own.
     let mut times = Vec::new();
-    let mut passes = Vec::new();
+    let mut ts = Vec::new();
     let mut last = None;
     for i in 0..7 {
         let s = r
@@ -269,29 +279,23 @@ fn bench_model(
                 },
             )
             .expect("frame");
-        times.push(frame_time(&s));
-        if let Some(p) = s.pass_ms {
-            passes.push(p);
+        times.push(frame_time(&s, cpu_adapter));
+        if let Some(t) = s.gpu_ms {
+            ts.push(t);
         }
         last = Some(s);
     }
     let s = last.expect("frames ran");
-    let pass_ms = (!passes.is_empty()).then(|| {
-        let mut out = [0.0; 5];
-        for (i, o) in out.iter_mut().enumerate() {
-            let mut v: Vec<f64> = passes.iter().map(|p| p[i]).collect();
-            *o = median(&mut v);
-        }
-        out
-    });
-    let surface_gbs = pass_ms.map(|p| r.surface_bytes() as f64 / (p[2] * 1e-3) / 1e9);
+    let stage_ms = r.profile_stages(dev, q, &params, 5).expect("stages");
+    let surface_gbs = r.surface_bytes() as f64 / (stage_ms[2] * 1e-3) / 1e9;
     rows.push(Row {
         name: kind.name(),
         res,
         cost_total: s.cost_total,
         cost_per_pixel: s.cost_per_pixel,
         frame_ms: median(&mut times),
-        pass_ms,
+        ts_ms: (!ts.is_empty()).then(|| median(&mut ts)),
+        stage_ms,
         surface_gbs,
     });
 }
@@ -360,6 +364,7 @@ fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
     let groups = (bytes / 16).div_ceil(256) as u32;
     let max = dev.limits().max_compute_workgroups_per_dimension;
     let (x, y) = (groups.min(max), groups.div_ceil(groups.min(max)));
+    let cpu_adapter = gpu.adapter_info.device_type == wgpu::DeviceType::Cpu;
     let mut best = f64::MAX;
     for _ in 0..7 {
         let mut enc = dev.create_command_encoder(&Default::default());
@@ -378,14 +383,17 @@ fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
         }
         enc.resolve_query_set(&set, 0..2, &resolve, 0);
         enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+        let started = std::time::Instant::now();
         gpu.queue.submit([enc.finish()]);
+        dev.poll(wgpu::PollType::wait_indefinitely()).expect("poll");
+        let wall = started.elapsed().as_secs_f64() * 1e3;
         read.slice(..).map_async(wgpu::MapMode::Read, |_| {});
         dev.poll(wgpu::PollType::wait_indefinitely()).expect("poll");
         let t: Vec<u64> =
             bytemuck::cast_slice(&read.slice(..).get_mapped_range().expect("map")).to_vec();
         read.unmap();
         let ms = (t[1] - t[0]) as f64 * gpu.queue.get_timestamp_period() as f64 * 1e-6;
-        best = best.min(ms);
+        best = best.min(if cpu_adapter { wall } else { ms });
     }
     Some(2.0 * bytes as f64 / (best * 1e-3) / 1e9)
 }
@@ -407,16 +415,23 @@ fn main() {
         AdapterPreference::Software
     };
     let gpu = Gpu::new(pref).expect("a GPU adapter (lavapipe in CI)");
+    let cpu_adapter = gpu.adapter_info.device_type == wgpu::DeviceType::Cpu;
     println!(
-        "adapter: {} ({:?}, {:?}), timestamps: {}",
+        "adapter: {} ({:?}, {:?}), timestamps: {}, frame time from {}",
         gpu.adapter_info.name,
         gpu.adapter_info.backend,
         gpu.adapter_info.device_type,
         gpu.device
             .features()
-            .contains(wgpu::Features::TIMESTAMP_QUERY)
+            .contains(wgpu::Features::TIMESTAMP_QUERY),
+        if cpu_adapter {
+            "submit → done"
+        } else {
+            "timestamps"
+        }
     );
-    let env = sky_environment(&SkyParams::default());
+    // An env cube of 4 R texels per edge (pass 1 splats every env texel each frame).
+    let env = sky_environment(&SkyParams::default()).resampled(4 * CUBE as usize);
     let mut c = Criterion::default().configure_from_args();
     let mut rows = Vec::new();
     let mut sizes = vec![128, 256, 512];
@@ -441,16 +456,18 @@ fn main() {
     c.final_summary();
 
     println!(
-        "\nR = {CUBE} (l = {}), N = {N_GLOBAL}; cost = Σ n_i (N + p_i) multiply-adds per channel (×3 for RGB)",
-        6 * CUBE * CUBE
+        "\nR = {CUBE} (l = {}), N = {N_GLOBAL}, env cube {}; cost = Σ n_i (N + p_i) multiply-adds per channel (×3 for RGB)",
+        6 * CUBE * CUBE,
+        4 * CUBE
     );
     println!(
-        "{:<14} {:>6} {:>14} {:>9} {:>10}   {:>7} {:>7} {:>7} {:>7} {:>7}  {:>8}",
+        "{:<12} {:>6} {:>11} {:>7} {:>9} {:>8} | {:>7} {:>7} {:>8} {:>6} {:>7} | {:>9}",
         "model",
         "res",
-        "cost_total",
+        "cost",
         "c/p",
         "frame ms",
+        "ts ms",
         "light",
         "coeffs",
         "surface",
@@ -459,20 +476,21 @@ fn main() {
         "surf GB/s"
     );
     for r in &rows {
-        let p = r.pass_ms.unwrap_or([f64::NAN; 5]);
+        let p = r.stage_ms;
         println!(
-            "{:<14} {:>6} {:>14} {:>9.1} {:>10.3}   {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3}  {:>8.2}",
+            "{:<12} {:>6} {:>11} {:>7.1} {:>9.3} {:>8.3} | {:>7.3} {:>7.3} {:>8.3} {:>6.3} {:>7.3} | {:>9.2}",
             r.name,
             format!("{}²", r.res),
             r.cost_total,
             r.cost_per_pixel,
             r.frame_ms,
+            r.ts_ms.unwrap_or(f64::NAN),
             p[0],
             p[1],
             p[2],
             p[3],
             p[4],
-            r.surface_gbs.unwrap_or(f64::NAN)
+            r.surface_gbs
         );
     }
     let pts: Vec<(f64, f64)> = rows
@@ -480,8 +498,16 @@ fn main() {
         .map(|r| (r.cost_total as f64, r.frame_ms))
         .collect();
     println!(
-        "\ntime vs cost, straight line over all {} runs: r² = {:.4}",
+        "\ntime vs cost, straight line over all {} runs: r² = {:.4} (whole frame)",
         pts.len(),
+        r_squared(&pts)
+    );
+    let pts: Vec<(f64, f64)> = rows
+        .iter()
+        .map(|r| (r.cost_total as f64, r.stage_ms[1] + r.stage_ms[2]))
+        .collect();
+    println!(
+        "time vs cost, passes 2 + 3 alone: r² = {:.4}",
         r_squared(&pts)
     );
     let find = |name: &str, res: u32| rows.iter().find(|r| r.name == name && r.res == res);
@@ -489,9 +515,11 @@ fn main() {
         if let (Some(a), Some(b)) = (find("adaptive", res), find(base, res)) {
             let predicted = b.cost_total as f64 / a.cost_total as f64;
             let measured = b.frame_ms / a.frame_ms;
+            let passes = (b.stage_ms[1] + b.stage_ms[2]) / (a.stage_ms[1] + a.stage_ms[2]);
             println!(
-                "adaptive over {base} at {res}²: measured {measured:.2}×, cost model {predicted:.2}× → {:.0} %",
-                100.0 * measured / predicted
+                "adaptive over {base} at {res}²: cost model {predicted:.2}×; measured {measured:.2}× whole frame ({:.0} %), {passes:.2}× passes 2 + 3 ({:.0} %)",
+                100.0 * measured / predicted,
+                100.0 * passes / predicted
             );
         }
     }
@@ -499,13 +527,12 @@ fn main() {
         Some(copy) => {
             println!("copy roofline (64 MiB, read + write): {copy:.2} GB/s");
             for r in rows.iter().filter(|r| r.res == 512) {
-                if let Some(g) = r.surface_gbs {
-                    println!(
-                        "  surface pass of {} at 512²: {g:.2} GB/s = {:.0} % of copy",
-                        r.name,
-                        100.0 * g / copy
-                    );
-                }
+                let g = r.surface_gbs;
+                println!(
+                    "  surface pass of {} at 512²: {g:.2} GB/s = {:.0} % of copy",
+                    r.name,
+                    100.0 * g / copy
+                );
             }
         }
         None => println!("copy roofline: no timestamp queries on this adapter"),

@@ -314,6 +314,18 @@ impl Environment {
         }
     }
 
+    /// The same light on an env cube of resolution `res` (energy splatted texel by texel, so
+    /// the total is kept). A coarser env cube (about 4 R) makes pass 1 cheaper.
+    pub fn resampled(&self, res: usize) -> Environment {
+        let cube = Cubemap::new(res.max(1));
+        let mut splat = Splat::new(&cube);
+        for (e, en) in self.energy.iter().enumerate() {
+            splat.add(self.cube.direction(e), *en);
+        }
+        let energy = splat.acc;
+        Self::from_energy(cube, energy, self.label.clone())
+    }
+
     /// Where the light came from (file name or `sky`).
     pub fn label(&self) -> &str {
         &self.label
@@ -770,6 +782,10 @@ mod tests {
                 "{k}: {} vs {want}",
                 total[k]
             );
+        }
+        let coarse = env.resampled(8).total_energy();
+        for k in 0..3 {
+            assert!((coarse[k] / total[k] - 1.0).abs() < 1e-12);
         }
         // The sun's energy ends up around the sun direction after projection.
         let cube = Cubemap::new(8);

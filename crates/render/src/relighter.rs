@@ -1008,7 +1008,6 @@ impl Relighter {
             if self.clear_out {
                 enc.clear_buffer(&self.out, 0, None);
             }
-            let max = self.max_groups;
             let ts = self.timestamps.as_ref();
             for (stage, label) in STAGES.iter().enumerate() {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -1019,46 +1018,7 @@ impl Relighter {
                         end_of_pass_write_index: Some(2 * stage as u32 + 1),
                     }),
                 });
-                match stage {
-                    0 => {
-                        pass.set_pipeline(&self.pipelines.splat);
-                        pass.set_bind_group(0, &self.env.splat_bind, &[]);
-                        dispatch(&mut pass, self.env.texels.div_ceil(64), max);
-                        pass.set_pipeline(&self.pipelines.project);
-                        pass.set_bind_group(0, &self.project_bind, &[]);
-                        dispatch(&mut pass, self.n_global, max);
-                    }
-                    1 => {
-                        pass.set_pipeline(&self.pipelines.coeffs);
-                        for c in &self.w_chunks {
-                            pass.set_bind_group(0, &c.bind, &[]);
-                            dispatch(&mut pass, c.tiles, max);
-                        }
-                    }
-                    2 => {
-                        pass.set_pipeline(&self.pipelines.surface);
-                        for c in &self.u_chunks {
-                            pass.set_bind_group(0, &c.bind, &[]);
-                            dispatch(&mut pass, c.tiles, max);
-                        }
-                    }
-                    3 => {
-                        if let Some(bg) = &self.env.background_bind {
-                            pass.set_pipeline(&self.pipelines.background);
-                            pass.set_bind_group(0, bg, &[]);
-                            dispatch(&mut pass, self.n_env_pixels.div_ceil(64), max);
-                        }
-                    }
-                    _ => {
-                        pass.set_pipeline(&self.pipelines.tonemap);
-                        pass.set_bind_group(0, &self.tonemap_bind, &[]);
-                        pass.dispatch_workgroups(
-                            self.width.div_ceil(8),
-                            self.height.div_ceil(8),
-                            1,
-                        );
-                    }
-                }
+                self.encode_stage(&mut pass, stage);
             }
             if let Some(t) = ts {
                 let n = 2 * STAGES.len() as u32;
@@ -1096,6 +1056,86 @@ impl Relighter {
             cost_total,
             bases_used: self.keep.iter().map(|&k| k as u64).sum(),
         })
+    }
+
+    /// Records stage `stage` of [`STAGES`] into `pass`.
+    fn encode_stage(&self, pass: &mut wgpu::ComputePass<'_>, stage: usize) {
+        let max = self.max_groups;
+        match stage {
+            0 => {
+                pass.set_pipeline(&self.pipelines.splat);
+                pass.set_bind_group(0, &self.env.splat_bind, &[]);
+                dispatch(pass, self.env.texels.div_ceil(64), max);
+                pass.set_pipeline(&self.pipelines.project);
+                pass.set_bind_group(0, &self.project_bind, &[]);
+                dispatch(pass, self.n_global, max);
+            }
+            1 => {
+                pass.set_pipeline(&self.pipelines.coeffs);
+                for c in &self.w_chunks {
+                    pass.set_bind_group(0, &c.bind, &[]);
+                    dispatch(pass, c.tiles, max);
+                }
+            }
+            2 => {
+                pass.set_pipeline(&self.pipelines.surface);
+                for c in &self.u_chunks {
+                    pass.set_bind_group(0, &c.bind, &[]);
+                    dispatch(pass, c.tiles, max);
+                }
+            }
+            3 => {
+                if let Some(bg) = &self.env.background_bind {
+                    pass.set_pipeline(&self.pipelines.background);
+                    pass.set_bind_group(0, bg, &[]);
+                    dispatch(pass, self.n_env_pixels.div_ceil(64), max);
+                }
+            }
+            _ => {
+                pass.set_pipeline(&self.pipelines.tonemap);
+                pass.set_bind_group(0, &self.tonemap_bind, &[]);
+                pass.dispatch_workgroups(self.width.div_ceil(8), self.height.div_ceil(8), 1);
+            }
+        }
+    }
+
+    /// Wall time (submit → done, milliseconds, the minimum over `reps`) of each stage of
+    /// [`STAGES`] submitted on its own, after one full frame with `params`. Unlike per-pass
+    /// timestamps, this is meaningful on every adapter (lavapipe's timestamps do not bracket
+    /// the work of a pass); on a hardware GPU it includes the submission overhead.
+    pub fn profile_stages(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        params: &FrameParams,
+        reps: usize,
+    ) -> Result<[f64; 5], RenderError> {
+        self.render(device, queue, params)?;
+        let mut best = [f64::MAX; 5];
+        for (stage, b) in best.iter_mut().enumerate() {
+            for _ in 0..reps.max(1) {
+                let (index, started) = scoped(device, "profiling a stage", || {
+                    let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                        label: Some(STAGES[stage]),
+                    });
+                    if stage == 0 {
+                        enc.clear_buffer(&self.l_energy, 0, None);
+                    }
+                    {
+                        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some(STAGES[stage]),
+                            timestamp_writes: None,
+                        });
+                        self.encode_stage(&mut pass, stage);
+                    }
+                    let started = Instant::now();
+                    Ok((queue.submit([enc.finish()]), started))
+                })?;
+                wait(device, index)?;
+                *b = b.min(started.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(best)
     }
 
     fn copy_out(
