@@ -6,7 +6,22 @@
 //! 1-vs-2-thread run prints wall and CPU time, and the full 256², R = 32 default-scene bake
 //! runs once and prints the headline figure (set `BAKE_BENCH_QUICK=1` to skip it).
 //!
-//! Measured numbers: see the README / the bake report (filled in from a run of this file).
+//! Measured with `cargo bench -p bake --bench bake` on the project's 2-core Debian machine,
+//! 2026-12-14, while other engineers' builds shared the cores (load average 4–5; a second run at
+//! load 7 gave about half of every throughput below, with the same ratios):
+//!
+//! | what | result |
+//! |---|---|
+//! | full default bake 256², R = 32 (headline) | 14.5 s, 1.33·10⁸ rays, 9.1 Mrays/s |
+//! | bare obvhs occlusion loop, same rays | 12.8 s, 10.4 Mrays/s (bake overhead 12 %) |
+//! | default, one 32² tile: rows / bare loop | 271 ms / 250 ms: 11.6 / 12.6 Mrays/s (8 %) |
+//! | 1 vs 2 threads, 4 tiles | equal CPU per ray (78.7 / 77.1 ns); wall speedup 1.35× only, |
+//! | | because the machine was loaded (load 3–5 on 2 cores) |
+//! | MetalRoughSpheres (1.04 M tris), 32² tile | rows 710 ms, bare 721 ms: 3.4 Mrays/s both |
+//!
+//! 1.33·10⁸ rather than 256²·6144 ≈ 4·10⁸ rays: only texels above a visible point's horizon are
+//! traced, and 34 % of the pixels see the sky. The fused visibility + Lambert pass (after the
+//! first run) brought the overhead at load 7 to −2 % (within noise) of the bare loop.
 
 use std::hint::black_box;
 use std::path::Path;

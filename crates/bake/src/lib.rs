@@ -3,6 +3,23 @@
 //!
 //! See DESIGN §3–4. Rows are produced on demand for any set of pixels, so `compress` can stream
 //! them tile by tile without the whole matrix ever being held in memory.
+//!
+//! ```no_run
+//! # fn main() -> Result<(), bake::BakeError> {
+//! let scene = bake::default_scene(); // or bake::load_scene(path)?
+//! let baker = bake::Baker::new(&scene, &bake::BakeSettings::default())?;
+//! println!("{}", baker.plan()); // which effects are simulated, and why
+//! let l = baker.cubemap().lights();
+//! let pixels: Vec<u32> = (0..64).collect();
+//! let mut rows = vec![0.0f32; pixels.len() * l];
+//! baker.rows(&pixels, &mut rows)?; // row k = T(pixels[k], ·), B = a_x ⊙ (T L)
+//! # Ok(()) }
+//! ```
+//!
+//! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`], [`default_scene`],
+//! [`camera`], [`material`] (the metallic-roughness → Lambert + Phong mapping), [`plan`] (effects
+//! on demand), [`baker`] (G-buffer and transport rows, the interreflection estimator),
+//! [`cubemap`] (the light domain), [`settings`], [`error`].
 
 pub mod baker;
 pub mod camera;

@@ -72,6 +72,23 @@ fn open_plane_under_constant_sky_reflects_albedo() -> anyhow::Result<()> {
     // Second-order convergence: doubling R divides the error by about four.
     let ratio = errors[0] / errors[2];
     assert!((3.0..5.0).contains(&ratio), "errors {errors:?}");
+    // 2×2 stratified sub-texels halve the sample spacing: again about a quarter of the error.
+    let (scene, settings) = open_plane(8);
+    let sub = Baker::new(
+        &scene,
+        &bake::BakeSettings {
+            texel_samples: 4,
+            camera_samples: 4,
+            ..settings
+        },
+    )?;
+    let sum: f64 = all_rows(&sub).iter().map(|&v| v as f64).sum();
+    let ratio = errors[0] / (sum - 1.0).abs();
+    println!("open plane R=8, 4 sub-texels: Σ T = {sum:.6}");
+    assert!(
+        (3.0..5.0).contains(&ratio),
+        "Σ T = {sum}, error ratio {ratio}"
+    );
     Ok(())
 }
 
