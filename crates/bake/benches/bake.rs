@@ -4,7 +4,8 @@
 //! over the same rays (the bake should lose ≤ 20 % to everything that is not the ray query),
 //! 1 thread against 2, and the largest shared scene. Before the criterion groups, a
 //! 1-vs-2-thread run prints wall and CPU time, and the full 256², R = 32 default-scene bake
-//! runs once and prints the headline figure (set `BAKE_BENCH_QUICK=1` to skip it).
+//! runs once and prints the headline figure (set `BAKE_BENCH_QUICK=1` to skip it;
+//! `BAKE_BENCH_THREADS_ONLY=1` stops after the thread comparison).
 //!
 //! Measured with `cargo bench -p bake --bench bake` on the project's 2-core Debian machine,
 //! 2026-12-14, while other engineers' builds shared the cores (load average 4–5; a second run at
@@ -238,6 +239,9 @@ fn bench_largest(c: &mut Criterion) {
 
 fn main() -> anyhow::Result<()> {
     thread_scaling()?;
+    if std::env::var_os("BAKE_BENCH_THREADS_ONLY").is_some() {
+        return Ok(());
+    }
     if std::env::var_os("BAKE_BENCH_QUICK").is_none() {
         headline()?;
     }

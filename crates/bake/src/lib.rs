@@ -16,7 +16,7 @@
 //! # Ok(()) }
 //! ```
 //!
-//! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`], [`default_scene`],
+//! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`], [`mod@default_scene`],
 //! [`camera`], [`material`] (the metallic-roughness → Lambert + Phong mapping), [`plan`] (effects
 //! on demand), [`baker`] (G-buffer and transport rows, the interreflection estimator),
 //! [`cubemap`] (the light domain), [`settings`], [`error`].

@@ -1,5 +1,5 @@
 //! A scene: world-space triangles with shading normals, UVs and materials, plus an optional
-//! camera. Built from glTF ([`crate::load_scene`]), by [`crate::default_scene`], or by hand.
+//! camera. Built from glTF ([`crate::load_scene`]), by [`crate::default_scene()`], or by hand.
 
 use glam::{Mat3, Mat4, Vec2, Vec3};
 

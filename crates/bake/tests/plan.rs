@@ -123,3 +123,10 @@ fn rows_are_thread_safe_and_independent_of_tiling() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[test]
+fn baker_can_be_shared_between_threads() {
+    fn shared<T: Send + Sync>() {}
+    shared::<Baker>();
+    shared::<bake::Scene>();
+}
