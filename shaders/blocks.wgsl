@@ -1,7 +1,8 @@
-// Pass 2 (prepended with cube.wgsl): per block, c_i = W_i L_g (k_i × 3) over the first k_i (kept) local bases.
-// W_i is stored in row tiles of at most 32 rows, each tile N × count, m-major, so the
-// invocations of a workgroup (one per row) read consecutive addresses. A block with n ≤ 32 is
-// one workgroup.
+// Pass 2 (prepended with cube.wgsl): per block, c_i = W_i L_g (k_i × 3) over the first k_i
+// (kept) local bases. The rows of all blocks form one list in block order (row g is
+// coefficient g, so block i's rows start at its c_offset); tiles of up to 64 consecutive rows
+// (across blocks, so every invocation has work) are stored N × count, m-major, so the
+// invocations of a workgroup, one per row, read consecutive addresses.
 
 // Mirrors `GpuBlock` in relighter.rs.
 struct BlockInfo {
@@ -11,10 +12,10 @@ struct BlockInfo {
     p: u32,
 }
 
-// Mirrors `GpuWTile`.
+// Mirrors `GpuTile`: unused, first row, rows, offset of the tile's floats.
 struct WTile {
-    block: u32,
-    k0: u32,
+    unused: u32,
+    first: u32,
     count: u32,
     w_offset: u32,
 }
@@ -24,10 +25,12 @@ struct WTile {
 @group(0) @binding(3) var<storage, read> w: array<f32>;
 @group(0) @binding(4) var<storage, read> lg: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> coeffs: array<vec4<f32>>;
+// Block of each row.
+@group(0) @binding(6) var<storage, read> row_block: array<u32>;
 
 const SUM_BLOCK: u32 = 16u;
 
-@compute @workgroup_size(32)
+@compute @workgroup_size(64)
 fn block_coeffs(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -38,10 +41,13 @@ fn block_coeffs(
         return;
     }
     let tile = wtiles[t];
-    let b = blocks[tile.block];
     let r = lid.x;
-    let k = tile.k0 + r;
-    if r >= tile.count || k >= b.keep {
+    if r >= tile.count {
+        return;
+    }
+    let g = tile.first + r;
+    let b = blocks[row_block[g]];
+    if g - b.c_offset >= b.keep {
         return;
     }
     let n_global = frame.n_global;
@@ -58,5 +64,5 @@ fn block_coeffs(
         }
         total += part;
     }
-    coeffs[b.c_offset + k] = vec4<f32>(total, 0.0);
+    coeffs[g] = vec4<f32>(total, 0.0);
 }

@@ -1,7 +1,7 @@
 //! The GPU relighter: pipelines and buffers of the three passes and the output pass (DESIGN §7).
 //!
-//! The model is uploaded once, in tiles laid out for coalesced reads: `W_i` in row tiles of
-//! [`W_TILE`] rows (`N × count`, m-major) and `U_i` in pixel tiles of [`U_TILE`] pixels
+//! The model is uploaded once, in tiles laid out for coalesced reads: the rows of all `W_i`
+//! in tiles of [`W_TILE`] consecutive rows (`N × count`, m-major) and `U_i` in pixel tiles of [`U_TILE`] pixels
 //! (`n × len`, k-major). Tiles are packed into chunks no larger than one storage binding, and
 //! each chunk is dispatched with its own bind group, so a model larger than a binding (a 1024²
 //! global-PCA model) is split rather than clamped; a single tile that cannot fit is an error.
@@ -24,8 +24,8 @@ use crate::{FrameParams, Image};
 
 /// Pixels per pass-3 workgroup (one tile of `U_i`).
 pub const U_TILE: usize = 64;
-/// Rows of `W_i` per pass-2 workgroup.
-pub const W_TILE: usize = 32;
+/// Rows of `W` (consecutive in block order, across blocks) per pass-2 workgroup.
+pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
 /// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
 pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
@@ -76,8 +76,9 @@ struct GpuBlock {
 }
 const _: () = assert!(std::mem::size_of::<GpuBlock>() == 16);
 
-/// A tile: `WTile` in `blocks.wgsl` (block, first row, rows, offset of its `N × count` floats)
-/// or `Tile` in `pixels.wgsl` (block, first slot, pixels, offset of its `n × len` floats).
+/// A tile: `WTile` in `blocks.wgsl` (unused, first global row, rows, offset of its
+/// `N × count` floats) or `Tile` in `pixels.wgsl` (block, first slot, pixels, offset of its
+/// `n × len` floats).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 struct GpuTile {
@@ -515,41 +516,54 @@ impl Relighter {
             bind_limit,
         )?;
 
-        // W row tiles, chunked.
-        let mut w_packed = vec![Packed::default()];
+        // W: every row of every block in one list (row g is coefficient g), cut into tiles of
+        // W_TILE consecutive rows (across blocks, so pass-2 workgroups are full), chunked.
+        let mut row_block: Vec<u32> = Vec::with_capacity(c_total as usize);
+        let mut row_src: Vec<usize> = Vec::with_capacity(c_total as usize);
         for (bi, b) in model.blocks.iter().enumerate() {
-            let n = b.n as usize;
-            for k0 in (0..n).step_by(W_TILE) {
-                let count = (n - k0).min(W_TILE);
-                let need = count * n_global;
-                if need > chunk_floats {
-                    return Err(too_large(
-                        format!("a {count}-row tile of W (block {bi})"),
-                        need as u64 * 4,
-                        bind_limit,
-                    ));
-                }
-                if w_packed
-                    .last()
-                    .is_some_and(|c| c.data.len() + need > chunk_floats)
-                {
-                    w_packed.push(Packed::default());
-                }
-                let c = w_packed.last_mut().expect("one chunk at least");
-                c.tiles.push(GpuTile {
-                    block: bi as u32,
-                    first: k0 as u32,
-                    count: count as u32,
-                    offset: c.data.len() as u32,
-                });
-                let base = b.w_offset as usize;
-                for m in 0..n_global {
-                    for r in 0..count {
-                        c.data.push(model.w[base + (k0 + r) * n_global + m]);
-                    }
+            for k in 0..b.n as usize {
+                row_block.push(bi as u32);
+                row_src.push(b.w_offset as usize + k * n_global);
+            }
+        }
+        let mut w_packed = vec![Packed::default()];
+        for g0 in (0..row_src.len()).step_by(W_TILE) {
+            let count = (row_src.len() - g0).min(W_TILE);
+            let need = count * n_global;
+            if need > chunk_floats {
+                return Err(too_large(
+                    format!("a {count}-row tile of W (N = {n_global})"),
+                    need as u64 * 4,
+                    bind_limit,
+                ));
+            }
+            if w_packed
+                .last()
+                .is_some_and(|c| c.data.len() + need > chunk_floats)
+            {
+                w_packed.push(Packed::default());
+            }
+            let c = w_packed.last_mut().expect("one chunk at least");
+            c.tiles.push(GpuTile {
+                block: 0,
+                first: g0 as u32,
+                count: count as u32,
+                offset: c.data.len() as u32,
+            });
+            for m in 0..n_global {
+                for r in 0..count {
+                    c.data.push(model.w[row_src[g0 + r] + m]);
                 }
             }
         }
+        drop(row_src);
+        let row_block_buf = storage(
+            device,
+            "row_block",
+            bytemuck::cast_slice(&row_block),
+            su,
+            bind_limit,
+        )?;
 
         // U pixel tiles, chunked, with the slot table in tile order.
         let mut u_packed = vec![Packed::default()];
@@ -710,6 +724,7 @@ impl Relighter {
                     (3, &data),
                     (4, &lg),
                     (5, &coeffs),
+                    (6, &row_block_buf),
                 ],
             );
             w_chunks.push(Chunk {
@@ -826,7 +841,7 @@ impl Relighter {
             timestamps,
             writes: 0,
             bytes_written: 0,
-            _keep_alive: vec![basis_buf, solid_buf, lg, coeffs],
+            _keep_alive: vec![basis_buf, solid_buf, lg, coeffs, row_block_buf],
         })
     }
 
