@@ -8,6 +8,7 @@ use rand_pcg::Pcg64;
 
 use crate::linalg::matmul;
 use crate::rows::fetch_rows;
+
 use crate::{CompressError, TransportSource};
 
 /// The global basis and what the sample says about the error budget.
@@ -20,10 +21,12 @@ pub(crate) struct GlobalBasis {
     pub sample: Vec<u32>,
     /// `(P / s) Σ_sample ‖t‖²`: the estimate of `‖T‖²_F`.
     pub norm2_est: f64,
-    /// `(P / s) Σ_sample ‖t − V Vᵀ t‖²`: the (in-sample, hence optimistic) global loss estimate.
+    /// The global loss estimate: on the held-out rows, or in-sample (optimistic).
     pub loss2_est: f64,
     /// `[sample rows, N]` for nested stratified sub-samples (¼, ½, all): N's stability.
     pub n_by_sample: Vec<[usize; 2]>,
+    /// Whether N was chosen on held-out rows.
+    pub held_out: bool,
 }
 
 impl GlobalBasis {
@@ -92,12 +95,19 @@ fn sample_energies(s: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
     Ok(ev.into_iter().map(|x| x.max(0.0)).collect())
 }
 
-/// Fits the global basis to a stratified sample of `settings.sample_rows` active pixels.
+/// Fits the global basis to a stratified sample of `sample_rows` active pixels.
+///
+/// With `held_out = Some(target)` (the default energy), every other sampled row is held out:
+/// the basis is fitted to the others and `N` is the smallest count whose loss on the held-out
+/// rows is at most `target` of their energy (`ε²/2`: half the budget, measured out of sample,
+/// where the in-sample energy rule underestimates the loss). Otherwise `N` keeps the fraction
+/// `energy` of the sample's energy.
 pub(crate) fn global_basis(
     source: &dyn TransportSource,
     active: &[u32],
     sample_rows: usize,
     energy: f64,
+    held_out: Option<f64>,
     seed: u64,
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
@@ -108,10 +118,80 @@ pub(crate) fn global_basis(
     let inv = if scale > 0.0 { 1.0 / scale } else { 1.0 };
     // Scaled sample, s × l.
     let sm = Mat::from_fn(s, l, |i, j| rows[i * l + j] as f64 * inv);
+    let ratio = active.len() as f64 / s as f64;
+    let norm2_all = sm.squared_norm_l2();
 
-    let v = if scale == 0.0 {
-        Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 })
-    } else if energy >= 1.0 - 1e-8 {
+    let cv = held_out.filter(|_| s >= 64 && s < active.len() && scale > 0.0);
+    let (fit_rows, v, loss_rows): (Mat<f64>, Mat<f64>, Option<Mat<f64>>) = if let Some(target) = cv
+    {
+        let fit = Mat::from_fn(s.div_ceil(2), l, |i, j| sm[(2 * i, j)]);
+        let hold = Mat::from_fn(s / 2, l, |i, j| sm[(2 * i + 1, j)]);
+        let all = fit_basis(fit.as_ref(), 0.999_999)?;
+        let hx = matmul(hold.as_ref(), all.as_ref());
+        let h2 = hold.squared_norm_l2();
+        let mut captured = 0.0;
+        let mut n = all.ncols();
+        for j in 0..all.ncols() {
+            if h2 - captured <= target * h2 {
+                n = j.max(1);
+                break;
+            }
+            captured += hx.col(j).squared_norm_l2();
+        }
+        let v = all.subcols(0, n.max(1)).to_owned();
+        (fit, v, Some(hold))
+    } else {
+        let v = fit_basis(sm.as_ref(), energy)?;
+        (sm.to_owned(), v, None)
+    };
+
+    // Round to the f32 values the model stores; all error accounting uses these.
+    let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
+    let gram = matmul(v.as_ref().transpose(), v.as_ref());
+
+    // Budget estimates (unscaled units): the loss on the held-out rows when there are some,
+    // else on the sample itself (optimistic).
+    let lr = loss_rows.as_ref().unwrap_or(&sm);
+    let x = matmul(lr.as_ref(), v.as_ref());
+    let loss2 = crate::rows::global_loss2(lr.squared_norm_l2(), x.as_ref(), gram.as_ref());
+    let norm2_est = norm2_all * scale * scale * ratio;
+    let loss2_est = loss2 * scale * scale * active.len() as f64 / lr.nrows() as f64;
+
+    // In-sample N on nested stratified sub-samples of the fitted rows (every 4th, every 2nd,
+    // all): how N grows with the sample.
+    let mut n_by_sample = Vec::new();
+    let f = fit_rows.nrows();
+    if scale > 0.0 {
+        for step in [4usize, 2, 1] {
+            if f / step < 16 {
+                continue;
+            }
+            let idx: Vec<usize> = (0..f).step_by(step).collect();
+            let sub = Mat::from_fn(idx.len(), l, |i, j| fit_rows[(idx[i], j)]);
+            let lambda = sample_energies(sub.as_ref())?;
+            n_by_sample.push([idx.len(), count_for_energy(&lambda, energy)]);
+        }
+    }
+
+    Ok(GlobalBasis {
+        v,
+        gram,
+        sample,
+        norm2_est,
+        loss2_est,
+        n_by_sample,
+        held_out: cv.is_some(),
+    })
+}
+
+/// Leading right singular vectors of `sm` (rows × l) holding the fraction `energy` of its
+/// energy, orthonormal.
+fn fit_basis(sm: MatRef<'_, f64>, energy: f64) -> Result<Mat<f64>, CompressError> {
+    let (s, l) = (sm.nrows(), sm.ncols());
+    if sm.norm_max() == 0.0 {
+        return Ok(Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }));
+    }
+    if energy >= 1.0 - 1e-8 {
         // Near-lossless: the thin SVD of Sᵀ resolves small singular values that the Gram
         // matrix would square away.
         let svd = sm
@@ -121,10 +201,11 @@ pub(crate) fn global_basis(
         let sv = svd.S().column_vector();
         let lambda: Vec<f64> = (0..sv.nrows()).map(|k| sv[k] * sv[k]).collect();
         let n = count_for_energy(&lambda, energy);
-        svd.U().subcols(0, n).to_owned()
-    } else if s <= l {
+        return Ok(svd.U().subcols(0, n).to_owned());
+    }
+    if s <= l {
         // Gram of the sample rows (s × s), V = Sᵀ U Σ⁻¹, re-orthonormalised by QR.
-        let g = matmul(sm.as_ref(), sm.as_ref().transpose());
+        let g = matmul(sm, sm.transpose());
         let evd = g
             .self_adjoint_eigen(Side::Lower)
             .map_err(|_| CompressError::Factorization {
@@ -134,61 +215,26 @@ pub(crate) fn global_basis(
         let lambda: Vec<f64> = (0..s).rev().map(|k| sdiag[k].max(0.0)).collect();
         let n = count_for_energy(&lambda, energy);
         let uvec = Mat::from_fn(s, n, |i, j| evd.U()[(i, s - 1 - j)]);
-        let mut vt = matmul(sm.as_ref().transpose(), uvec.as_ref());
+        let mut vt = matmul(sm.transpose(), uvec.as_ref());
         for j in 0..n {
             let inv_sigma = 1.0 / lambda[j].sqrt().max(f64::MIN_POSITIVE);
             for i in 0..l {
                 vt[(i, j)] *= inv_sigma;
             }
         }
-        orthonormalise(vt.as_ref())
-    } else {
-        // More sample rows than lights: eigenvectors of the l × l Gram SᵀS.
-        let g = matmul(sm.as_ref().transpose(), sm.as_ref());
-        let evd = g
-            .self_adjoint_eigen(Side::Lower)
-            .map_err(|_| CompressError::Factorization {
-                what: "light Gram eigen decomposition",
-            })?;
-        let sdiag = evd.S().column_vector();
-        let lambda: Vec<f64> = (0..l).rev().map(|k| sdiag[k].max(0.0)).collect();
-        let n = count_for_energy(&lambda, energy);
-        Mat::from_fn(l, n, |i, j| evd.U()[(i, l - 1 - j)])
-    };
-
-    // Round to the f32 values the model stores; all error accounting uses these.
-    let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
-    let gram = matmul(v.as_ref().transpose(), v.as_ref());
-
-    // Budget estimates from the sample (unscaled units).
-    let x = matmul(sm.as_ref(), v.as_ref());
-    let norm2 = sm.squared_norm_l2() * scale * scale;
-    let x2 = x.squared_norm_l2() * scale * scale;
-    let xg2 = quad_form_rows(x.as_ref(), gram.as_ref()) * scale * scale;
-    let ratio = active.len() as f64 / s as f64;
-    let norm2_est = norm2 * ratio;
-    let loss2_est = (norm2 - 2.0 * x2 + xg2).max(0.0) * ratio;
-
-    // N on nested stratified sub-samples (every 4th and every 2nd stratum).
-    let mut n_by_sample = Vec::new();
-    if scale > 0.0 && s >= 64 {
-        for step in [4usize, 2] {
-            let idx: Vec<usize> = (0..s).step_by(step).collect();
-            let sub = Mat::from_fn(idx.len(), l, |i, j| sm[(idx[i], j)]);
-            let lambda = sample_energies(sub.as_ref())?;
-            n_by_sample.push([idx.len(), count_for_energy(&lambda, energy)]);
-        }
+        return Ok(orthonormalise(vt.as_ref()));
     }
-    n_by_sample.push([s, v.ncols()]);
-
-    Ok(GlobalBasis {
-        v,
-        gram,
-        sample,
-        norm2_est,
-        loss2_est,
-        n_by_sample,
-    })
+    // More sample rows than lights: eigenvectors of the l × l Gram SᵀS.
+    let g = matmul(sm.transpose(), sm);
+    let evd = g
+        .self_adjoint_eigen(Side::Lower)
+        .map_err(|_| CompressError::Factorization {
+            what: "light Gram eigen decomposition",
+        })?;
+    let sdiag = evd.S().column_vector();
+    let lambda: Vec<f64> = (0..l).rev().map(|k| sdiag[k].max(0.0)).collect();
+    let n = count_for_energy(&lambda, energy);
+    Ok(Mat::from_fn(l, n, |i, j| evd.U()[(i, l - 1 - j)]))
 }
 
 /// Orthonormal basis of the column span of `a` (thin QR, Q factor), column signs kept.

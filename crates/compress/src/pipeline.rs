@@ -63,6 +63,9 @@ pub struct CompressReport {
     pub n_global: usize,
     /// Rows in the global-basis sample.
     pub sample_rows: usize,
+    /// Whether N was chosen so that every other sampled row, held out of the fit, loses at
+    /// most `ε²/2` of its energy (the default), rather than by the in-sample `energy`.
+    pub n_chosen_on_held_out_rows: bool,
     /// `[rows, N]` for nested stratified sub-samples (¼, ½, all): N should be stable.
     pub n_by_sample: Vec<[usize; 2]>,
     /// Timings.
@@ -183,7 +186,15 @@ fn compress_once(
         total: 1,
     });
     let t0 = Instant::now();
-    let basis = global_basis(source, &active, settings.sample_rows, energy, settings.seed)?;
+    let held_out = settings.energy.is_none().then_some(eps2 / 2.0);
+    let basis = global_basis(
+        source,
+        &active,
+        settings.sample_rows,
+        energy,
+        held_out,
+        settings.seed,
+    )?;
     let n_global = basis.n();
     let mut report = CompressReport {
         method: settings.method.to_string(),
@@ -196,6 +207,7 @@ fn compress_once(
         n_global,
         sample_rows: basis.sample.len(),
         n_by_sample: basis.n_by_sample.clone(),
+        n_chosen_on_held_out_rows: basis.held_out,
         norm_t_estimate: basis.norm2_est.sqrt(),
         global_loss_estimate: basis.loss2_est.sqrt(),
         global_pca_cost_per_pixel: n_global as f64,
