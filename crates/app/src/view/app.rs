@@ -620,3 +620,54 @@ impl eframe::App for ViewerApp {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn fps_counts_frames_over_the_last_second() {
+        let mut m = FpsMeter::default();
+        let t0 = Instant::now();
+        assert_eq!(m.fps(), None);
+        m.tick(t0);
+        assert_eq!(m.fps(), None);
+        for k in 1..=10 {
+            m.tick(t0 + Duration::from_millis(50 * k));
+        }
+        let f = m.fps().expect("fps");
+        assert!((f - 20.0).abs() < 1e-6, "{f}");
+        // Frames older than a second drop out.
+        m.tick(t0 + Duration::from_millis(2000));
+        assert_eq!(m.fps(), None);
+        m.tick(t0 + Duration::from_millis(2100));
+        assert!((m.fps().expect("fps") - 10.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bake_dialog_checks_its_fields() {
+        let req = BakeRequest {
+            scene: SceneRef::Default,
+            width: 64,
+            height: 32,
+            cube: 8,
+            tolerance: 0.05,
+            method: "adaptive".into(),
+            shadows: "auto".into(),
+            glossy: "on".into(),
+            bounces: "1".into(),
+        };
+        let mut d = BakeDialog::from_request(&req);
+        assert_eq!(d.res, "64x32");
+        assert_eq!(d.request().expect("valid"), req);
+        d.method = "nonsense".into();
+        assert!(d.request().is_err());
+        d.method = "adaptive".into();
+        d.tolerance = 0.0;
+        assert!(d.request().is_err());
+        d.tolerance = 0.05;
+        d.res = "0".into();
+        assert!(d.request().is_err());
+    }
+}

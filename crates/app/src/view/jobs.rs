@@ -394,6 +394,48 @@ mod tests {
         }
     }
 
+    fn wait<T: Send + 'static>(job: &Job<T>) -> anyhow::Result<T> {
+        let t = Instant::now();
+        loop {
+            if let Some(r) = job.poll() {
+                return r;
+            }
+            assert!(t.elapsed().as_secs() < 10, "job did not finish");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn jobs_report_progress_results_errors_and_panics() {
+        let ctx = egui::Context::default();
+        let (go_tx, go_rx) = mpsc::channel::<()>();
+        let job = Job::spawn("counting", &ctx, move |sink| {
+            sink.set("half way", 5, 10);
+            go_rx.recv().ok();
+            Ok(42)
+        });
+        // The job waits for `go`, so its progress is the one it reported.
+        let t = Instant::now();
+        while job.progress().stage != "half way" {
+            assert!(t.elapsed().as_secs() < 10, "no progress reported");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert_eq!(job.progress().fraction(), Some(0.5));
+        assert!(job.poll().is_none());
+        go_tx.send(()).expect("job alive");
+        assert_eq!(wait(&job).expect("result"), 42);
+
+        let failing: Job<()> = Job::spawn("failing", &ctx, |_| anyhow::bail!("no scene"));
+        assert_eq!(wait(&failing).expect_err("error").to_string(), "no scene");
+
+        let panicking: Job<()> = Job::spawn("panicking", &ctx, |_| panic!("boom"));
+        let e = wait(&panicking).expect_err("a panic is an error");
+        assert!(
+            e.to_string().contains("panicking stopped without a result"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn fnv_matches_reference_values() {
         // Published FNV-1a 64 test vectors.
