@@ -10,6 +10,7 @@ use eframe::egui_wgpu;
 use eframe::wgpu;
 
 use super::ViewArgs;
+use super::dialog::BakeDialog;
 use super::jobs::{BakeRequest, Job, LoadedModel, SceneRef};
 use super::light::{EnvChoice, LightState};
 use super::script::{Outcome, Script};
@@ -73,18 +74,6 @@ pub(crate) struct Uploaded {
     origin: String,
     /// The environment the model was uploaded with.
     env: Arc<render::Environment>,
-}
-
-/// The bake settings dialog (for a glTF, or to re-bake the default scene).
-pub(crate) struct BakeDialog {
-    pub(crate) scene: SceneRef,
-    pub(crate) res: String,
-    pub(crate) cube: usize,
-    pub(crate) tolerance: f64,
-    pub(crate) method: String,
-    pub(crate) shadows: String,
-    pub(crate) glossy: String,
-    pub(crate) bounces: String,
 }
 
 /// Frame-rate meter over the last second of UI frames.
@@ -503,52 +492,6 @@ impl ViewerApp {
     }
 }
 
-impl BakeDialog {
-    pub(crate) fn from_request(req: &BakeRequest) -> Self {
-        Self {
-            scene: req.scene.clone(),
-            res: if req.width == req.height {
-                req.width.to_string()
-            } else {
-                format!("{}x{}", req.width, req.height)
-            },
-            cube: req.cube,
-            tolerance: req.tolerance,
-            method: req.method.clone(),
-            shadows: req.shadows.clone(),
-            glossy: req.glossy.clone(),
-            bounces: req.bounces.clone(),
-        }
-    }
-
-    /// The request the dialog describes, or why it is invalid.
-    pub(crate) fn request(&self) -> anyhow::Result<BakeRequest> {
-        let (width, height) = crate::cli::parse_res(&self.res)?;
-        anyhow::ensure!(
-            self.cube > 0,
-            "the cubemap needs at least one texel per side"
-        );
-        anyhow::ensure!(
-            self.tolerance > 0.0 && self.tolerance < 1.0,
-            "the tolerance must be in (0, 1)"
-        );
-        let req = BakeRequest {
-            scene: self.scene.clone(),
-            width,
-            height,
-            cube: self.cube,
-            tolerance: self.tolerance,
-            method: self.method.clone(),
-            shadows: self.shadows.clone(),
-            glossy: self.glossy.clone(),
-            bounces: self.bounces.clone(),
-        };
-        req.settings()?;
-        let _: compress::Method = req.method.parse().map_err(anyhow::Error::msg)?;
-        Ok(req)
-    }
-}
-
 impl eframe::App for ViewerApp {
     fn raw_input_hook(&mut self, _ctx: &egui::Context, raw_input: &mut egui::RawInput) {
         if let Some(script) = &mut self.script {
@@ -643,31 +586,5 @@ mod tests {
         assert_eq!(m.fps(), None);
         m.tick(t0 + Duration::from_millis(2100));
         assert!((m.fps().expect("fps") - 10.0).abs() < 1e-6);
-    }
-
-    #[test]
-    fn bake_dialog_checks_its_fields() {
-        let req = BakeRequest {
-            scene: SceneRef::Default,
-            width: 64,
-            height: 32,
-            cube: 8,
-            tolerance: 0.05,
-            method: "adaptive".into(),
-            shadows: "auto".into(),
-            glossy: "on".into(),
-            bounces: "1".into(),
-        };
-        let mut d = BakeDialog::from_request(&req);
-        assert_eq!(d.res, "64x32");
-        assert_eq!(d.request().expect("valid"), req);
-        d.method = "nonsense".into();
-        assert!(d.request().is_err());
-        d.method = "adaptive".into();
-        d.tolerance = 0.0;
-        assert!(d.request().is_err());
-        d.tolerance = 0.05;
-        d.res = "0".into();
-        assert!(d.request().is_err());
     }
 }

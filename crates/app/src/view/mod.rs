@@ -11,6 +11,7 @@
 //! ([`script`]); the Xvfb test in `tests/view.rs` drives it that way.
 
 mod app;
+mod dialog;
 mod jobs;
 mod light;
 mod overlay;

@@ -1,21 +1,12 @@
-//! The panels around the image: file bar, light controls and environment picker (left), cost,
-//! subdivision and effect plan (right), and the bake settings dialog.
+//! The panels around the image: file bar, light controls and environment picker (left), cost
+//! and effect plan (right), subdivision (below).
 
 use eframe::egui;
 
-use super::app::{BakeDialog, ViewerApp};
+use super::app::ViewerApp;
+use super::dialog::BakeDialog;
 use super::jobs::SceneRef;
 use super::light::EnvChoice;
-
-const METHODS: [&str; 5] = [
-    "adaptive",
-    "global",
-    "blocks:16",
-    "cpca:16",
-    "cpca-adaptive",
-];
-const TOGGLES: [&str; 3] = ["auto", "on", "off"];
-const BOUNCES: [&str; 4] = ["auto", "0", "1", "2"];
 
 /// A number with thousands grouped by thin spaces: `12 345 678`.
 pub(crate) fn grouped(n: u64) -> String {
@@ -30,7 +21,7 @@ pub(crate) fn grouped(n: u64) -> String {
     out
 }
 
-fn combo(ui: &mut egui::Ui, label: &str, value: &mut String, choices: &[&str]) {
+pub(crate) fn combo(ui: &mut egui::Ui, label: &str, value: &mut String, choices: &[&str]) {
     egui::ComboBox::from_label(label)
         .selected_text(value.as_str())
         .show_ui(ui, |ui| {
@@ -95,64 +86,6 @@ impl ViewerApp {
                 self.errors.remove(i);
             }
         });
-    }
-
-    /// The bake settings dialog, while one is open.
-    pub(crate) fn bake_dialog_window(&mut self, ctx: &egui::Context) {
-        let Some(dialog) = &mut self.bake_dialog else {
-            return;
-        };
-        let mut open = true;
-        let mut start = None;
-        egui::Window::new("Bake settings")
-            .open(&mut open)
-            .collapsible(false)
-            .show(ctx, |ui| {
-                ui.label(format!("Scene: {}", dialog.scene.name()));
-                egui::Grid::new("bake-grid").num_columns(2).show(ui, |ui| {
-                    ui.label("Resolution");
-                    ui.add(egui::TextEdit::singleline(&mut dialog.res).desired_width(80.0));
-                    ui.end_row();
-                    ui.label("Cubemap R");
-                    ui.add(egui::DragValue::new(&mut dialog.cube).range(1..=128));
-                    ui.end_row();
-                    ui.label("Tolerance ε");
-                    ui.add(
-                        egui::DragValue::new(&mut dialog.tolerance)
-                            .range(0.001..=0.5)
-                            .speed(0.001),
-                    );
-                    ui.end_row();
-                    ui.label("Method");
-                    ui.horizontal(|ui| {
-                        combo(ui, "", &mut dialog.method, &METHODS);
-                        ui.add(egui::TextEdit::singleline(&mut dialog.method).desired_width(90.0));
-                    });
-                    ui.end_row();
-                });
-                ui.label("Effects");
-                combo(ui, "shadows", &mut dialog.shadows, &TOGGLES);
-                combo(ui, "glossy", &mut dialog.glossy, &TOGGLES);
-                combo(ui, "bounces", &mut dialog.bounces, &BOUNCES);
-                let l = 6 * dialog.cube * dialog.cube;
-                ui.weak(format!("{l} lights; the bake traces every pixel × light."));
-                match dialog.request() {
-                    Ok(req) => {
-                        if ui.button("Bake").clicked() {
-                            start = Some(req);
-                        }
-                    }
-                    Err(e) => {
-                        ui.colored_label(egui::Color32::from_rgb(255, 110, 100), format!("{e:#}"));
-                    }
-                }
-            });
-        if let Some(req) = start {
-            self.bake_dialog = None;
-            self.start_bake(ctx, req, true);
-        } else if !open {
-            self.bake_dialog = None;
-        }
     }
 
     /// Light controls: rotation, auto-rotate, exposure, tone map, accuracy, environment.
