@@ -235,3 +235,68 @@ fn truncation_keeps_the_smallest_count_within_the_fraction() {
     assert_eq!(k(Some(6.0 / 22.0)), 1);
     assert_eq!(k(Some(1.0)), 0);
 }
+
+#[test]
+fn background_pixels_see_the_lat_long_where_documented() {
+    // A dark lat-long with a bright red patch at the centre column (−Z) and a green one at
+    // three quarters of the width (+X), both on the horizon.
+    let (w, h) = (256usize, 128usize);
+    let mut img = render::EnvImage {
+        width: w as u32,
+        height: h as u32,
+        rgb: vec![[0.01; 3]; w * h],
+    };
+    for r in h / 2 - 4..h / 2 + 4 {
+        for c in 0..8 {
+            img.rgb[r * w + w / 2 - 4 + c] = [50.0, 0.0, 0.0];
+            img.rgb[r * w + 3 * w / 4 - 4 + c] = [0.0, 50.0, 0.0];
+        }
+    }
+    let env = Environment::from_image(&img, 64, std::path::Path::new("<test>")).unwrap();
+    // Four background pixels looking at −Z, +X, −X and +Y.
+    let model = compress::Model {
+        width: 4,
+        height: 1,
+        cube: 2,
+        n_global: 1,
+        basis: vec![0.0; 24],
+        albedo: vec![[1.0; 3]; 4],
+        mask: vec![0; 4],
+        normal: vec![
+            [0.0, 0.0, -1.0],
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ],
+        ..Default::default()
+    };
+    let img0 = cpu::render(&model, &env, &FrameParams::default()).unwrap();
+    assert!(
+        img0[0][0] > 10.0 && img0[0][1] < 1.0,
+        "−Z sees {:?}",
+        img0[0]
+    );
+    assert!(
+        img0[1][1] > 10.0 && img0[1][0] < 1.0,
+        "+X sees {:?}",
+        img0[1]
+    );
+    assert!(
+        img0[2][0] < 1.0 && img0[2][1] < 1.0,
+        "−X sees {:?}",
+        img0[2]
+    );
+    assert!(
+        img0[3][0] < 1.0 && img0[3][1] < 1.0,
+        "+Y sees {:?}",
+        img0[3]
+    );
+    // Yaw 90° brings the −Z light round to −X (and +X's to −Z).
+    let turned = FrameParams {
+        yaw_deg: 90.0,
+        ..Default::default()
+    };
+    let img1 = cpu::render(&model, &env, &turned).unwrap();
+    assert!(img1[2][0] > 10.0, "−X after yaw 90 sees {:?}", img1[2]);
+    assert!(img1[0][1] > 10.0, "−Z after yaw 90 sees {:?}", img1[0]);
+}
