@@ -95,19 +95,20 @@ fn sample_energies(s: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
     Ok(ev.into_iter().map(|x| x.max(0.0)).collect())
 }
 
+/// One sampled row in `HOLD` is held out of the fit to estimate the global loss.
+pub(crate) const HOLD: usize = 5;
+
 /// Fits the global basis to a stratified sample of `sample_rows` active pixels.
 ///
-/// With `held_out = Some(target)` (the default energy), every other sampled row is held out:
-/// the basis is fitted to the others and `N` is the smallest count whose loss on the held-out
-/// rows is at most `target` of their energy (`ε²/2`: half the budget, measured out of sample,
-/// where the in-sample energy rule underestimates the loss). Otherwise `N` keeps the fraction
-/// `energy` of the sample's energy.
+/// `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1). With `held_out`,
+/// every [`HOLD`]-th sampled row is left out of the fit and the global loss is estimated on
+/// those rows: unbiased, where the in-sample loss underestimates it.
 pub(crate) fn global_basis(
     source: &dyn TransportSource,
     active: &[u32],
     sample_rows: usize,
     energy: f64,
-    held_out: Option<f64>,
+    held_out: bool,
     seed: u64,
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
@@ -121,24 +122,13 @@ pub(crate) fn global_basis(
     let ratio = active.len() as f64 / s as f64;
     let norm2_all = sm.squared_norm_l2();
 
-    let cv = held_out.filter(|_| s >= 64 && s < active.len() && scale > 0.0);
-    let (fit_rows, v, loss_rows): (Mat<f64>, Mat<f64>, Option<Mat<f64>>) = if let Some(target) = cv
-    {
-        let fit = Mat::from_fn(s.div_ceil(2), l, |i, j| sm[(2 * i, j)]);
-        let hold = Mat::from_fn(s / 2, l, |i, j| sm[(2 * i + 1, j)]);
-        let all = fit_basis(fit.as_ref(), 0.999_999)?;
-        let hx = matmul(hold.as_ref(), all.as_ref());
-        let h2 = hold.squared_norm_l2();
-        let mut captured = 0.0;
-        let mut n = all.ncols();
-        for j in 0..all.ncols() {
-            if h2 - captured <= target * h2 {
-                n = j.max(1);
-                break;
-            }
-            captured += hx.col(j).squared_norm_l2();
-        }
-        let v = all.subcols(0, n.max(1)).to_owned();
+    let cv = held_out && s >= 64 && s < active.len() && scale > 0.0;
+    let (fit_rows, v, loss_rows): (Mat<f64>, Mat<f64>, Option<Mat<f64>>) = if cv {
+        let fit_idx: Vec<usize> = (0..s).filter(|i| i % HOLD != HOLD - 1).collect();
+        let hold_idx: Vec<usize> = (0..s).filter(|i| i % HOLD == HOLD - 1).collect();
+        let fit = Mat::from_fn(fit_idx.len(), l, |i, j| sm[(fit_idx[i], j)]);
+        let hold = Mat::from_fn(hold_idx.len(), l, |i, j| sm[(hold_idx[i], j)]);
+        let v = fit_basis(fit.as_ref(), energy)?;
         (fit, v, Some(hold))
     } else {
         let v = fit_basis(sm.as_ref(), energy)?;
@@ -180,7 +170,7 @@ pub(crate) fn global_basis(
         norm2_est,
         loss2_est,
         n_by_sample,
-        held_out: cv.is_some(),
+        held_out: cv,
     })
 }
 

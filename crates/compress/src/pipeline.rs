@@ -63,9 +63,9 @@ pub struct CompressReport {
     pub n_global: usize,
     /// Rows in the global-basis sample.
     pub sample_rows: usize,
-    /// Whether N was chosen so that every other sampled row, held out of the fit, loses at
-    /// most `ε²/2` of its energy (the default), rather than by the in-sample `energy`.
-    pub n_chosen_on_held_out_rows: bool,
+    /// Whether the global loss was estimated on sample rows held out of the fit (the
+    /// default energy), rather than in-sample.
+    pub loss_estimated_on_held_out_rows: bool,
     /// `[rows, N]` for nested stratified sub-samples (¼, ½, all): N should be stable.
     pub n_by_sample: Vec<[usize; 2]>,
     /// Timings.
@@ -108,8 +108,8 @@ pub struct CompressReport {
     pub global_loss_estimate: f64,
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
-    /// Times the whole compression was repeated with a 4× larger sample because the global
-    /// basis lost more than the tolerance (default energy only).
+    /// Times the compression was repeated with a 2× larger sample because the global basis
+    /// left too little of the budget (default energy only).
     pub sample_retries: usize,
 }
 
@@ -121,9 +121,10 @@ pub struct CompressReport {
 /// misses most of T) a global loss that leaves no budget for the blocks.
 ///
 /// With the default energy, a sample that misses so much of `T` that the global loss alone
-/// exceeds the tolerance is not an error: the compression is repeated with a sample four times
-/// larger (at most all active rows, whose exact fit always leaves half the budget), and
-/// `sample_retries` in the report says how often.
+/// (measured on held-out sample rows, or after the pass) leaves the blocks less than a tenth of
+/// the budget is not an error: the compression is repeated with a sample twice as large (at
+/// most all active rows, whose exact fit always leaves half the budget), and `sample_retries`
+/// in the report says how often.
 pub fn compress(
     source: &dyn TransportSource,
     settings: &CompressSettings,
@@ -138,7 +139,7 @@ pub fn compress(
                 if settings.energy.is_none()
                     && s.sample_rows < source.width() * source.height() =>
             {
-                s.sample_rows = s.sample_rows.saturating_mul(4);
+                s.sample_rows = s.sample_rows.saturating_mul(2);
                 retries += 1;
             }
             Ok((m, mut r)) => {
@@ -186,13 +187,12 @@ fn compress_once(
         total: 1,
     });
     let t0 = Instant::now();
-    let held_out = settings.energy.is_none().then_some(eps2 / 2.0);
     let basis = global_basis(
         source,
         &active,
         settings.sample_rows,
         energy,
-        held_out,
+        settings.energy.is_none(),
         settings.seed,
     )?;
     let n_global = basis.n();
@@ -207,7 +207,7 @@ fn compress_once(
         n_global,
         sample_rows: basis.sample.len(),
         n_by_sample: basis.n_by_sample.clone(),
-        n_chosen_on_held_out_rows: basis.held_out,
+        loss_estimated_on_held_out_rows: basis.held_out,
         norm_t_estimate: basis.norm2_est.sqrt(),
         global_loss_estimate: basis.loss2_est.sqrt(),
         global_pca_cost_per_pixel: n_global as f64,
@@ -221,6 +221,15 @@ fn compress_once(
     });
     let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
     if settings.energy.is_some() && budget_est < -1e-12 * basis.norm2_est {
+        return Err(no_budget(
+            basis.loss2_est,
+            basis.norm2_est,
+            settings.tolerance,
+        ));
+    }
+    // Default energy: when the held-out rows say the basis leaves under a tenth of the budget
+    // to the blocks, fit a larger sample before the expensive pass (see `compress`).
+    if basis.held_out && budget_est < 0.1 * eps2 * basis.norm2_est {
         return Err(no_budget(
             basis.loss2_est,
             basis.norm2_est,

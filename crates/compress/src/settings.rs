@@ -96,7 +96,7 @@ impl Default for CompressSettings {
             method: Method::Adaptive,
             tile: 64,
             min_block: 2,
-            sample_rows: 2048,
+            sample_rows: 4096,
             seed: 0x5eed,
             mu_centres: 4,
             cpca_iterations: 4,
