@@ -130,3 +130,44 @@ fn baker_can_be_shared_between_threads() {
     shared::<Baker>();
     shared::<bake::Scene>();
 }
+
+#[test]
+fn closed_box_calls_for_interreflection_and_it_adds_light() -> anyhow::Result<()> {
+    let scene = load_scene(&scene_path("CornellBox.glb"))?;
+    let baker = Baker::new(&scene, &small())?;
+    println!("{}", baker.plan());
+    assert!(baker.plan().shadows.on);
+    assert!(baker.plan().interreflection.on && !baker.plan().interreflection.forced);
+    let with = all_rows(&baker);
+    let direct = Baker::new(
+        &scene,
+        &BakeSettings {
+            bounces: Bounces::Fixed(0),
+            ..small()
+        },
+    )?;
+    let without = all_rows(&direct);
+    let (a, b): (f64, f64) = (
+        with.iter().map(|&v| v as f64).sum(),
+        without.iter().map(|&v| v as f64).sum(),
+    );
+    let l = baker.cubemap().lights();
+    let mut ratios: Vec<(f64, f64)> = with
+        .chunks(l)
+        .zip(without.chunks(l))
+        .map(|(w, d)| (w.iter().sum::<f32>() as f64, d.iter().sum::<f32>() as f64))
+        .filter(|r| r.1 > 0.0)
+        .collect();
+    ratios.sort_by(|a, b| (a.0 / a.1).total_cmp(&(b.0 / b.1)));
+    let top = ratios.last().map(|r| r.0 / r.1).unwrap_or(0.0);
+    println!("total gain {:.3}, largest pixel gain {top:.3}", a / b);
+    // Outer faces see only the sky (no gain); inside the box pixels gain tens of percent.
+    assert!(
+        ratios[0].0 / ratios[0].1 < 1.0 + 1e-6 && top > 1.3,
+        "largest gain {top}"
+    );
+    // Every entry gains (indirect light is non-negative) and the total gains visibly.
+    assert!(with.iter().zip(&without).all(|(w, d)| w >= d));
+    assert!(a > 1.05 * b, "with bounces {a}, direct only {b}");
+    Ok(())
+}
