@@ -22,6 +22,9 @@ pub(crate) enum Command {
     Render(RenderArgs),
     /// Open the desktop relighter (no argument: the default scene, baked once and cached).
     View(crate::view::ViewArgs),
+    /// Re-bake a model's scene uncompressed and plot what accuracy costs in time, with the
+    /// paper's analysis figures (PNG + CSV + index.html).
+    Analyze(crate::analyze::AnalyzeArgs),
 }
 
 /// `relight bake`.

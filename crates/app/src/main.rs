@@ -1,6 +1,7 @@
 //! `relight`: bake light transport from a glTF scene (or the built-in default), compress it with
 //! the adaptive blockwise PCA of Mahajan et al. 2007, and relight it on the GPU.
 
+mod analyze;
 mod bake_cmd;
 mod cli;
 mod info_cmd;
@@ -19,6 +20,7 @@ fn main() -> std::process::ExitCode {
         cli::Command::Info(args) => info_cmd::run(&args),
         cli::Command::Render(args) => render_cmd::run(&args),
         cli::Command::View(args) => view::run(&args),
+        cli::Command::Analyze(args) => analyze::run(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,1032 @@
+//! The five analyses of `relight analyze`, each writing `<stem>.png` and `<stem>.csv`.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Context;
+use compress::analysis::{self, FlatlandLobe};
+use compress::{CompressSettings, Method};
+use plotters::chart::SeriesLabelPosition;
+use serde_json::{Value, json};
+
+use super::plot::{Kind, Plot, Series, write_csv};
+use super::{AnalyzeArgs, Lighting, Scene};
+
+type Figures = Vec<(String, String)>;
+
+fn f(v: f64) -> String {
+    format!("{v:.6e}")
+}
+
+fn save(
+    out: &Path,
+    stem: &str,
+    caption: &str,
+    plot: &Plot,
+    header: &[&str],
+    rows: &[Vec<String>],
+    figures: &mut Figures,
+) -> anyhow::Result<()> {
+    plot.save(&out.join(format!("{stem}.png")))?;
+    write_csv(&out.join(format!("{stem}.csv")), header, rows)?;
+    figures.push((stem.to_string(), caption.to_string()));
+    Ok(())
+}
+
+fn compress_model(
+    sc: &Scene,
+    dense: &compress::DenseSource,
+    tolerance: f64,
+    method: Method,
+    mu_centres: usize,
+) -> Result<(compress::Model, compress::CompressReport), compress::CompressError> {
+    let cs = CompressSettings {
+        tolerance,
+        method,
+        mu_centres,
+        ..Default::default()
+    };
+    let (mut m, r) = compress::compress(dense, &cs, &|_| {})?;
+    if dense.width * dense.height == sc.albedo.len() {
+        m.albedo = sc.albedo.clone();
+        m.normal = sc.normal.clone();
+    }
+    Ok((m, r))
+}
+
+/// Indices on the Pareto front of (cost, error) pairs: sorted by cost, each strictly more
+/// accurate than every cheaper point.
+pub(crate) fn pareto(points: &[(f64, f64)]) -> Vec<bool> {
+    let mut order: Vec<usize> = (0..points.len()).collect();
+    order.sort_by(|&a, &b| {
+        points[a]
+            .0
+            .total_cmp(&points[b].0)
+            .then(points[a].1.total_cmp(&points[b].1))
+    });
+    let mut front = vec![false; points.len()];
+    let mut best = f64::INFINITY;
+    for i in order {
+        if points[i].1 < best {
+            front[i] = true;
+            best = points[i].1;
+        }
+    }
+    front
+}
+
+enum Timer {
+    Gpu(Box<render::Gpu>),
+    Cpu,
+}
+
+struct Reference {
+    /// `a ⊙ (T L)` per pixel (zero where inactive).
+    image: Vec<[f64; 3]>,
+    peak: f64,
+}
+
+fn reference(sc: &Scene, l: &Lighting) -> Reference {
+    let cube = bake::Cubemap::new(sc.settings.cube);
+    let light = l
+        .env
+        .project(&cube, render::rotation(l.yaw_deg as f64, 0.0, 0.0));
+    let d = &sc.dense;
+    let mut image = vec![[0.0; 3]; d.width * d.height];
+    let mut peak = 0.0f64;
+    for (x, row) in d.t.chunks_exact(d.lights).enumerate() {
+        if !d.mask[x] {
+            continue;
+        }
+        let mut b = [0.0f64; 3];
+        for (tj, lj) in row.iter().zip(&light) {
+            for c in 0..3 {
+                b[c] += *tj as f64 * lj[c];
+            }
+        }
+        for c in 0..3 {
+            image[x][c] = sc.albedo[x][c] as f64 * b[c];
+            peak = peak.max(image[x][c]);
+        }
+    }
+    Reference { image, peak }
+}
+
+/// (relative RMS, PSNR dB) of `img` against the reference over active pixels.
+fn image_error(mask: &[bool], img: &[[f64; 3]], r: &Reference) -> (f64, f64) {
+    let (mut num, mut den, mut count) = (0.0f64, 0.0f64, 0usize);
+    for x in 0..img.len() {
+        if !mask[x] {
+            continue;
+        }
+        for c in 0..3 {
+            num += (img[x][c] - r.image[x][c]).powi(2);
+            den += r.image[x][c].powi(2);
+            count += 1;
+        }
+    }
+    let rel = (num / den.max(f64::MIN_POSITIVE)).sqrt();
+    let mse = num / count.max(1) as f64;
+    let psnr = 10.0 * (r.peak * r.peak / mse.max(f64::MIN_POSITIVE)).log10();
+    (rel, psnr)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Mean (relative RMS, PSNR) over the lighting conditions, and the median frame time (ms).
+fn evaluate(
+    model: &compress::Model,
+    mask: &[bool],
+    lighting: &[Lighting],
+    refs: &[Reference],
+    timer: &Timer,
+    frames: usize,
+) -> anyhow::Result<(f64, f64, f64)> {
+    let (mut rel, mut psnr) = (0.0, 0.0);
+    let params = |l: &Lighting| render::FrameParams {
+        yaw_deg: l.yaw_deg,
+        ..Default::default()
+    };
+    let ms = match timer {
+        Timer::Gpu(gpu) => {
+            let (d, q) = (&gpu.device, &gpu.queue);
+            let mut rl = render::Relighter::new(d, q, model, &lighting[0].env)?;
+            for (i, (l, r)) in lighting.iter().zip(refs).enumerate() {
+                if i > 0 && l.name.split('@').next() != lighting[i - 1].name.split('@').next() {
+                    rl.set_environment(d, q, &l.env)?;
+                }
+                rl.render(d, q, &params(l))?;
+                let img = rl.read_linear(d, q)?;
+                let img: Vec<[f64; 3]> = img
+                    .rgb
+                    .iter()
+                    .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+                    .collect();
+                let (a, b) = image_error(mask, &img, r);
+                rel += a;
+                psnr += b;
+            }
+            let last = params(&lighting[lighting.len() - 1]);
+            let mut times = Vec::new();
+            for _ in 0..frames {
+                let s = rl.render(d, q, &last)?;
+                times.push(s.gpu_ms.unwrap_or(s.wall_ms));
+            }
+            median(times)
+        }
+        Timer::Cpu => {
+            let mut times = Vec::new();
+            for (l, r) in lighting.iter().zip(refs) {
+                let t = Instant::now();
+                let img = render::cpu::render(model, &l.env, &params(l))?;
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                let (a, b) = image_error(mask, &img, r);
+                rel += a;
+                psnr += b;
+            }
+            median(times)
+        }
+    };
+    let k = lighting.len().max(1) as f64;
+    Ok((rel / k, psnr / k, ms))
+}
+
+struct AccPoint {
+    method: String,
+    tolerance: f64,
+    rel_t: f64,
+    rel_rms: f64,
+    psnr: f64,
+    ms: f64,
+    cost: f64,
+    blocks: usize,
+    n_global: usize,
+}
+
+fn methods(quick: bool, active: usize) -> Vec<Method> {
+    let k = |p: usize| (active / p).max(2);
+    if quick {
+        return vec![
+            Method::Global,
+            Method::Blocks(8),
+            Method::Cpca(k(64)),
+            Method::Adaptive,
+        ];
+    }
+    let mut m = vec![
+        Method::Global,
+        Method::Blocks(4),
+        Method::Blocks(8),
+        Method::Blocks(16),
+    ];
+    for p in [512, 128, 32] {
+        let c = Method::Cpca(k(p));
+        if !m.contains(&c) {
+            m.push(c);
+        }
+    }
+    m.push(Method::Adaptive);
+    m
+}
+
+/// 1. Accuracy versus GPU frame time and versus model cost, with the Pareto fronts.
+pub(crate) fn accuracy(
+    sc: &Scene,
+    lighting: &[Lighting],
+    args: &AnalyzeArgs,
+    out: &Path,
+    summary: &mut Value,
+    figures: &mut Figures,
+    say: &dyn Fn(String),
+) -> anyhow::Result<()> {
+    let timer = if args.cpu {
+        Timer::Cpu
+    } else {
+        match render::Gpu::new_headless() {
+            Ok(g) => Timer::Gpu(Box::new(g)),
+            Err(e) => {
+                say(format!("no GPU adapter ({e}): timing the CPU twin instead"));
+                Timer::Cpu
+            }
+        }
+    };
+    let timer_name = match &timer {
+        Timer::Gpu(g) => format!("gpu:{}", g.adapter_info.name.replace(',', " ")),
+        Timer::Cpu => "cpu".to_string(),
+    };
+    let refs: Vec<Reference> = lighting.iter().map(|l| reference(sc, l)).collect();
+    let active = sc.dense.mask.iter().filter(|&&m| m).count();
+    let tolerances: &[f64] = if args.quick {
+        &[0.1, 0.05]
+    } else {
+        &[0.2, 0.1, 0.05, 0.02]
+    };
+    let frames = if args.quick { 5 } else { 9 };
+    let mut pts = Vec::new();
+    for &tol in tolerances {
+        for m in methods(args.quick, active) {
+            let (model, rep) = match compress_model(sc, &sc.dense, tol, m, 0) {
+                Ok(x) => x,
+                Err(e) => {
+                    say(format!("  skipped {m} at ε = {tol}: {e}"));
+                    continue;
+                }
+            };
+            let (rel_rms, psnr, ms) =
+                evaluate(&model, &sc.dense.mask, lighting, &refs, &timer, frames)
+                    .with_context(|| format!("relighting the {m} model at ε = {tol}"))?;
+            say(format!(
+                "  ε = {tol:<5} {:<14} image error {rel_rms:.4} ({psnr:.1} dB), {ms:.3} ms, \
+                 cost {:.1}/px",
+                m.to_string(),
+                rep.cost_per_pixel
+            ));
+            pts.push(AccPoint {
+                method: m.to_string(),
+                tolerance: tol,
+                rel_t: rep.rel_error,
+                rel_rms,
+                psnr,
+                ms,
+                cost: rep.cost_per_pixel,
+                blocks: rep.blocks,
+                n_global: rep.n_global,
+            });
+        }
+    }
+    let front_t = pareto(&pts.iter().map(|p| (p.ms, p.rel_rms)).collect::<Vec<_>>());
+    let front_c = pareto(&pts.iter().map(|p| (p.cost, p.rel_rms)).collect::<Vec<_>>());
+    let header = [
+        "method",
+        "tolerance",
+        "rel_error_T",
+        "image_rel_rms",
+        "image_psnr_db",
+        "frame_ms",
+        "timer",
+        "cost_per_pixel",
+        "blocks",
+        "N",
+        "pareto_time",
+        "pareto_cost",
+    ];
+    let rows: Vec<Vec<String>> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            vec![
+                p.method.clone(),
+                p.tolerance.to_string(),
+                f(p.rel_t),
+                f(p.rel_rms),
+                format!("{:.3}", p.psnr),
+                f(p.ms),
+                timer_name.clone(),
+                format!("{:.3}", p.cost),
+                p.blocks.to_string(),
+                p.n_global.to_string(),
+                front_t[i].to_string(),
+                front_c[i].to_string(),
+            ]
+        })
+        .collect();
+    let mut names: Vec<String> = pts.iter().map(|p| p.method.clone()).collect();
+    names.dedup();
+    names.sort();
+    names.dedup();
+    for (stem, xs, front, xl, caption) in [
+        (
+            "accuracy_time",
+            pts.iter().map(|p| p.ms).collect::<Vec<_>>(),
+            &front_t,
+            format!("frame time, ms ({timer_name})"),
+            "Headline: relit-image error against a⊙(T L), averaged over the environments and \
+             rotations, versus the median frame time; one line per method through the \
+             tolerances, the black line is the Pareto front.",
+        ),
+        (
+            "accuracy_cost",
+            pts.iter().map(|p| p.cost).collect::<Vec<_>>(),
+            &front_c,
+            "model cost, multiply-adds per pixel".to_string(),
+            "The same sweep against the model cost Σ n_i (N + p_i) / P, with its Pareto front.",
+        ),
+    ] {
+        let mut series = Vec::new();
+        for (ci, name) in names.iter().enumerate() {
+            let mut s: Vec<(f64, f64, f64)> = pts
+                .iter()
+                .zip(&xs)
+                .filter(|(p, _)| &p.method == name)
+                .map(|(p, &x)| (p.tolerance, x, p.rel_rms))
+                .collect();
+            s.sort_by(|a, b| b.0.total_cmp(&a.0));
+            series.push(
+                Series::new(
+                    name.clone(),
+                    s.iter().map(|q| (q.1, q.2)).collect(),
+                    Kind::LinePoints,
+                )
+                .colour(ci),
+            );
+        }
+        let mut fr: Vec<(f64, f64)> = pts
+            .iter()
+            .zip(&xs)
+            .zip(front.iter())
+            .filter(|(_, on)| **on)
+            .map(|((p, &x), _)| (x, p.rel_rms))
+            .collect();
+        fr.sort_by(|a, b| a.0.total_cmp(&b.0));
+        series.push(Series::new("Pareto front", fr, Kind::Thin));
+        let plot = Plot {
+            title: format!("relit-image error versus {}", &xl),
+            x_label: xl,
+            y_label: "relative RMS image error".into(),
+            log_x: true,
+            log_y: true,
+            legend: None,
+            series,
+        };
+        save(out, stem, caption, &plot, &header, &rows, figures)?;
+    }
+    let at = |method: &str, tol: f64| {
+        pts.iter()
+            .find(|p| p.method == method && (p.tolerance - tol).abs() < 1e-12)
+    };
+    let mut headline = json!({ "timer": timer_name, "points": pts.len() });
+    if let (Some(a), Some(g)) = (at("adaptive", 0.05), at("global", 0.05)) {
+        headline["adaptive_vs_global_at_0.05"] = json!({
+            "adaptive": { "ms": a.ms, "cost": a.cost, "image_rel_rms": a.rel_rms, "psnr": a.psnr },
+            "global": { "ms": g.ms, "cost": g.cost, "image_rel_rms": g.rel_rms, "psnr": g.psnr },
+            "cost_ratio": g.cost / a.cost,
+            "time_ratio": g.ms / a.ms,
+        });
+    }
+    headline["pareto_time"] = json!(
+        pts.iter()
+            .zip(&front_t)
+            .filter(|(_, on)| **on)
+            .map(|(p, _)| format!("{}@{}", p.method, p.tolerance))
+            .collect::<Vec<_>>()
+    );
+    headline["pareto_cost"] = json!(
+        pts.iter()
+            .zip(&front_c)
+            .filter(|(_, on)| **on)
+            .map(|(p, _)| format!("{}@{}", p.method, p.tolerance))
+            .collect::<Vec<_>>()
+    );
+    summary["accuracy"] = headline;
+    Ok(())
+}
+
+/// 2. Cost versus patch size for fixed blocks and CPCA (Fig. 9a, b), both terms, p* marked.
+pub(crate) fn cost_vs_patch(
+    sc: &Scene,
+    args: &AnalyzeArgs,
+    out: &Path,
+    summary: &mut Value,
+    figures: &mut Figures,
+) -> anyhow::Result<()> {
+    let d = &sc.dense;
+    let (_, rep) = compress_model(sc, d, 0.05, Method::Adaptive, 4)?;
+    let est = &rep.estimate;
+    summary["estimate"] = json!({
+        "slope": est.slope, "mu": est.mu, "mu_binary": est.mu_binary,
+        "p_star": est.p_star, "p_star_binary": est.p_star_binary,
+        "N": rep.n_global, "adaptive_cost_per_pixel": rep.cost_per_pixel,
+        "adaptive_blocks": rep.blocks,
+        "adaptive_mean_patch": rep.active_pixels as f64 / rep.blocks.max(1) as f64,
+    });
+    let cs = CompressSettings {
+        tolerance: 0.05,
+        ..Default::default()
+    };
+    let side_max = d.width.min(d.height);
+    let sides: Vec<usize> = [2usize, 4, 8, 16, 32]
+        .into_iter()
+        .filter(|&s| s <= side_max && (!args.quick || s <= 16))
+        .collect();
+    let active = rep.active_pixels.max(1);
+    let mut counts: Vec<usize> = (if args.quick {
+        vec![256, 64, 16]
+    } else {
+        vec![512, 128, 32, 8]
+    })
+    .into_iter()
+    .map(|p| (active / p).max(1))
+    .collect();
+    counts.dedup();
+    let blocks = analysis::cost_vs_block_size(d, &cs, &sides)?;
+    let cpca = analysis::cost_vs_clusters(d, &cs, &counts)?;
+    let mut best = json!({});
+    for (stem, pts, p_star, name, caption) in [
+        (
+            "cost_blocks",
+            &blocks,
+            est.p_star,
+            "fixed blocks",
+            "Fig. 9a: cost per pixel of fixed B×B blocks versus patch area, the global-to-local \
+             term n·N (blue) and the local-to-pixel term n·p (red) apart, the predicted p* \
+             (green, quadtree μ).",
+        ),
+        (
+            "cost_cpca",
+            &cpca,
+            est.p_star_binary,
+            "CPCA",
+            "Fig. 9b: the same for CPCA with K clusters (mean cluster size P/K), p* from the \
+             binary μ.",
+        ),
+    ] {
+        let area = |c: &analysis::CostPoint| active as f64 / c.blocks.max(1) as f64;
+        let line = |sel: fn(&analysis::CostPoint) -> f64| -> Vec<(f64, f64)> {
+            pts.iter().map(|c| (area(c), sel(c))).collect()
+        };
+        let mut series = vec![
+            Series::new("total", line(|c| c.cost_per_pixel), Kind::LinePoints),
+            Series::new("n·N / P", line(|c| c.global_term_per_pixel), Kind::Line).colour(0),
+            Series::new("n·p / P", line(|c| c.pixel_term_per_pixel), Kind::Line).colour(1),
+        ];
+        if let Some(ps) = p_star {
+            series
+                .push(Series::new(format!("p* = {ps:.0}"), vec![(ps, 0.0)], Kind::VLine).colour(2));
+        }
+        let plot = Plot {
+            title: format!("cost versus patch size, {name} (ε = 0.05)"),
+            x_label: "patch area p, pixels".into(),
+            y_label: "multiply-adds per pixel".into(),
+            log_x: true,
+            log_y: true,
+            legend: Some(SeriesLabelPosition::UpperMiddle),
+            series,
+        };
+        let rows: Vec<Vec<String>> = pts
+            .iter()
+            .map(|c| {
+                vec![
+                    c.param.to_string(),
+                    f(area(c)),
+                    c.blocks.to_string(),
+                    c.n_global.to_string(),
+                    f(c.global_term_per_pixel),
+                    f(c.pixel_term_per_pixel),
+                    f(c.cost_per_pixel),
+                    f(c.rel_error),
+                    p_star.map_or("nan".into(), f),
+                ]
+            })
+            .collect();
+        let header = [
+            "param",
+            "mean_patch_pixels",
+            "blocks",
+            "N",
+            "global_term_per_pixel",
+            "pixel_term_per_pixel",
+            "cost_per_pixel",
+            "rel_error",
+            "p_star",
+        ];
+        save(out, stem, caption, &plot, &header, &rows, figures)?;
+        if let Some(m) = pts
+            .iter()
+            .min_by(|a, b| a.cost_per_pixel.total_cmp(&b.cost_per_pixel))
+        {
+            best[stem] = json!({ "param": m.param, "mean_patch": area(m), "cost_per_pixel": m.cost_per_pixel, "p_star": p_star });
+        }
+    }
+    summary["cost_vs_patch"] = best;
+    Ok(())
+}
+
+/// Step 3: the minimum cost at several resolutions against the predicted (2μ)² per doubling
+/// (Fig. 9c), and the adaptive block-size histograms (Fig. 9d, e).
+pub(crate) fn cost_vs_resolution(
+    sc: &Scene,
+    args: &AnalyzeArgs,
+    out: &Path,
+    summary: &mut Value,
+    figures: &mut Figures,
+    say: &dyn Fn(String),
+) -> anyhow::Result<()> {
+    let base_w = sc.settings.width as usize;
+    let mut ress: Vec<usize> = if args.quick {
+        vec![32, 64]
+    } else {
+        vec![32, 64, 128]
+    };
+    if !ress.contains(&base_w) {
+        ress.push(base_w);
+        ress.sort();
+    }
+    let mu_b = summary["estimate"]["mu_binary"].as_f64();
+    let candidates: Vec<Method> = if args.quick {
+        vec![Method::Adaptive, Method::Blocks(4), Method::Blocks(8)]
+    } else {
+        vec![
+            Method::Adaptive,
+            Method::Blocks(4),
+            Method::Blocks(8),
+            Method::Blocks(16),
+        ]
+    };
+    let mut cand_rows = Vec::new();
+    let mut scale_rows = Vec::new();
+    let mut hist_rows = Vec::new();
+    let mut curves = Vec::new();
+    let mut hists = Vec::new();
+    let mut mins: Vec<(usize, f64)> = Vec::new();
+    let mut scaling = Vec::new();
+    for (ri, &r) in ress.iter().enumerate() {
+        let h = (r * sc.settings.height as usize / base_w.max(1)).max(1);
+        let traced;
+        let d = if r == base_w {
+            &sc.dense
+        } else {
+            say(format!("  re-baking at {r}×{h}"));
+            let s = bake::BakeSettings {
+                width: r as u32,
+                height: h as u32,
+                ..sc.settings.clone()
+            };
+            traced = super::trace(&sc.scene, &s, args.quiet)?.0;
+            &traced
+        };
+        let mut best: Option<(String, u64, f64, usize)> = None;
+        let mut curve = Vec::new();
+        let mut adaptive_pt = None;
+        for &m in &candidates {
+            let (model, rep) = match compress_model(sc, d, 0.05, m, 0) {
+                Ok(x) => x,
+                Err(e) => {
+                    say(format!("  skipped {m} at {r}²: {e}"));
+                    continue;
+                }
+            };
+            let mean_p = rep.active_pixels as f64 / rep.blocks.max(1) as f64;
+            if m == Method::Adaptive {
+                adaptive_pt = Some((mean_p, rep.cost_total as f64));
+                let mut bins = std::collections::BTreeMap::<u32, usize>::new();
+                for b in &model.blocks {
+                    *bins
+                        .entry((b.p.max(1) as f64).log2().floor() as u32)
+                        .or_default() += 1;
+                }
+                let total = model.blocks.len().max(1) as f64;
+                hists.push(
+                    Series::new(
+                        format!("{r}×{h} ({} blocks)", model.blocks.len()),
+                        bins.iter()
+                            .map(|(&k, &c)| ((1u64 << k) as f64, c as f64 / total))
+                            .collect(),
+                        Kind::LinePoints,
+                    )
+                    .colour(ri),
+                );
+                for (&k, &c) in &bins {
+                    hist_rows.push(vec![
+                        r.to_string(),
+                        (1u64 << k).to_string(),
+                        (1u64 << (k + 1)).to_string(),
+                        c.to_string(),
+                    ]);
+                }
+            } else {
+                curve.push((mean_p, rep.cost_total as f64));
+            }
+            cand_rows.push(vec![
+                r.to_string(),
+                m.to_string(),
+                f(mean_p),
+                rep.cost_total.to_string(),
+                f(rep.cost_per_pixel),
+                rep.n_global.to_string(),
+                f(rep.rel_error),
+            ]);
+            if best.as_ref().is_none_or(|b| rep.cost_total < b.1) {
+                best = Some((
+                    m.to_string(),
+                    rep.cost_total,
+                    rep.cost_per_pixel,
+                    rep.n_global,
+                ));
+            }
+        }
+        curves
+            .push(Series::new(format!("{r}×{h} fixed blocks"), curve, Kind::LinePoints).colour(ri));
+        if let Some(a) = adaptive_pt {
+            curves.push(Series::new(format!("{r}×{h} adaptive"), vec![a], Kind::Points).colour(ri));
+        }
+        let Some((bm, cost, cpp, n)) = best else {
+            continue;
+        };
+        let active = d.mask.iter().filter(|&&m| m).count();
+        let measured = mins.last().map(|&(_, c)| cost as f64 / c);
+        let predicted = mu_b.map(|m| (2.0 * m) * (2.0 * m));
+        let doubling = mins.last().is_some_and(|&(pr, _)| pr * 2 == r);
+        scale_rows.push(vec![
+            r.to_string(),
+            h.to_string(),
+            active.to_string(),
+            bm.clone(),
+            cost.to_string(),
+            f(cpp),
+            n.to_string(),
+            measured.map_or("nan".into(), f),
+            if doubling || measured.is_none() {
+                predicted.map_or("nan".into(), f)
+            } else {
+                "nan".into()
+            },
+            mu_b.map_or("nan".into(), f),
+        ]);
+        if let (Some(me), Some(pr), true) = (measured, predicted, doubling) {
+            scaling.push(json!({ "from": mins.last().map(|m| m.0), "to": r, "measured_ratio": me, "predicted_ratio": pr }));
+        }
+        mins.push((r, cost as f64));
+    }
+    let plot = Plot {
+        title: "total cost versus patch size at each resolution (ε = 0.05)".into(),
+        x_label: "mean patch area p, pixels".into(),
+        y_label: "total multiply-adds Σ n_i (N + p_i)".into(),
+        log_x: true,
+        log_y: true,
+        legend: Some(SeriesLabelPosition::UpperMiddle),
+        series: curves,
+    };
+    save(
+        out,
+        "cost_resolution",
+        "Fig. 9c: total cost of fixed blocks (lines) and the adaptive quadtree (dots) at each \
+         resolution; the minimum should grow by only (2μ)² per doubling of the side.",
+        &plot,
+        &[
+            "res",
+            "method",
+            "mean_patch_pixels",
+            "cost_total",
+            "cost_per_pixel",
+            "N",
+            "rel_error",
+        ],
+        &cand_rows,
+        figures,
+    )?;
+    let mut pred_line = Vec::new();
+    if let (Some(&(r0, c0)), Some(m)) = (mins.first(), mu_b) {
+        for &(r, _) in &mins {
+            let k = (r as f64 / r0 as f64).log2();
+            pred_line.push((r as f64, c0 * (4.0 * m * m).powf(k)));
+        }
+    }
+    let plot = Plot {
+        title: "minimum total cost versus resolution".into(),
+        x_label: "image side, pixels".into(),
+        y_label: "minimum total cost".into(),
+        log_x: true,
+        log_y: true,
+        legend: Some(SeriesLabelPosition::UpperLeft),
+        series: vec![
+            Series::new(
+                "measured",
+                mins.iter().map(|&(r, c)| (r as f64, c)).collect(),
+                Kind::LinePoints,
+            )
+            .colour(0),
+            Series::new(
+                format!(
+                    "predicted (2μ)² per doubling, μ = {:.2}",
+                    mu_b.unwrap_or(f64::NAN)
+                ),
+                pred_line,
+                Kind::Thin,
+            )
+            .colour(1),
+            Series::new(
+                "linear in pixels (4× per doubling)",
+                mins.first()
+                    .map(|&(r0, c0)| {
+                        mins.iter()
+                            .map(|&(r, _)| (r as f64, c0 * (r as f64 / r0 as f64).powi(2)))
+                            .collect()
+                    })
+                    .unwrap_or_default(),
+                Kind::Thin,
+            )
+            .colour(7),
+        ],
+    };
+    save(
+        out,
+        "scaling",
+        "Fig. 9c, summarised: the minimum total cost at each resolution, the measured ratio per \
+         doubling beside the predicted (2μ)² (binary μ from the patch estimate).",
+        &plot,
+        &[
+            "res",
+            "height",
+            "active_pixels",
+            "best_method",
+            "min_cost_total",
+            "min_cost_per_pixel",
+            "N",
+            "measured_ratio",
+            "predicted_ratio",
+            "mu_binary",
+        ],
+        &scale_rows,
+        figures,
+    )?;
+    let plot = Plot {
+        title: "adaptive block sizes".into(),
+        x_label: "block area p (bin start, powers of 2)".into(),
+        y_label: "fraction of blocks".into(),
+        log_x: true,
+        log_y: false,
+        legend: None,
+        series: hists,
+    };
+    save(
+        out,
+        "block_sizes",
+        "Fig. 9d, e: histogram of the adaptive blocks' areas at each resolution.",
+        &plot,
+        &["res", "p_low", "p_high", "blocks"],
+        &hist_rows,
+        figures,
+    )?;
+    summary["scaling"] = json!(scaling);
+    Ok(())
+}
+
+/// The active pixel nearest to `(fx·w, fy·h)`.
+fn nearest_active(d: &compress::DenseSource, fx: f64, fy: f64) -> Option<(usize, usize)> {
+    let (tx, ty) = (fx * d.width as f64, fy * d.height as f64);
+    (0..d.width * d.height)
+        .filter(|&p| d.mask[p])
+        .map(|p| (p % d.width, p / d.width))
+        .min_by(|a, b| {
+            let da = (a.0 as f64 - tx).powi(2) + (a.1 as f64 - ty).powi(2);
+            let db = (b.0 as f64 - tx).powi(2) + (b.1 as f64 - ty).powi(2);
+            da.total_cmp(&db)
+        })
+}
+
+/// 4. Dimensionality of the raw T versus patch area at several centres (Figs. 5, 7).
+pub(crate) fn dimensionality(
+    sc: &Scene,
+    out: &Path,
+    summary: &mut Value,
+    figures: &mut Figures,
+) -> anyhow::Result<()> {
+    let d = &sc.dense;
+    let side_max = d.width.min(d.height) / 2;
+    let sides: Vec<usize> = [2usize, 4, 8, 16, 32]
+        .into_iter()
+        .filter(|&s| s <= side_max.max(2))
+        .collect();
+    let mut centres: Vec<(usize, usize)> = Vec::new();
+    for (fx, fy) in [(0.5, 0.5), (0.3, 0.35), (0.7, 0.4), (0.5, 0.8)] {
+        if let Some(c) = nearest_active(d, fx, fy)
+            && !centres.contains(&c)
+        {
+            centres.push(c);
+        }
+    }
+    let mut series = Vec::new();
+    let mut rows = Vec::new();
+    let mut slopes = Vec::new();
+    for (i, &c) in centres.iter().enumerate() {
+        let curve = analysis::dimensionality_vs_area(d, c, &sides, 0.9995)?;
+        let slope = curve.slope.unwrap_or(f64::NAN);
+        slopes.push(json!({ "centre": [c.0, c.1], "slope": curve.slope }));
+        series.push(
+            Series::new(
+                format!("centre ({}, {}): slope {slope:.2}", c.0, c.1),
+                curve
+                    .points
+                    .iter()
+                    .map(|p| (p.area as f64, p.n as f64))
+                    .collect(),
+                Kind::LinePoints,
+            )
+            .colour(i),
+        );
+        for p in &curve.points {
+            rows.push(vec![
+                c.0.to_string(),
+                c.1.to_string(),
+                p.size.to_string(),
+                p.area.to_string(),
+                p.n.to_string(),
+                f(slope),
+            ]);
+        }
+    }
+    let plot = Plot {
+        title: "dimensionality of T versus patch area (99.95 % energy)".into(),
+        x_label: "patch area, active pixels".into(),
+        y_label: "dimensionality n".into(),
+        log_x: true,
+        log_y: true,
+        legend: Some(SeriesLabelPosition::UpperLeft),
+        series,
+    };
+    save(
+        out,
+        "dimensionality",
+        "Figs. 5, 7: dimensionality of the raw transport rows of square patches around \
+         several centres versus patch area, log–log; the paper predicts slope 1 for glossy \
+         reflection and about ½ for cast shadows.",
+        &plot,
+        &["centre_x", "centre_y", "side", "area", "n", "slope"],
+        &rows,
+        figures,
+    )?;
+    summary["dimensionality"] = json!(slopes);
+    Ok(())
+}
+
+/// Flatland patch of Fig. 4: `p` pixels over a half-width `β`.
+pub(crate) const FLATLAND_P: usize = 128;
+/// Half-width of the Fig. 4 patch, radians.
+pub(crate) const FLATLAND_BETA: f64 = 1.5;
+
+/// Step 5, flatland: Toeplitz eigenvalues against the truncated DFT (Fig. 4) and
+/// dimensionality versus β (Fig. 5).
+pub(crate) fn flatland(
+    out: &Path,
+    summary: &mut Value,
+    figures: &mut Figures,
+) -> anyhow::Result<()> {
+    let lobes = [
+        ("phong s=50", FlatlandLobe::Phong { s: 50.0 }),
+        ("step", FlatlandLobe::Step),
+    ];
+    let mut series = Vec::new();
+    let mut rows = Vec::new();
+    for (i, (name, lobe)) in lobes.iter().enumerate() {
+        let s = analysis::flatland_spectrum(*lobe, FLATLAND_P, FLATLAND_BETA)?;
+        let shown = 40.min(s.p);
+        let norm = s.eigenvalues[0].max(f64::MIN_POSITIVE);
+        series.push(
+            Series::new(
+                format!("{name}: Toeplitz eigenvalues"),
+                (0..shown)
+                    .map(|r| (r as f64 + 1.0, s.eigenvalues[r] / norm))
+                    .collect(),
+                Kind::Points,
+            )
+            .colour(2 * i),
+        );
+        series.push(
+            Series::new(
+                format!("{name}: truncated DFT (eq. 8)"),
+                (0..shown)
+                    .map(|r| (r as f64 + 1.0, s.dft[r] / norm))
+                    .collect(),
+                Kind::Line,
+            )
+            .colour(2 * i + 1),
+        );
+        for r in 0..s.p {
+            rows.push(vec![
+                name.to_string(),
+                r.to_string(),
+                f(s.eigenvalues[r]),
+                f(s.dft[r]),
+            ]);
+        }
+    }
+    let plot = Plot {
+        title: format!("flatland spectrum, p = {FLATLAND_P}, β = {FLATLAND_BETA} rad"),
+        x_label: "index r + 1".into(),
+        y_label: "λ_r / λ_0".into(),
+        log_x: false,
+        log_y: true,
+        legend: None,
+        series,
+    };
+    save(
+        out,
+        "flatland_spectrum",
+        "Fig. 4: eigenvalues of the flatland Toeplitz covariance M against the truncated DFT \
+         of g_k that Szegő's theorem predicts them by (eq. 8).",
+        &plot,
+        &["lobe", "r", "eigenvalue", "dft"],
+        &rows,
+        figures,
+    )?;
+
+    let betas: Vec<f64> = (0..9).map(|k| 0.05 * 1.5f64.powi(k)).collect();
+    let mut series = Vec::new();
+    let mut rows = Vec::new();
+    let mut slopes = json!({});
+    for (i, (name, lobe)) in [
+        ("phong s=50", FlatlandLobe::Phong { s: 50.0 }),
+        ("phong s=200", FlatlandLobe::Phong { s: 200.0 }),
+        ("step", FlatlandLobe::Step),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let c = analysis::flatland_dimensionality(*lobe, &betas, 64.0, 0.999)?;
+        let slope = c.slope.unwrap_or(f64::NAN);
+        slopes[*name] = json!(c.slope);
+        series.push(
+            Series::new(
+                format!("{name}: slope {slope:.2}"),
+                c.points.iter().map(|p| (p.size, p.n as f64)).collect(),
+                Kind::LinePoints,
+            )
+            .colour(i),
+        );
+        for p in &c.points {
+            rows.push(vec![
+                name.to_string(),
+                f(p.size),
+                p.area.to_string(),
+                p.n.to_string(),
+                f(slope),
+            ]);
+        }
+    }
+    let plot = Plot {
+        title: "flatland dimensionality versus patch half-width β (99.9 % energy)".into(),
+        x_label: "β, radians".into(),
+        y_label: "dimensionality n".into(),
+        log_x: true,
+        log_y: true,
+        legend: Some(SeriesLabelPosition::UpperLeft),
+        series,
+    };
+    save(
+        out,
+        "flatland_dimensionality",
+        "Fig. 5: flatland dimensionality versus β for Phong s = 50, s = 200 and a step \
+         (shadow), log–log with the fitted slopes.",
+        &plot,
+        &["lobe", "beta", "p", "n", "slope"],
+        &rows,
+        figures,
+    )?;
+    summary["flatland_slopes"] = slopes;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pareto_front_keeps_only_improvements() {
+        let pts = [(1.0, 0.5), (2.0, 0.6), (3.0, 0.1), (0.5, 0.9), (3.0, 0.05)];
+        let front = pareto(&pts);
+        assert_eq!(front, vec![true, false, false, true, true]);
+    }
+}
