@@ -13,7 +13,16 @@
 //! the texel centre), with `t = f_r / a_x` from [`crate::material`]. A pixel's row is the
 //! luminance-weighted mean of its camera samples' rows (`Σ_k lum(a_k)/lum(a_x) · T_k / hits`).
 //!
-//! The interreflection estimator is described in [`interreflection`].
+//! # Interreflection estimator
+//!
+//! Each pixel traces `P` paths (`P = 16 / camera samples`, at least 1). A path leaves `x` in a
+//! cosine-weighted direction (pdf `cos θ / π`), so through the Lambert lobe of `x` the weight is
+//! `k_d(x)`; at each hit `y` it adds `β · lum(a_y) · T_direct(y, j)` with `T_direct` the direct
+//! Lambert row of `y` (texel centres, visibility if shadows are on, lobes folded), then
+//! continues with `β ← β · lum(a_y) · k_d(y)`. Paths that escape add nothing (the environment is
+//! already in the direct term). This is an unbiased estimate of `bounces`-bounce diffuse
+//! interreflection, except that the bounce albedo's colour is replaced by its luminance
+//! (T is monochrome) and `x`'s own Phong lobe is not gathered through.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
