@@ -1243,14 +1243,14 @@ impl Relighter {
     }
 
     /// The display texture: `Rgba8Unorm` holding sRGB-encoded values (the tone map writes it
-    /// as a storage texture), usable as `TEXTURE_BINDING` and `COPY_SRC`. Its view formats
-    /// include `Rgba8UnormSrgb`; see [`output_view_srgb`](Self::output_view_srgb).
+    /// as a storage texture), usable as `TEXTURE_BINDING` and `COPY_SRC`. Its default view is
+    /// what egui-wgpu 0.37 expects of a native texture (gamma-encoded, not sRGB-aware).
     pub fn output_texture(&self) -> &wgpu::Texture {
         &self.texture
     }
 
     /// A view of the display texture as `Rgba8UnormSrgb`, so that sampling returns linear
-    /// values (what egui-wgpu's shader expects of a registered native texture).
+    /// values (for renderers that blend in linear space; egui wants the default view).
     pub fn output_view_srgb(&self) -> wgpu::TextureView {
         self.texture.create_view(&wgpu::TextureViewDescriptor {
             label: Some("display (sRGB view)"),
