@@ -122,7 +122,10 @@ fn compressed_model_renders_within_its_tolerance() {
         assert!(err <= bound * (1.0 + 1e-6), "channel {c}: {err} > {bound}");
         // The bound is loose for a smooth sky; in practice the image error is of the order of
         // the tolerance (a check that fails if the compressed blocks were wrong).
-        assert!(err <= 2.0 * tol * ref2[c].sqrt(), "channel {c}: image error {err}");
+        assert!(
+            err <= 2.0 * tol * ref2[c].sqrt(),
+            "channel {c}: image error {err}"
+        );
     }
 
     let Some(gpu) = common::gpu() else { return };
