@@ -1,0 +1,300 @@
+//! `relight analyze --quick` end to end on a tiny default-scene model (32², R = 8): the CSVs
+//! parse, the Pareto fronts are monotone and undominated, the flatland curves agree, the
+//! resolution-scaling ratio is reported beside its prediction, every plot is a real PNG.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn relight(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args(args)
+        .output()
+        .expect("the relight binary runs")
+}
+
+fn dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("relight-analyze-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Bakes the tiny model and analyses it once for all tests.
+fn analysis() -> &'static Path {
+    static OUT: OnceLock<PathBuf> = OnceLock::new();
+    OUT.get_or_init(|| {
+        let d = dir();
+        let model = d.join("tiny.relight");
+        let m = model.to_str().unwrap();
+        let out = relight(&[
+            "bake", "default", "--res", "32", "--cube", "8", "-q", "-o", m,
+        ]);
+        assert!(
+            out.status.success(),
+            "bake failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let o = d.join("analysis");
+        let mut args = vec!["analyze", m, "-o", o.to_str().unwrap(), "--quick"];
+        if std::env::var("RELIGHT_NO_GPU").is_ok_and(|v| !v.is_empty() && v != "0") {
+            args.push("--cpu");
+        }
+        let out = relight(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "analyze failed:\n{err}");
+        assert!(
+            err.contains("accuracy versus time"),
+            "progress goes to stderr:\n{err}"
+        );
+        o
+    })
+}
+
+/// A CSV as header → column of strings; every row has the header's field count.
+fn csv(name: &str) -> (Vec<String>, Vec<HashMap<String, String>>) {
+    let path = analysis().join(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("a header")
+        .split(',')
+        .map(String::from)
+        .collect();
+    let rows: Vec<HashMap<String, String>> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(
+                f.len(),
+                header.len(),
+                "{name}: row {l:?} has {} fields",
+                f.len()
+            );
+            header
+                .iter()
+                .cloned()
+                .zip(f.iter().map(|s| s.to_string()))
+                .collect()
+        })
+        .collect();
+    assert!(!rows.is_empty(), "{name} has no rows");
+    (header, rows)
+}
+
+fn num(row: &HashMap<String, String>, key: &str) -> f64 {
+    row[key]
+        .parse()
+        .unwrap_or_else(|_| panic!("{key} = {:?} is not a number", row[key]))
+}
+
+const STEMS: [&str; 10] = [
+    "accuracy_time",
+    "accuracy_cost",
+    "cost_blocks",
+    "cost_cpca",
+    "cost_resolution",
+    "scaling",
+    "block_sizes",
+    "dimensionality",
+    "flatland_spectrum",
+    "flatland_dimensionality",
+];
+
+#[test]
+fn every_csv_parses_into_numbers() {
+    let text_columns = [
+        "method",
+        "timer",
+        "best_method",
+        "lobe",
+        "pareto_time",
+        "pareto_cost",
+    ];
+    for stem in STEMS {
+        let (header, rows) = csv(&format!("{stem}.csv"));
+        for r in &rows {
+            for h in &header {
+                if text_columns.contains(&h.as_str()) {
+                    continue;
+                }
+                let v = &r[h];
+                assert!(
+                    v == "nan" || v.parse::<f64>().is_ok(),
+                    "{stem}.csv: {h} = {v:?}"
+                );
+            }
+        }
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(analysis().join("summary.json")).unwrap())
+            .expect("summary.json is JSON");
+    assert_eq!(summary["width"], 32);
+    assert_eq!(summary["lights"], 6 * 8 * 8);
+}
+
+#[test]
+fn every_compression_meets_its_tolerance() {
+    let (_, rows) = csv("accuracy_time.csv");
+    let methods: std::collections::HashSet<&str> =
+        rows.iter().map(|r| r["method"].as_str()).collect();
+    assert!(methods.len() >= 4, "methods swept: {methods:?}");
+    for r in &rows {
+        let (e, tol) = (num(r, "rel_error_T"), num(r, "tolerance"));
+        assert!(
+            e <= tol * 1.001,
+            "{} at ε = {tol}: ‖T − T̃‖/‖T‖ = {e}",
+            r["method"]
+        );
+        assert!(num(r, "image_rel_rms") > 0.0 && num(r, "frame_ms") > 0.0);
+        // Not a theorem, a sanity bound: the truncated directions carry little of a real
+        // environment's energy, so the relit error sits well below ε (about ε/20 here).
+        assert!(num(r, "image_rel_rms") < tol, "{:?}", r);
+    }
+}
+
+fn check_front(x_key: &str, flag: &str) {
+    let (_, rows) = csv("accuracy_time.csv");
+    let pts: Vec<(f64, f64, bool)> = rows
+        .iter()
+        .map(|r| (num(r, x_key), num(r, "image_rel_rms"), r[flag] == "true"))
+        .collect();
+    let mut front: Vec<(f64, f64)> = pts.iter().filter(|p| p.2).map(|p| (p.0, p.1)).collect();
+    assert!(!front.is_empty());
+    front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for w in front.windows(2) {
+        assert!(
+            w[1].0 >= w[0].0 && w[1].1 < w[0].1,
+            "{flag}: front not monotone: {w:?}"
+        );
+    }
+    for &(x, e, on) in &pts {
+        let dominated = pts.iter().any(|q| q.0 <= x && q.1 < e);
+        assert_eq!(on, !dominated, "{flag}: point ({x}, {e}) marked {on}");
+    }
+}
+
+#[test]
+fn pareto_fronts_are_monotone_and_undominated() {
+    check_front("frame_ms", "pareto_time");
+    check_front("cost_per_pixel", "pareto_cost");
+}
+
+#[test]
+fn flatland_eigenvalues_agree_with_the_dft() {
+    let (_, rows) = csv("flatland_spectrum.csv");
+    let phong: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r["lobe"] == "phong s=50")
+        .map(|r| (num(r, "eigenvalue"), num(r, "dft")))
+        .collect();
+    assert!(phong.len() >= 64);
+    let l0 = phong[0].0;
+    let worst = phong.iter().map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / l0;
+    assert!(worst < 0.1, "max |λ_r − DFT_r| / λ_0 = {worst}");
+    let dim = |v: Vec<f64>| {
+        let total: f64 = v.iter().map(|x| x.max(0.0)).sum();
+        let mut acc = 0.0;
+        v.iter()
+            .take_while(|&&x| {
+                acc += x.max(0.0);
+                acc - x.max(0.0) < 0.999 * total
+            })
+            .count()
+    };
+    let (ne, nd) = (
+        dim(phong.iter().map(|p| p.0).collect()),
+        dim(phong.iter().map(|p| p.1).collect()),
+    );
+    assert!(
+        ne.abs_diff(nd) <= 2,
+        "dimensionality {ne} (Toeplitz) vs {nd} (DFT)"
+    );
+
+    let (_, rows) = csv("flatland_dimensionality.csv");
+    let n_at = |lobe: &str| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| r["lobe"] == lobe)
+            .map(|r| num(r, "n"))
+            .collect()
+    };
+    let (s50, s200) = (n_at("phong s=50"), n_at("phong s=200"));
+    assert_eq!(s50.len(), s200.len());
+    // A sharper lobe has more bandwidth: at least as many dimensions at every β, and n grows with β.
+    assert!(
+        s50.iter().zip(&s200).all(|(a, b)| b >= a),
+        "{s50:?} vs {s200:?}"
+    );
+    assert!(s50.last() > s50.first());
+}
+
+#[test]
+fn resolution_scaling_is_reported_beside_the_prediction() {
+    let (_, rows) = csv("scaling.csv");
+    assert!(rows.len() >= 2, "two resolutions at least");
+    assert_eq!(num(&rows[0], "res"), 32.0);
+    assert_eq!(num(&rows[1], "res"), 64.0);
+    let measured = num(&rows[1], "measured_ratio");
+    let expect = num(&rows[1], "min_cost_total") / num(&rows[0], "min_cost_total");
+    assert!(
+        (measured - expect).abs() < 1e-4 * expect,
+        "{measured} vs {expect}"
+    );
+    let mu = num(&rows[1], "mu_binary");
+    let predicted = num(&rows[1], "predicted_ratio");
+    assert!(mu > 0.0 && mu <= 1.0);
+    assert!(
+        (predicted - 4.0 * mu * mu).abs() < 1e-4,
+        "(2μ)² = {predicted}, μ = {mu}"
+    );
+    // The minimum over the candidates is the smallest candidate cost at each resolution.
+    let (_, cands) = csv("cost_resolution.csv");
+    for r in &rows {
+        let min = cands
+            .iter()
+            .filter(|c| c["res"] == r["res"])
+            .map(|c| num(c, "cost_total"))
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(min, num(r, "min_cost_total"));
+    }
+}
+
+#[test]
+fn every_plot_is_a_nontrivial_png_listed_in_the_index() {
+    let index = std::fs::read_to_string(analysis().join("index.html")).unwrap();
+    for stem in STEMS {
+        let png = std::fs::read(analysis().join(format!("{stem}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{stem}.png");
+        assert!(
+            png.len() > 10_000 && png.len() < 150_000,
+            "{stem}.png is {} bytes",
+            png.len()
+        );
+        assert!(
+            index.contains(&format!("{stem}.png")),
+            "index.html lacks {stem}"
+        );
+    }
+}
+
+#[test]
+fn large_models_are_refused_without_force() {
+    let d = dir();
+    let model = d.join("bigcube.relight");
+    let m = model.to_str().unwrap();
+    let out = relight(&[
+        "bake", "default", "--res", "8", "--cube", "20", "-q", "-o", m,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = relight(&["analyze", m, "-o", d.join("big").to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--force") && !err.contains("panicked"),
+        "{err}"
+    );
+}
