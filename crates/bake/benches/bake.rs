@@ -16,9 +16,14 @@
 //! | full default bake 256², R = 32 (headline) | 14.5 s, 1.33·10⁸ rays, 9.1 Mrays/s |
 //! | bare obvhs occlusion loop, same rays | 12.8 s, 10.4 Mrays/s (bake overhead 12 %) |
 //! | default, one 32² tile: rows / bare loop | 271 ms / 250 ms: 11.6 / 12.6 Mrays/s (8 %) |
-//! | 1 vs 2 threads, 4 tiles | equal CPU per ray (78.7 / 77.1 ns); wall speedup 1.35× only, |
-//! | | because the machine was loaded (load 3–5 on 2 cores) |
+//! | 1 vs 2 threads, 4 tiles | equal CPU per ray (78.7 / 77.1 ns, later 95.4 / 88.2, 87.4 / 88.2) |
+//! | | but wall speedup only 1.10–1.35×: at load 3–7 the scheduler gave the 2-thread run about |
+//! | | one core (its CPU seconds ≈ its wall seconds), so ≥ 1.8× could not be shown here |
 //! | MetalRoughSpheres (1.04 M tris), 32² tile | rows 710 ms, bare 721 ms: 3.4 Mrays/s both |
+//!
+//! Peak RSS (`cargo run --release -p bake --example bake_mem -- RES 16`, whole image in 32²
+//! tiles): 18.8 MB at 256², 44.5 MB at 512²; the growth, 134 B per pixel, is the G-buffer
+//! (25 B public + 112 B per camera sample).
 //!
 //! 1.33·10⁸ rather than 256²·6144 ≈ 4·10⁸ rays: only texels above a visible point's horizon are
 //! traced, and 34 % of the pixels see the sky. The fused visibility + Lambert pass (after the
