@@ -98,7 +98,8 @@ pub(crate) fn estimate_mu(
         let pixels = active_in(source, outer);
         let (x, _, _) = project(source, &pixels, basis, timers)?;
         let mut pts = Vec::new();
-        let mut side = 2u32;
+        // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
+        let mut side = 4u32.min(max_side as u32);
         while side as usize <= max_side {
             let r = clip(cx, cy, side);
             let rows: Vec<usize> = pixels
