@@ -264,7 +264,7 @@ pub(crate) fn accuracy(
     } else {
         &[0.2, 0.1, 0.05, 0.02]
     };
-    let frames = if args.quick { 5 } else { 9 };
+    let frames = if args.quick { 5 } else { 15 };
     let mut pts = Vec::new();
     for &tol in tolerances {
         for m in methods(args.quick, active) {
@@ -678,7 +678,7 @@ pub(crate) fn cost_vs_resolution(
             f(cpp),
             n.to_string(),
             measured.map_or("nan".into(), f),
-            if doubling || measured.is_none() {
+            if doubling {
                 predicted.map_or("nan".into(), f)
             } else {
                 "nan".into()
