@@ -17,6 +17,9 @@ use crate::linalg::{Spectrum, factor, gather_rows, matmul};
 use crate::rows::Rect;
 use crate::tree::{BlockCtx, TreeStats, cost, mu};
 
+/// Reassignment sweeps refining each binary split (each costs a factorisation of both halves).
+const SPLIT_SWEEPS: usize = 2;
+
 /// Rows scored per parallel task during reassignment.
 const SCORE_CHUNK: usize = 1024;
 
@@ -301,7 +304,7 @@ fn best_split(
         return Ok((c_here, vec![c]));
     }
     let local: Vec<usize> = (0..p).collect();
-    let halves = split_two(xc.as_ref(), &local, &spec, n, iters, ctx)?;
+    let halves = split_two(xc.as_ref(), &local, &spec, n, iters.min(SPLIT_SWEEPS), ctx)?;
     drop(xc);
     if halves.len() < 2 || halves.iter().any(|h| h.len() < min_size) {
         return Ok((c_here, vec![c]));
