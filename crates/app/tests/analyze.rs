@@ -107,6 +107,7 @@ fn every_csv_parses_into_numbers() {
         "method",
         "timer",
         "best_method",
+        "region",
         "lobe",
         "pareto_time",
         "pareto_cost",
@@ -131,6 +132,16 @@ fn every_csv_parses_into_numbers() {
             .expect("summary.json is JSON");
     assert_eq!(summary["width"], 32);
     assert_eq!(summary["lights"], 6 * 8 * 8);
+    let regions: Vec<&str> = summary["dimensionality"]
+        .as_array()
+        .expect("dimensionality slopes")
+        .iter()
+        .filter_map(|c| c["region"].as_str())
+        .collect();
+    assert!(
+        regions.contains(&"centre") && regions.len() >= 3,
+        "{regions:?}"
+    );
 }
 
 #[test]
