@@ -8,19 +8,24 @@
 //! The environment is uploaded once per [`Relighter::set_environment`]; a frame writes only
 //! the 96-byte frame uniform (and the block table when the truncation changes).
 
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use bake::cubemap::Cubemap;
-use bytemuck::{Pod, Zeroable};
 use compress::Model;
-use wgpu::util::DeviceExt;
 
 use crate::env::Environment;
 use crate::error::RenderError;
 use crate::shaders;
 use crate::validate::{cost_with_keep, keep_counts_of, validate_model};
 use crate::{FrameParams, Image};
+
+mod layout;
+mod wgpu_util;
+
+use layout::{FrameUniform, GpuBlock, GpuEnvPixel, PackedU, pack_u, pack_w};
+use wgpu_util::{
+    bind, dispatch, module, pipeline, read_mapped, scoped, storage, too_large, wait, zeroed,
+};
 
 /// Pixels per pass-3 workgroup (one tile of `U_i`).
 pub const U_TILE: usize = 64;
@@ -31,89 +36,6 @@ pub const W_TILE: usize = 64;
 pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
 /// How long a frame or readback may take before the device counts as lost.
 const GPU_TIMEOUT: Duration = Duration::from_secs(120);
-
-/// The frame uniform; mirrors `Frame` in `shaders/cube.wgsl` field by field (96 bytes).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct FrameUniform {
-    /// Columns of the environment rotation (xyz, w unused).
-    rot: [[f32; 4]; 3],
-    /// Bake cubemap resolution R.
-    cube_r: u32,
-    /// Env cube resolution.
-    env_r: u32,
-    /// Env texel count.
-    env_texels: u32,
-    /// Global basis count N.
-    n_global: u32,
-    /// Light count l.
-    lights: u32,
-    /// Image width.
-    width: u32,
-    /// Image height.
-    height: u32,
-    /// Exposure factor `2^EV`.
-    exposure: f32,
-    /// Tone map code ([`crate::Tonemap::code`]).
-    tonemap: u32,
-    /// Padding to 16 bytes.
-    pad: [u32; 3],
-}
-const _: () = assert!(std::mem::size_of::<FrameUniform>() == 96);
-
-/// One block; mirrors `BlockInfo` in `blocks.wgsl` and `pixels.wgsl` (16 bytes).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct GpuBlock {
-    /// Local basis count `n_i`.
-    n: u32,
-    /// Bases used this frame, `k_i ≤ n_i`.
-    keep: u32,
-    /// First entry of the block's coefficients in the coefficient buffer.
-    c_offset: u32,
-    /// Pixel count `p_i`.
-    p: u32,
-}
-const _: () = assert!(std::mem::size_of::<GpuBlock>() == 16);
-
-/// A tile: `WTile` in `blocks.wgsl` (unused, first global row, rows, offset of its
-/// `N × count` floats) or `Tile` in `pixels.wgsl` (block, first slot, pixels, offset of its
-/// `n × len` floats).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct GpuTile {
-    /// Block index.
-    block: u32,
-    /// First row (W) or first pixel slot (U).
-    first: u32,
-    /// Rows (W) or pixels (U) in the tile.
-    count: u32,
-    /// Offset of the tile's floats in its chunk.
-    offset: u32,
-}
-const _: () = assert!(std::mem::size_of::<GpuTile>() == 16);
-
-/// A surface pixel's albedo and index; mirrors `Slot` (16 bytes).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct GpuSlot {
-    /// Linear RGB albedo.
-    albedo: [f32; 3],
-    /// Pixel index `i · width + j`.
-    pixel: u32,
-}
-const _: () = assert!(std::mem::size_of::<GpuSlot>() == 16);
-
-/// A background pixel's view direction and index; mirrors `EnvPixel` (16 bytes).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct GpuEnvPixel {
-    /// World-space view direction.
-    dir: [f32; 3],
-    /// Pixel index.
-    pixel: u32,
-}
-const _: () = assert!(std::mem::size_of::<GpuEnvPixel>() == 16);
 
 /// What a frame cost.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -131,13 +53,6 @@ pub struct FrameStats {
     pub cost_total: u64,
     /// Local bases used this frame, `Σ k_i`.
     pub bases_used: u64,
-}
-
-/// Tiles and floats destined for one storage binding.
-#[derive(Default)]
-struct Packed {
-    tiles: Vec<GpuTile>,
-    data: Vec<f32>,
 }
 
 /// One chunk on the GPU: its tile table, its floats and the bind group using them.
@@ -206,179 +121,6 @@ pub struct Relighter {
     writes: u64,
     bytes_written: u64,
     _keep_alive: Vec<wgpu::Buffer>,
-}
-
-fn too_large(what: impl Into<String>, bytes: u64, limit: u64) -> RenderError {
-    RenderError::TooLarge {
-        what: what.into(),
-        bytes,
-        limit,
-    }
-}
-
-/// A storage buffer holding `bytes` (at least 16 bytes, so empty tables still bind).
-fn storage(
-    device: &wgpu::Device,
-    label: &str,
-    bytes: &[u8],
-    extra: wgpu::BufferUsages,
-    limit: u64,
-) -> Result<wgpu::Buffer, RenderError> {
-    if bytes.len() as u64 > limit {
-        return Err(too_large(label, bytes.len() as u64, limit));
-    }
-    let usage = wgpu::BufferUsages::STORAGE | extra;
-    if bytes.len() < 16 {
-        let mut padded = [0u8; 16];
-        padded[..bytes.len()].copy_from_slice(bytes);
-        return Ok(
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: &padded,
-                usage,
-            }),
-        );
-    }
-    Ok(
-        device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytes,
-            usage,
-        }),
-    )
-}
-
-fn zeroed(
-    device: &wgpu::Device,
-    label: &str,
-    size: u64,
-    usage: wgpu::BufferUsages,
-    limit: u64,
-) -> Result<wgpu::Buffer, RenderError> {
-    if size > limit {
-        return Err(too_large(label, size, limit));
-    }
-    Ok(device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: size.max(16).next_multiple_of(4),
-        usage,
-        mapped_at_creation: false,
-    }))
-}
-
-fn bind(
-    device: &wgpu::Device,
-    label: &str,
-    pipeline: &wgpu::ComputePipeline,
-    entries: &[(u32, &wgpu::Buffer)],
-) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
-        .iter()
-        .map(|(binding, buf)| wgpu::BindGroupEntry {
-            binding: *binding,
-            resource: buf.as_entire_binding(),
-        })
-        .collect();
-    device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some(label),
-        layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
-    })
-}
-
-/// Dispatches `groups` workgroups as a 2-D grid within the per-dimension limit; the shaders
-/// flatten `(x, y)` and bound-check.
-fn dispatch(pass: &mut wgpu::ComputePass<'_>, groups: u32, max: u32) {
-    if groups == 0 {
-        return;
-    }
-    let x = groups.min(max);
-    pass.dispatch_workgroups(x, groups.div_ceil(x), 1);
-}
-
-/// Runs `f` inside validation and out-of-memory error scopes and turns a captured error into
-/// [`RenderError::Gpu`].
-fn scoped<T>(
-    device: &wgpu::Device,
-    during: &'static str,
-    f: impl FnOnce() -> Result<T, RenderError>,
-) -> Result<T, RenderError> {
-    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-    let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let out = f();
-    let v = pollster::block_on(val.pop());
-    let o = pollster::block_on(oom.pop());
-    if let Some(e) = v.or(o) {
-        return Err(RenderError::Gpu {
-            during,
-            reason: e.to_string(),
-        });
-    }
-    out
-}
-
-fn wait(device: &wgpu::Device, index: wgpu::SubmissionIndex) -> Result<(), RenderError> {
-    device
-        .poll(wgpu::PollType::Wait {
-            submission_index: Some(index),
-            timeout: Some(GPU_TIMEOUT),
-        })
-        .map(|_| ())
-        .map_err(|e| RenderError::DeviceLost(e.to_string()))
-}
-
-/// Maps `buf` for reading after the work already submitted, and hands its bytes to `f`.
-fn read_mapped<T>(
-    device: &wgpu::Device,
-    buf: &wgpu::Buffer,
-    f: impl FnOnce(&[u8]) -> T,
-) -> Result<T, RenderError> {
-    let (tx, rx) = mpsc::channel();
-    buf.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-        let _ = tx.send(r);
-    });
-    device
-        .poll(wgpu::PollType::Wait {
-            submission_index: None,
-            timeout: Some(GPU_TIMEOUT),
-        })
-        .map_err(|e| RenderError::DeviceLost(e.to_string()))?;
-    match rx.recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(RenderError::DeviceLost(format!("buffer map failed: {e}"))),
-        Err(_) => return Err(RenderError::DeviceLost("buffer map never completed".into())),
-    }
-    let out = {
-        let view = buf
-            .slice(..)
-            .get_mapped_range()
-            .map_err(|e| RenderError::DeviceLost(format!("mapped range: {e}")))?;
-        f(&view)
-    };
-    buf.unmap();
-    Ok(out)
-}
-
-fn pipeline(
-    device: &wgpu::Device,
-    module: &wgpu::ShaderModule,
-    entry: &str,
-) -> wgpu::ComputePipeline {
-    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(entry),
-        layout: None,
-        module,
-        entry_point: Some(entry),
-        compilation_options: Default::default(),
-        cache: None,
-    })
-}
-
-fn module(device: &wgpu::Device, label: &str, src: &str) -> wgpu::ShaderModule {
-    device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(src.into()),
-    })
 }
 
 impl Relighter {
@@ -516,47 +258,7 @@ impl Relighter {
             bind_limit,
         )?;
 
-        // W: every row of every block in one list (row g is coefficient g), cut into tiles of
-        // W_TILE consecutive rows (across blocks, so pass-2 workgroups are full), chunked.
-        let mut row_block: Vec<u32> = Vec::with_capacity(c_total as usize);
-        let mut row_src: Vec<usize> = Vec::with_capacity(c_total as usize);
-        for (bi, b) in model.blocks.iter().enumerate() {
-            for k in 0..b.n as usize {
-                row_block.push(bi as u32);
-                row_src.push(b.w_offset as usize + k * n_global);
-            }
-        }
-        let mut w_packed = vec![Packed::default()];
-        for g0 in (0..row_src.len()).step_by(W_TILE) {
-            let count = (row_src.len() - g0).min(W_TILE);
-            let need = count * n_global;
-            if need > chunk_floats {
-                return Err(too_large(
-                    format!("a {count}-row tile of W (N = {n_global})"),
-                    need as u64 * 4,
-                    bind_limit,
-                ));
-            }
-            if w_packed
-                .last()
-                .is_some_and(|c| c.data.len() + need > chunk_floats)
-            {
-                w_packed.push(Packed::default());
-            }
-            let c = w_packed.last_mut().expect("one chunk at least");
-            c.tiles.push(GpuTile {
-                block: 0,
-                first: g0 as u32,
-                count: count as u32,
-                offset: c.data.len() as u32,
-            });
-            for m in 0..n_global {
-                for r in 0..count {
-                    c.data.push(model.w[row_src[g0 + r] + m]);
-                }
-            }
-        }
-        drop(row_src);
+        let (w_packed, row_block) = pack_w(model, chunk_floats, bind_limit)?;
         let row_block_buf = storage(
             device,
             "row_block",
@@ -565,51 +267,11 @@ impl Relighter {
             bind_limit,
         )?;
 
-        // U pixel tiles, chunked, with the slot table in tile order.
-        let mut u_packed = vec![Packed::default()];
-        let mut slots: Vec<GpuSlot> = Vec::new();
-        let mut covered = vec![false; pixels];
-        for (bi, b) in model.blocks.iter().enumerate() {
-            let (n, p) = (b.n as usize, b.p as usize);
-            for q0 in (0..p).step_by(U_TILE) {
-                let len = (p - q0).min(U_TILE);
-                let need = n * len;
-                if need > chunk_floats {
-                    return Err(too_large(
-                        format!("a {len}-pixel tile of U (block {bi})"),
-                        need as u64 * 4,
-                        bind_limit,
-                    ));
-                }
-                if u_packed
-                    .last()
-                    .is_some_and(|c| c.data.len() + need > chunk_floats)
-                {
-                    u_packed.push(Packed::default());
-                }
-                let c = u_packed.last_mut().expect("one chunk at least");
-                c.tiles.push(GpuTile {
-                    block: bi as u32,
-                    first: slots.len() as u32,
-                    count: len as u32,
-                    offset: c.data.len() as u32,
-                });
-                let base = b.u_offset as usize;
-                for k in 0..n {
-                    for q in 0..len {
-                        c.data.push(model.u[base + (q0 + q) * n + k]);
-                    }
-                }
-                for q in 0..len {
-                    let px = model.pixels[b.pixel_offset as usize + q0 + q];
-                    covered[px as usize] = true;
-                    slots.push(GpuSlot {
-                        albedo: model.albedo[px as usize],
-                        pixel: px,
-                    });
-                }
-            }
-        }
+        let PackedU {
+            chunks: u_packed,
+            slots,
+            mut covered,
+        } = pack_u(model, chunk_floats, bind_limit)?;
         let slots_buf = storage(
             device,
             "slots",
