@@ -1,8 +1,8 @@
 //! The GPU relighter: pipelines and buffers of the three passes and the output pass (DESIGN §7).
 //!
 //! The model is uploaded once, in tiles laid out for coalesced reads: the rows of all `W_i`
-//! in tiles of [`W_TILE`] consecutive rows (`N × count`, m-major) and `U_i` in pixel tiles of [`U_TILE`] pixels
-//! (`n × len`, k-major). Tiles are packed into chunks no larger than one storage binding, and
+//! in tiles of [`W_TILE`] consecutive rows (`N × count`, m-major) and `U_i` in pixel tiles of
+//! [`U_TILE`] pixels (`n × len`, k-major). Tiles are packed into chunks no larger than one storage binding, and
 //! each chunk is dispatched with its own bind group, so a model larger than a binding (a 1024²
 //! global-PCA model) is split rather than clamped; a single tile that cannot fit is an error.
 //! The environment is uploaded once per [`Relighter::set_environment`]; a frame writes only
@@ -43,7 +43,9 @@ pub struct FrameStats {
     /// GPU time of the frame (first pass begins → last pass ends) from timestamp queries,
     /// where the adapter has them.
     pub gpu_ms: Option<f64>,
-    /// GPU time of each stage, in the order of [`STAGES`].
+    /// GPU time of each stage, in the order of [`STAGES`], from timestamps. lavapipe's
+    /// per-pass timestamps do not bracket the work; [`Relighter::profile_stages`] times each
+    /// stage on any adapter.
     pub pass_ms: Option<[f64; 5]>,
     /// Submit → done, as seen by the host.
     pub wall_ms: f64,
