@@ -162,3 +162,52 @@ fn small_samples_keep_the_guarantee() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// The report serialises with the keys `relight bake --json` exposes, and progress covers the
+/// stages in order.
+#[test]
+fn report_keys_and_progress() -> anyhow::Result<()> {
+    let src = structured(16, 16, 4, 30.0);
+    let stages = std::sync::Mutex::new(Vec::<&'static str>::new());
+    let progress = |p: compress::Progress| {
+        let mut s = stages.lock().unwrap_or_else(|e| e.into_inner());
+        if s.last() != Some(&p.stage) {
+            s.push(p.stage);
+        }
+        assert!(p.done <= p.total);
+    };
+    let (m, r) = compress(
+        &src,
+        &CompressSettings {
+            tile: 16,
+            ..Default::default()
+        },
+        &progress,
+    )?;
+    let v = serde_json::to_value(&r)?;
+    for key in [
+        "N",
+        "method",
+        "tolerance",
+        "blocks",
+        "cost_per_pixel",
+        "cost_total",
+        "rel_error",
+        "global_pca_cost_per_pixel",
+        "seconds",
+        "estimate",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    for key in ["global_basis", "projection", "blocks", "total"] {
+        assert!(v["seconds"].get(key).is_some(), "missing seconds.{key}");
+    }
+    assert!(
+        v["estimate"].get("p_star").is_some() && v["estimate"].get("predicted_clusters").is_some()
+    );
+    assert_eq!(v["N"].as_u64(), Some(m.n_global as u64));
+    assert_eq!(r.cost_total, m.cost_total());
+    let s = stages.into_inner().unwrap_or_default();
+    assert_eq!(s, ["global basis", "mu estimate", "tiles", "finalize"]);
+    Ok(())
+}
