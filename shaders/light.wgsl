@@ -4,8 +4,9 @@
 // `splat`: one invocation per env texel e adds its energy L_e Δω_e, bilinearly, at its rotated
 // direction R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
 // frame). The weights sum to one, so no energy is lost at any rotation.
-// `project`: one workgroup per global basis vector k, L_g[k] = Σ_j V_g[j, k] l_energy_j / Δω_j,
-// each invocation summing a strided share of j, then a tree reduction (blocked summation).
+// `normalize`: L_j = l_energy_j / Δω_j (radiance on the bake cubemap, plain floats).
+// `project`: one workgroup per global basis vector k, L_g[k] = Σ_j V_g[j, k] L_j, each
+// invocation summing a strided share of j, then a tree reduction (blocked summation).
 
 @group(0) @binding(1) var<storage, read> env_dir: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
@@ -13,6 +14,7 @@
 @group(0) @binding(4) var<storage, read> basis_t: array<f32>;
 @group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
 @group(0) @binding(6) var<storage, read_write> lg: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> light: array<vec4<f32>>;
 
 fn atomic_add_f32(i: u32, v: f32) {
     var old = atomicLoad(&l_energy[i]);
@@ -47,6 +49,20 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     }
 }
 
+@compute @workgroup_size(64)
+fn normalize(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = gid.x + gid.y * nwg.x * 64u;
+    if j >= frame.lights {
+        return;
+    }
+    let e = vec3<f32>(
+        bitcast<f32>(atomicLoad(&l_energy[3u * j])),
+        bitcast<f32>(atomicLoad(&l_energy[3u * j + 1u])),
+        bitcast<f32>(atomicLoad(&l_energy[3u * j + 2u])),
+    );
+    light[j] = vec4<f32>(e / solid_angle[j], 0.0);
+}
+
 const PROJECT_WG: u32 = 64u;
 var<workgroup> partial: array<vec3<f32>, PROJECT_WG>;
 
@@ -61,12 +77,7 @@ fn project(
     if k < frame.n_global {
         let row = k * frame.lights;
         for (var j = lid.x; j < frame.lights; j += PROJECT_WG) {
-            let e = vec3<f32>(
-                bitcast<f32>(atomicLoad(&l_energy[3u * j])),
-                bitcast<f32>(atomicLoad(&l_energy[3u * j + 1u])),
-                bitcast<f32>(atomicLoad(&l_energy[3u * j + 2u])),
-            );
-            acc += basis_t[row + j] * (e / solid_angle[j]);
+            acc += basis_t[row + j] * light[j].xyz;
         }
     }
     partial[lid.x] = acc;

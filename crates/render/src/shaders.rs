@@ -1,7 +1,7 @@
 //! WGSL sources of the passes, embedded with `include_str!`. `cube.wgsl` (the frame uniform
 //! and cube-map geometry) is prepended to the passes that use it; no other preprocessing.
 
-/// Pass 1, entry points `splat` and `project`.
+/// Pass 1, entry points `splat`, `normalize` and `project`.
 pub const LIGHT: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
     include_str!("../../../shaders/light.wgsl")
@@ -26,7 +26,7 @@ pub const COPY: &str = include_str!("../../../shaders/copy.wgsl");
 
 /// Every shader with its name and entry points (for validation and pipeline creation).
 pub const ALL: [(&str, &str, &[&str]); 5] = [
-    ("light.wgsl", LIGHT, &["splat", "project"]),
+    ("light.wgsl", LIGHT, &["splat", "normalize", "project"]),
     ("blocks.wgsl", BLOCKS, &["block_coeffs"]),
     ("pixels.wgsl", PIXELS, &["surface", "background"]),
     ("tonemap.wgsl", TONEMAP, &["tonemap"]),

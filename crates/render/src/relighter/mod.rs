@@ -81,6 +81,7 @@ struct EnvBuffers {
 
 struct Pipelines {
     splat: wgpu::ComputePipeline,
+    normalize: wgpu::ComputePipeline,
     project: wgpu::ComputePipeline,
     coeffs: wgpu::ComputePipeline,
     surface: wgpu::ComputePipeline,
@@ -112,6 +113,7 @@ pub struct Relighter {
     slots_buf: wgpu::Buffer,
     env_pixels: wgpu::Buffer,
     n_env_pixels: u32,
+    normalize_bind: wgpu::BindGroup,
     project_bind: wgpu::BindGroup,
     w_chunks: Vec<Chunk>,
     u_chunks: Vec<Chunk>,
@@ -173,6 +175,7 @@ impl Relighter {
             let tm = module(device, "tonemap.wgsl", shaders::TONEMAP);
             Pipelines {
                 splat: pipeline(device, &light, "splat"),
+                normalize: pipeline(device, &light, "normalize"),
                 project: pipeline(device, &light, "project"),
                 coeffs: pipeline(device, &blocks, "block_coeffs"),
                 surface: pipeline(device, &pix, "surface"),
@@ -216,6 +219,13 @@ impl Relighter {
             device,
             "lg",
             (n_global * 16) as u64,
+            wgpu::BufferUsages::STORAGE,
+            bind_limit,
+        )?;
+        let light_buf = zeroed(
+            device,
+            "light (bake cubemap radiance)",
+            (lights * 16) as u64,
             wgpu::BufferUsages::STORAGE,
             bind_limit,
         )?;
@@ -346,17 +356,22 @@ impl Relighter {
             ],
         });
 
+        let normalize_bind = bind(
+            device,
+            "normalize",
+            &pipelines.normalize,
+            &[
+                (0, &frame_buf),
+                (3, &l_energy),
+                (5, &solid_buf),
+                (7, &light_buf),
+            ],
+        );
         let project_bind = bind(
             device,
             "project",
             &pipelines.project,
-            &[
-                (0, &frame_buf),
-                (3, &l_energy),
-                (4, &basis_buf),
-                (5, &solid_buf),
-                (6, &lg),
-            ],
+            &[(0, &frame_buf), (4, &basis_buf), (6, &lg), (7, &light_buf)],
         );
         let mut w_chunks = Vec::new();
         for (i, c) in w_packed.into_iter().enumerate() {
@@ -495,6 +510,7 @@ impl Relighter {
             slots_buf,
             env_pixels,
             n_env_pixels: env_px.len() as u32,
+            normalize_bind,
             project_bind,
             w_chunks,
             u_chunks,
@@ -505,7 +521,7 @@ impl Relighter {
             timestamps,
             writes: 0,
             bytes_written: 0,
-            _keep_alive: vec![basis_buf, solid_buf, lg, coeffs, row_block_buf],
+            _keep_alive: vec![basis_buf, solid_buf, lg, coeffs, row_block_buf, light_buf],
         })
     }
 
@@ -745,6 +761,9 @@ impl Relighter {
                 pass.set_pipeline(&self.pipelines.splat);
                 pass.set_bind_group(0, &self.env.splat_bind, &[]);
                 dispatch(pass, self.env.texels.div_ceil(64), max);
+                pass.set_pipeline(&self.pipelines.normalize);
+                pass.set_bind_group(0, &self.normalize_bind, &[]);
+                dispatch(pass, self.lights.div_ceil(64), max);
                 pass.set_pipeline(&self.pipelines.project);
                 pass.set_bind_group(0, &self.project_bind, &[]);
                 dispatch(pass, self.n_global, max);
