@@ -136,7 +136,8 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-/// Mean (relative RMS, PSNR) over the lighting conditions, and the median frame time (ms).
+/// Mean (relative RMS, PSNR) over the lighting conditions, and the median and fastest frame
+/// times (ms).
 fn evaluate(
     model: &compress::Model,
     mask: &[bool],
@@ -144,7 +145,7 @@ fn evaluate(
     refs: &[Reference],
     timer: &Timer,
     frames: usize,
-) -> anyhow::Result<(f64, f64, f64)> {
+) -> anyhow::Result<(f64, f64, f64, f64)> {
     let (mut rel, mut psnr) = (0.0, 0.0);
     let params = |l: &Lighting| render::FrameParams {
         yaw_deg: l.yaw_deg,
@@ -175,7 +176,7 @@ fn evaluate(
                 let s = rl.render(d, q, &last)?;
                 times.push(s.gpu_ms.unwrap_or(s.wall_ms));
             }
-            median(times)
+            times
         }
         Timer::Cpu => {
             let mut times = Vec::new();
@@ -187,11 +188,12 @@ fn evaluate(
                 rel += a;
                 psnr += b;
             }
-            median(times)
+            times
         }
     };
     let k = lighting.len().max(1) as f64;
-    Ok((rel / k, psnr / k, ms))
+    let fastest = ms.iter().copied().fold(f64::INFINITY, f64::min);
+    Ok((rel / k, psnr / k, median(ms), fastest))
 }
 
 struct AccPoint {
@@ -201,6 +203,7 @@ struct AccPoint {
     rel_rms: f64,
     psnr: f64,
     ms: f64,
+    ms_min: f64,
     cost: f64,
     blocks: usize,
     n_global: usize,
@@ -275,7 +278,7 @@ pub(crate) fn accuracy(
                     continue;
                 }
             };
-            let (rel_rms, psnr, ms) =
+            let (rel_rms, psnr, ms, ms_min) =
                 evaluate(&model, &sc.dense.mask, lighting, &refs, &timer, frames)
                     .with_context(|| format!("relighting the {m} model at ε = {tol}"))?;
             say(format!(
@@ -291,6 +294,7 @@ pub(crate) fn accuracy(
                 rel_rms,
                 psnr,
                 ms,
+                ms_min,
                 cost: rep.cost_per_pixel,
                 blocks: rep.blocks,
                 n_global: rep.n_global,
@@ -306,6 +310,7 @@ pub(crate) fn accuracy(
         "image_rel_rms",
         "image_psnr_db",
         "frame_ms",
+        "frame_ms_min",
         "timer",
         "cost_per_pixel",
         "blocks",
@@ -324,6 +329,7 @@ pub(crate) fn accuracy(
                 f(p.rel_rms),
                 format!("{:.3}", p.psnr),
                 f(p.ms),
+                f(p.ms_min),
                 timer_name.clone(),
                 format!("{:.3}", p.cost),
                 p.blocks.to_string(),
@@ -1052,7 +1058,9 @@ pub(crate) fn flatland(
         out,
         "flatland_spectrum",
         "Fig. 4: eigenvalues of the flatland Toeplitz covariance M against the truncated DFT \
-         of g_k that Szegő's theorem predicts them by (eq. 8).",
+         of g_k that Szegő's theorem predicts them by (eq. 8). For the step, g is linear over \
+         the patch and the truncated sum collapses to one value (the rest are ≤ 0 and fall off \
+         the log axis): eq. 8 does not predict the shadow spectrum at this size.",
         &plot,
         &["lobe", "r", "eigenvalue", "dft"],
         &rows,
