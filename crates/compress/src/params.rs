@@ -51,7 +51,8 @@ pub struct MuEstimate {
     pub centres: Vec<u32>,
     /// `(p, n)` for each centre and patch side.
     pub points: Vec<Vec<(usize, usize)>>,
-    /// Mean over the centres of the fitted log–log slope.
+    /// Mean over the centres of the fitted log–log slope, weighted by each centre's largest
+    /// dimensionality.
     pub slope: Option<f64>,
     /// `μ = 4^(−s)` (quadtree, r = 4).
     pub mu: Option<f64>,
@@ -117,12 +118,16 @@ pub(crate) fn estimate_mu(
         }
         let fp: Vec<(f64, f64)> = pts.iter().map(|&(p, n)| (p as f64, n as f64)).collect();
         if let Some(s) = loglog_slope(&fp) {
-            slopes.push(s);
+            // Weighted by the centre's largest dimensionality: the complex patches dominate
+            // the cost, and the optimal size is set where the cost is.
+            let weight = pts.iter().map(|&(_, n)| n).max().unwrap_or(0) as f64;
+            slopes.push((s, weight));
         }
         est.points.push(pts);
     }
     if !slopes.is_empty() {
-        let s = slopes.iter().sum::<f64>() / slopes.len() as f64;
+        let total: f64 = slopes.iter().map(|w| w.1).sum();
+        let s = slopes.iter().map(|&(s, w)| s * w).sum::<f64>() / total.max(f64::MIN_POSITIVE);
         est.slope = Some(s);
         let (m4, m2) = (mu_from_slope(s, 4.0), mu_from_slope(s, 2.0));
         est.mu = Some(m4);
