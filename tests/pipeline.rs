@@ -44,9 +44,11 @@ fn real_scene_meets_every_tolerance() -> anyhow::Result<()> {
     check_tolerances(&scene, 40, 8)
 }
 
-/// Sweeps fixed block sizes and CPCA cluster counts (paper Fig. 9a, b) and checks that the
-/// adaptive quadtree lands near the bottom of both curves, and that the predicted p* is within a
-/// factor 2 of the best fixed block size.
+/// Sweeps fixed block sizes and CPCA cluster counts (paper Fig. 9a, b) and checks that each
+/// adaptive method lands at or below the bottom of the curve it generalises: the quadtree (r = 4)
+/// below every fixed block size, adaptive binary CPCA (r = 2, the paper's §5.2 algorithm) at or
+/// within 5 % of the best CPCA cluster count, both well below global PCA (N); and that the predicted p*
+/// (eq. 27, μ from the §5.1 slope estimate) is within a factor 2 of the best fixed block size.
 fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow::Result<()> {
     let (_baker, dense) = bake_dense(scene, &small(width, cube))?;
     let cost = |method: Method| -> anyhow::Result<(f64, compress::CompressReport)> {
@@ -59,6 +61,8 @@ fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow
         Ok((model.cost_per_pixel(), report))
     };
     let (adaptive, report) = cost(Method::Adaptive)?;
+    let (binary, _) = cost(Method::CpcaAdaptive)?;
+    let n_global = report.n_global as f64;
     let mut best_fixed = (f64::INFINITY, 0);
     for b in [2, 4, 8, 16, 32] {
         let (c, _) = cost(Method::Blocks(b))?;
@@ -74,7 +78,8 @@ fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow
         best_cpca = best_cpca.min(c);
     }
     eprintln!(
-        "adaptive {adaptive:.2}, best fixed {:.2} (B = {}), best CPCA {best_cpca:.2}, p* = {:?}",
+        "N {n_global}, adaptive {adaptive:.2}, best fixed {:.2} (B = {}), cpca-adaptive {binary:.2}, \
+         best CPCA {best_cpca:.2}, p* = {:?}",
         best_fixed.0, best_fixed.1, report.estimate.p_star
     );
     assert!(
@@ -82,9 +87,15 @@ fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow
         "adaptive {adaptive} ≥ best fixed {best_fixed:?}"
     );
     assert!(
-        adaptive < best_cpca * 1.1,
-        "adaptive {adaptive} ≫ best CPCA {best_cpca}"
+        binary <= best_cpca * 1.05,
+        "cpca-adaptive {binary} more than 5 % above the best CPCA {best_cpca}"
     );
+    for c in [adaptive, binary] {
+        assert!(
+            c < 0.9 * n_global,
+            "adaptive cost {c} is not well below N = {n_global}"
+        );
+    }
     let p_best = (best_fixed.1 * best_fixed.1) as f64;
     let p_star = report.estimate.p_star.unwrap_or(f64::NAN);
     assert!(
@@ -101,6 +112,6 @@ fn adaptive_is_near_the_minimum_on_the_default_scene() -> anyhow::Result<()> {
 
 #[test]
 fn adaptive_is_near_the_minimum_on_a_real_scene() -> anyhow::Result<()> {
-    let scene = bake::load_scene(&data_dir().join("scenes/TransmissionTest.glb"))?;
+    let scene = bake::load_scene(&data_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
     adaptive_beats_sweeps(&scene, 64, 8)
 }
