@@ -74,6 +74,9 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
         "scene": meta["scene"],
         "mu": report["estimate"]["mu"],
         "p_star": report["estimate"]["p_star"],
+        "sample_rows": report["sample_rows"],
+        "sample_retries": report["sample_retries"],
+        "second_pass": report["second_pass"],
     })
 }
 

@@ -63,8 +63,9 @@ impl EnvChoice {
 }
 
 /// Environment maps offered in the picker: the `.exr` / `.hdr` files of the first of these
-/// folders that exists: `$RELIGHT_ENVMAPS`, `assets/envmaps`, `../shared/data/envmaps`,
-/// `/work/shared/data/envmaps`.
+/// folders that has any: `$RELIGHT_ENVMAPS`, `assets/envmaps` (the CC0 maps shipped in the
+/// repository, found relative to the working directory or to this crate's source), and
+/// `../shared/data/envmaps`.
 pub(crate) fn known_envmaps() -> Vec<PathBuf> {
     let mut dirs: Vec<PathBuf> = Vec::new();
     if let Some(d) = std::env::var_os("RELIGHT_ENVMAPS") {
@@ -73,8 +74,8 @@ pub(crate) fn known_envmaps() -> Vec<PathBuf> {
     dirs.extend(
         [
             "assets/envmaps",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/envmaps"),
             "../shared/data/envmaps",
-            "/work/shared/data/envmaps",
         ]
         .iter()
         .map(PathBuf::from),
