@@ -106,6 +106,26 @@ pub(crate) struct InfoArgs {
 pub(crate) struct RenderArgs {
     /// Model file.
     pub(crate) model: PathBuf,
+    /// Lighting and display.
+    #[command(flatten)]
+    pub(crate) light: LightArgs,
+    /// Output image: .png (tone-mapped sRGB) or .exr (linear).
+    #[arg(short, long, default_value = "render.png")]
+    pub(crate) output: PathBuf,
+    /// Evaluate with the f64 CPU twin instead of the GPU.
+    #[arg(long)]
+    pub(crate) cpu: bool,
+    /// Uncompressed T (.npy from `bake --raw`) to measure the image error against T·L.
+    #[arg(long)]
+    pub(crate) reference: Option<PathBuf>,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+}
+
+/// The light and how it is shown, shared by `render` and `view`.
+#[derive(Args, Debug, Clone)]
+pub(crate) struct LightArgs {
     /// Environment map (.exr / .hdr, lat-long or cube), or `sky` for the built-in sky.
     #[arg(long, default_value = "sky")]
     pub(crate) env: String,
@@ -128,24 +148,33 @@ pub(crate) struct RenderArgs {
     /// dropped (0 keeps every basis; larger is faster and less accurate).
     #[arg(long)]
     pub(crate) accuracy: Option<f32>,
-    /// Output image: .png (tone-mapped sRGB) or .exr (linear).
-    #[arg(short, long, default_value = "render.png")]
-    pub(crate) output: PathBuf,
-    /// Evaluate with the f64 CPU twin instead of the GPU.
-    #[arg(long)]
-    pub(crate) cpu: bool,
-    /// Uncompressed T (.npy from `bake --raw`) to measure the image error against T·L.
-    #[arg(long)]
-    pub(crate) reference: Option<PathBuf>,
     /// Sun elevation of the built-in sky, degrees.
     #[arg(long, default_value_t = 35.0, allow_hyphen_values = true)]
     pub(crate) sun_elevation: f32,
     /// Sun azimuth of the built-in sky, degrees (0 = towards −Z, 90 = towards +X).
     #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
     pub(crate) sun_azimuth: f32,
-    /// Print a machine-readable summary on stdout.
-    #[arg(long)]
-    pub(crate) json: bool,
+}
+
+impl LightArgs {
+    /// The frame parameters these flags ask for.
+    pub(crate) fn frame_params(&self) -> anyhow::Result<render::FrameParams> {
+        if let Some(a) = self.accuracy {
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&a),
+                "--accuracy must be in [0, 1] (the fraction of each block's energy that may be \
+                 dropped), got {a}"
+            );
+        }
+        Ok(render::FrameParams {
+            yaw_deg: self.yaw,
+            pitch_deg: self.pitch,
+            roll_deg: self.roll,
+            exposure_ev: self.exposure,
+            tonemap: self.tonemap.parse().map_err(anyhow::Error::msg)?,
+            accuracy: self.accuracy,
+        })
+    }
 }
 
 fn parse_vec3(s: &str) -> Result<[f32; 3], String> {

@@ -12,15 +12,15 @@ use crate::cli::RenderArgs;
 const TIMED_FRAMES: usize = 5;
 
 pub(crate) fn environment(args: &RenderArgs) -> anyhow::Result<render::Environment> {
-    if args.env == "sky" {
+    if args.light.env == "sky" {
         Ok(render::sky_environment(&render::SkyParams {
-            sun_elevation_deg: args.sun_elevation,
-            sun_azimuth_deg: args.sun_azimuth,
+            sun_elevation_deg: args.light.sun_elevation,
+            sun_azimuth_deg: args.light.sun_azimuth,
             ..Default::default()
         }))
     } else {
-        render::load_environment(Path::new(&args.env))
-            .with_context(|| format!("loading environment {}", args.env))
+        render::load_environment(Path::new(&args.light.env))
+            .with_context(|| format!("loading environment {}", args.light.env))
     }
 }
 
@@ -28,20 +28,7 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let model = compress::Model::read(&args.model)
         .with_context(|| format!("reading {}", args.model.display()))?;
     let env = environment(args)?;
-    let params = render::FrameParams {
-        yaw_deg: args.yaw,
-        pitch_deg: args.pitch,
-        roll_deg: args.roll,
-        exposure_ev: args.exposure,
-        tonemap: args.tonemap.parse().map_err(anyhow::Error::msg)?,
-        accuracy: args.accuracy,
-    };
-    if let Some(a) = params.accuracy {
-        ensure!(
-            (0.0..=1.0).contains(&a),
-            "--accuracy must be in [0, 1] (the fraction of each block's energy that may be dropped), got {a}"
-        );
-    }
+    let params = args.light.frame_params()?;
 
     let (linear, adapter, backend, frame_ms, cost_per_pixel) = if args.cpu {
         let t = Instant::now();

@@ -155,17 +155,21 @@ impl ViewerApp {
             adapter: format!("{} ({:?})", info.name, info.backend),
         };
         let light = LightState {
-            yaw_deg: args.yaw,
-            pitch_deg: args.pitch,
-            roll_deg: args.roll,
-            exposure_ev: args.exposure,
+            yaw_deg: args.light.yaw,
+            pitch_deg: args.light.pitch,
+            roll_deg: args.light.roll,
+            exposure_ev: args.light.exposure,
             tonemap,
-            truncate: args.accuracy.is_some(),
-            discard: args.accuracy.unwrap_or(0.01),
+            truncate: args.light.accuracy.is_some(),
+            discard: args.light.accuracy.unwrap_or(0.01),
             auto_rotate: args.auto_rotate,
             speed_deg_s: args.speed,
         };
-        let env_choice = EnvChoice::from_flag(&args.env, args.sun_elevation, args.sun_azimuth);
+        let env_choice = EnvChoice::from_flag(
+            &args.light.env,
+            args.light.sun_elevation,
+            args.light.sun_azimuth,
+        );
         let script = args
             .screenshot
             .clone()

@@ -29,9 +29,6 @@ pub(crate) struct ViewArgs {
     /// A .relight model, a .gltf / .glb scene to bake, or nothing for the built-in default scene
     /// (baked on first start and cached on disk).
     pub(crate) model: Option<PathBuf>,
-    /// Environment: `sky` (built-in, with a sun) or an .exr / .hdr map.
-    #[arg(long, default_value = "sky")]
-    pub(crate) env: String,
     /// Image size of a bake started by the app (square), or WxH.
     #[arg(long, default_value = "128")]
     pub(crate) res: String,
@@ -44,31 +41,9 @@ pub(crate) struct ViewArgs {
     /// Compression method of a bake started by the app.
     #[arg(long, default_value = "adaptive")]
     pub(crate) method: String,
-    /// Initial environment yaw (turn about +Y), degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub(crate) yaw: f32,
-    /// Initial environment pitch (about +X), degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub(crate) pitch: f32,
-    /// Initial environment roll (about +Z), degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub(crate) roll: f32,
-    /// Initial exposure in stops.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub(crate) exposure: f32,
-    /// aces | reinhard | none
-    #[arg(long, default_value = "aces")]
-    pub(crate) tonemap: String,
-    /// Start with run-time truncation: per block, the fraction of its squared singular values
-    /// that may be dropped (0 keeps every basis; see `render::keep_counts`).
-    #[arg(long)]
-    pub(crate) accuracy: Option<f32>,
-    /// Sun elevation of the built-in sky, degrees.
-    #[arg(long, default_value_t = 35.0, allow_hyphen_values = true)]
-    pub(crate) sun_elevation: f32,
-    /// Sun azimuth of the built-in sky, degrees (0 = towards −Z, 90 = towards +X).
-    #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
-    pub(crate) sun_azimuth: f32,
+    /// The initial light and display.
+    #[command(flatten)]
+    pub(crate) light: crate::cli::LightArgs,
     /// Start with the block-subdivision overlay on.
     #[arg(long)]
     pub(crate) overlay: bool,
@@ -108,12 +83,7 @@ pub(crate) fn run(args: &ViewArgs) -> anyhow::Result<()> {
     if args.simulate_drag && args.screenshot.is_none() {
         bail!("--simulate-drag needs --screenshot");
     }
-    if let Some(a) = args.accuracy
-        && !(0.0..=1.0).contains(&a)
-    {
-        bail!("--accuracy must be in [0, 1], got {a}");
-    }
-    let tonemap: render::Tonemap = args.tonemap.parse().map_err(anyhow::Error::msg)?;
+    let tonemap = args.light.frame_params()?.tonemap;
     let (w, h) = crate::cli::parse_res(&args.window).context("--window")?;
     let outcome = script::Outcome::default();
     let options = eframe::NativeOptions {

@@ -153,8 +153,8 @@ impl ViewerApp {
                     .clicked()
                 {
                     pick = Some(EnvChoice::Sky {
-                        elevation_deg: self.args.sun_elevation,
-                        azimuth_deg: self.args.sun_azimuth,
+                        elevation_deg: self.args.light.sun_elevation,
+                        azimuth_deg: self.args.light.sun_azimuth,
                     });
                 }
                 for path in &self.env_maps {
