@@ -3,22 +3,7 @@
 //!
 //! These tests fail when no adapter is found, unless `RELIGHT_NO_GPU=1` says there is no GPU.
 
-use compress::CompressSettings;
-use relight_tests::{bake_dense, data_dir, small};
-
-fn no_progress(_: compress::Progress) {}
-
-fn model_of(
-    scene: &bake::Scene,
-    width: u32,
-    cube: usize,
-) -> anyhow::Result<(compress::Model, compress::DenseSource)> {
-    let (baker, dense) = bake_dense(scene, &small(width, cube))?;
-    let (mut model, _) = compress::compress(&dense, &CompressSettings::default(), &no_progress)?;
-    model.albedo = baker.gbuffer().albedo.clone();
-    model.normal = baker.gbuffer().normal.clone();
-    Ok((model, dense))
-}
+use relight_tests::{data_dir, model_of};
 
 fn params(yaw: f32) -> render::FrameParams {
     render::FrameParams {

@@ -95,3 +95,22 @@ pub fn rel_frobenius(model: &compress::Model, approx: &[f64], exact: &[f32]) -> 
     }
     (num / den).sqrt()
 }
+
+/// A compressed model of `scene` at `width`² pixels and cubemap `cube` (default settings), with
+/// the G-buffer's albedo and normals filled in as `relight bake` does, and the dense T it came
+/// from.
+pub fn model_of(
+    scene: &bake::Scene,
+    width: u32,
+    cube: usize,
+) -> anyhow::Result<(compress::Model, compress::DenseSource)> {
+    let (baker, dense) = bake_dense(scene, &small(width, cube))?;
+    let (mut model, _) = compress::compress(
+        &dense,
+        &compress::CompressSettings::default(),
+        &|_: compress::Progress| {},
+    )?;
+    model.albedo = baker.gbuffer().albedo.clone();
+    model.normal = baker.gbuffer().normal.clone();
+    Ok((model, dense))
+}
