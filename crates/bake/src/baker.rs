@@ -456,7 +456,7 @@ impl Baker {
                     if c > 0.0 {
                         if shadows {
                             rays += 1;
-                            if self.bvh.occluded(self.bvh.offset(x.p, x.ng, d), d) {
+                            if self.bvh.blocked(x.p, x.ng, d) {
                                 continue;
                             }
                         }
@@ -476,7 +476,7 @@ impl Baker {
             *v = x.n.dot(d) > 0.0;
             if shadows && *v {
                 rays += 1;
-                *v = !self.bvh.occluded(self.bvh.offset(x.p, x.ng, d), d);
+                *v = !self.bvh.blocked(x.p, x.ng, d);
             }
         }
         if shadows {
@@ -520,7 +520,7 @@ impl Baker {
                     for &d in &self.lights.dirs {
                         if x.n.dot(d) > 0.0 {
                             rays += 1;
-                            hits += self.bvh.occluded(self.bvh.offset(x.p, x.ng, d), d) as u64;
+                            hits += self.bvh.blocked(x.p, x.ng, d) as u64;
                         }
                     }
                 }

@@ -21,6 +21,12 @@ pub(crate) struct Bvh {
     /// Relative part of the ray offset: `offset = eps_rel · (|p|∞ + extent)`.
     eps_rel: f32,
     extent: f32,
+    /// The BVH holds the scene scaled by `unit`, the power of two (so the scaling is exact) that
+    /// maps the scene's extent to about 2²⁰: obvhs's CWBVH traversal clamps every box entry to an
+    /// absolute `t ≥ 1e-4`, which drops occluders closer than 10⁻⁴ units — every occluder of a
+    /// millimetre-sized scene, and contact shadows in a metre-sized one. Scaled, the cut-off is
+    /// about 10⁻¹⁰ of the extent at every scale.
+    unit: f32,
 }
 
 /// Relative ray offset: a few hundred f32 ulps of the coordinates' magnitude.
@@ -39,13 +45,23 @@ impl Bvh {
     /// Builds the BVH (obvhs PLOC + reinsertion + CWBVH conversion, the `medium_build`
     /// preset, without the debug-only validation pass of `build_cwbvh_from_tris`).
     pub(crate) fn new(scene: &Scene) -> Self {
+        let (lo, hi) = scene
+            .bounds()
+            .unwrap_or((glam::Vec3::ZERO, glam::Vec3::ONE));
+        let extent = (hi - lo).max_element();
+        let unit = if extent > 0.0 && extent.is_finite() {
+            2f32.powi((20 - extent.log2().ceil() as i32).clamp(-100, 100))
+        } else {
+            1.0
+        };
+        let to_unit = |p: glam::Vec3| Vec3A::from(p) * unit;
         let tris: Vec<Triangle> = scene
             .positions
             .iter()
             .map(|p| Triangle {
-                v0: p[0].into(),
-                v1: p[1].into(),
-                v2: p[2].into(),
+                v0: to_unit(p[0]),
+                v1: to_unit(p[1]),
+                v2: to_unit(p[2]),
             })
             .collect();
         let cfg = BvhBuildParams::medium_build();
@@ -63,15 +79,12 @@ impl Bvh {
             .iter()
             .map(|&i| tris[i as usize])
             .collect();
-        let extent = scene
-            .bounds()
-            .map(|(lo, hi)| (hi - lo).max_element())
-            .unwrap_or(1.0);
         Self {
             cw,
             tris: ordered,
             eps_rel: EPS_REL,
-            extent,
+            extent: if extent > 0.0 { extent } else { 1.0 },
+            unit,
         }
     }
 
@@ -88,25 +101,37 @@ impl Bvh {
         }
     }
 
+    /// Whether light from unit direction `d` is blocked at surface point `p` with geometric
+    /// normal `ng` (facing the viewer): by the surface itself when `d` is below its plane (an
+    /// interpolated shading normal can tilt above it near the terminator, and a ray sent there
+    /// would leave through the wrong side), otherwise by any geometry along the offset ray.
+    #[inline]
+    pub(crate) fn blocked(&self, p: Vec3A, ng: Vec3A, d: Vec3A) -> bool {
+        ng.dot(d) <= 0.0 || self.occluded(self.offset(p, ng, d), d)
+    }
+
     /// Whether the ray from `origin` along unit `dir` hits anything (any hit, to infinity).
     #[inline]
     pub(crate) fn occluded(&self, origin: Vec3A, dir: Vec3A) -> bool {
-        let ray = Ray::new_inf(origin, dir);
+        let ray = Ray::new_inf(origin * self.unit, dir);
         !self
             .cw
             .ray_traverse_miss(ray, |r, id| self.tris[id].intersect(r))
     }
 
-    /// The closest hit along the ray, if any.
+    /// The closest hit along the ray, if any (`t` in world units).
     pub(crate) fn closest(&self, origin: Vec3A, dir: Vec3A) -> Option<Hit> {
-        let ray = Ray::new_inf(origin, dir);
+        let ray = Ray::new_inf(origin * self.unit, dir);
         let mut hit = RayHit::none();
         if self
             .cw
             .ray_traverse(ray, &mut hit, |r, id| self.tris[id].intersect(r))
         {
             let tri = self.cw.primitive_indices[hit.primitive_id as usize] as usize;
-            Some(Hit { tri, t: hit.t })
+            Some(Hit {
+                tri,
+                t: hit.t / self.unit,
+            })
         } else {
             None
         }

@@ -65,7 +65,7 @@ impl Baker {
                         }
                         if shadows {
                             local.indirect_rays += 1;
-                            if self.bvh.occluded(self.bvh.offset(y.p, y.ng, dj), dj) {
+                            if self.bvh.blocked(y.p, y.ng, dj) {
                                 continue;
                             }
                         }

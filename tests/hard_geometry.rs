@@ -1,0 +1,143 @@
+//! Hard geometry: the transport of a scene does not depend on its units (ray offsets scale), a
+//! camera inside an object, a 1 × 1 image with R = 1, a near-mirror Phong lobe. Every row stays
+//! finite and every bake either succeeds or fails with an error.
+
+use glam::{Mat4, Vec3};
+use relight_tests::{bake_dense, small};
+
+fn rel_diff(a: &[f32], b: &[f32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        num += (*x as f64 - *y as f64).powi(2);
+        den += (*y as f64).powi(2);
+    }
+    (num / den).sqrt()
+}
+
+/// T is dimensionless (BRDF × cosine × solid angle): scaling the scene and its camera by 10⁻⁴ or
+/// 10⁴ must give the same matrix, up to float rounding of the geometry (measured: 4·10⁻⁶).
+#[test]
+fn transport_is_independent_of_scene_units() -> anyhow::Result<()> {
+    let scene = bake::default_scene();
+    let settings = small(32, 8);
+    let (_, reference) = bake_dense(&scene, &settings)?;
+    let sum: f64 = reference.t.iter().map(|&v| v as f64).sum();
+    assert!(sum > 0.0);
+    for scale in [1e-4f32, 1e4] {
+        let scaled = scene.transformed(Mat4::from_scale(Vec3::splat(scale)));
+        let (_, t) = bake_dense(&scaled, &settings)?;
+        assert!(
+            t.t.iter().all(|v| v.is_finite()),
+            "scale {scale}: non-finite T"
+        );
+        let mask_diff = t
+            .mask
+            .iter()
+            .zip(&reference.mask)
+            .filter(|(a, b)| a != b)
+            .count();
+        let d = rel_diff(&t.t, &reference.t);
+        eprintln!("scale {scale:e}: ‖T_s − T‖/‖T‖ = {d:.2e}, {mask_diff} mask pixels differ");
+        assert!(
+            mask_diff <= 2,
+            "scale {scale}: {mask_diff} pixels changed between scene and sky"
+        );
+        assert!(
+            d < 1e-2,
+            "scale {scale}: T changed by {d:e} (ray offsets do not scale)"
+        );
+    }
+    Ok(())
+}
+
+/// Inside a closed sphere nothing is lit, directly or through bounces — including at grazing
+/// directions where the smooth shading normal tilts above the faceted surface's plane.
+#[test]
+fn a_camera_inside_the_sphere_sees_no_light() -> anyhow::Result<()> {
+    let mut settings = small(16, 4);
+    // The default scene's sphere: centre (1.15, 0.75, 0.35), radius 0.75.
+    settings.camera.eye = Some(Vec3::new(1.15, 0.75, 0.35));
+    settings.camera.target = Some(Vec3::new(0.0, 0.75, 0.35));
+    let (baker, t) = bake_dense(&bake::default_scene(), &settings)?;
+    assert!(t.t.iter().all(|v| v.is_finite() && *v >= 0.0));
+    // Every camera ray hits the inside of the sphere, which sees no light.
+    let misses = baker.gbuffer().mask.iter().filter(|&&m| m == 0).count();
+    eprintln!("inside the sphere: {misses} camera rays missed");
+    assert_eq!(misses, 0, "camera rays escaped a closed sphere");
+    let lit = t.t.iter().filter(|&&v| v > 0.0).count();
+    let sum: f64 = t.t.iter().map(|&v| v as f64).sum();
+    eprintln!(
+        "inside the sphere: {lit} of {} entries lit, Σ T = {sum:e}",
+        t.t.len()
+    );
+    assert!(
+        t.t.iter().all(|&v| v == 0.0),
+        "light leaked into a closed sphere"
+    );
+    Ok(())
+}
+
+#[test]
+fn one_pixel_and_one_texel_per_face() -> anyhow::Result<()> {
+    let settings = bake::BakeSettings {
+        width: 1,
+        height: 1,
+        cube: 1,
+        ..Default::default()
+    };
+    let (_, t) = bake_dense(&bake::default_scene(), &settings)?;
+    assert_eq!(t.t.len(), 6);
+    assert!(t.t.iter().all(|v| v.is_finite() && *v >= 0.0));
+    if t.mask[0] {
+        let (model, _) = compress::compress(
+            &t,
+            &compress::CompressSettings::default(),
+            &|_: compress::Progress| {},
+        )?;
+        assert!(model.error.rel_error <= 0.05 + 1e-9);
+    }
+    Ok(())
+}
+
+/// A mirror-like metal (roughness 0 ⇒ s → ∞): the lobe is capped at a texel's width so T stays
+/// finite, and its integral stays at most the Lambert-normalised energy of a perfect mirror.
+#[test]
+fn a_near_mirror_lobe_stays_finite_and_bounded() -> anyhow::Result<()> {
+    let mut scene = bake::Scene::new();
+    let mirror = scene.add_material(bake::Material::metal_rough([0.9, 0.9, 0.9], 1.0, 0.0));
+    let positions = [
+        Vec3::new(-1.0, 0.0, -1.0),
+        Vec3::new(1.0, 0.0, -1.0),
+        Vec3::new(1.0, 0.0, 1.0),
+        Vec3::new(-1.0, 0.0, 1.0),
+    ];
+    let indices = [0u32, 2, 1, 0, 3, 2];
+    scene.add_mesh(
+        &bake::MeshData {
+            name: "mirror",
+            positions: &positions,
+            normals: None,
+            uvs: None,
+            indices: Some(&indices),
+            material: mirror,
+        },
+        Mat4::IDENTITY,
+    )?;
+    let mut settings = small(8, 16);
+    settings.glossy = bake::Toggle::On;
+    settings.camera.eye = Some(Vec3::new(0.0, 1.5, 1.5));
+    settings.camera.target = Some(Vec3::ZERO);
+    settings.camera.fov_deg = Some(30.0);
+    let (_, t) = bake_dense(&scene, &settings)?;
+    let l = 6 * 16 * 16;
+    for (x, row) in t.t.chunks_exact(l).enumerate() {
+        assert!(row.iter().all(|v| v.is_finite() && *v >= 0.0), "pixel {x}");
+        if t.mask[x] {
+            let sum: f64 = row.iter().map(|&v| v as f64).sum();
+            // T carries f_r / a · cos · Δω: a metal's whole lobe integrates to at most ~1
+            // (energy conservation), up to the cubemap discretisation.
+            assert!(sum > 0.0 && sum < 1.1, "pixel {x}: Σ_j T = {sum}");
+        }
+    }
+    Ok(())
+}
