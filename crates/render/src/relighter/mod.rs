@@ -64,6 +64,44 @@ struct Chunk {
     _buffers: [wgpu::Buffer; 2],
 }
 
+/// Uploads each non-empty packed chunk's tile table and floats into two storage buffers (each
+/// checked against the binding limit) and binds them with `make_bind(tiles, data)`.
+fn upload_chunks(
+    device: &wgpu::Device,
+    name: &str,
+    packed: Vec<layout::Packed>,
+    usage: wgpu::BufferUsages,
+    bind_limit: u64,
+    make_bind: impl Fn(&wgpu::Buffer, &wgpu::Buffer) -> wgpu::BindGroup,
+) -> Result<Vec<Chunk>, RenderError> {
+    let mut chunks = Vec::new();
+    for (i, c) in packed.into_iter().enumerate() {
+        if c.tiles.is_empty() {
+            continue;
+        }
+        let tiles = storage(
+            device,
+            &format!("{name} tiles {i}"),
+            bytemuck::cast_slice(&c.tiles),
+            usage,
+            bind_limit,
+        )?;
+        let data = storage(
+            device,
+            &format!("{name} chunk {i}"),
+            bytemuck::cast_slice(&c.data),
+            usage,
+            bind_limit,
+        )?;
+        chunks.push(Chunk {
+            tiles: c.tiles.len() as u32,
+            bind: make_bind(&tiles, &data),
+            _buffers: [tiles, data],
+        });
+    }
+    Ok(chunks)
+}
+
 struct Timestamps {
     set: wgpu::QuerySet,
     resolve: wgpu::Buffer,
@@ -373,83 +411,37 @@ impl Relighter {
             &pipelines.project,
             &[(0, &frame_buf), (4, &basis_buf), (6, &lg), (7, &light_buf)],
         );
-        let mut w_chunks = Vec::new();
-        for (i, c) in w_packed.into_iter().enumerate() {
-            if c.tiles.is_empty() {
-                continue;
-            }
-            let tiles = storage(
-                device,
-                "w tiles",
-                bytemuck::cast_slice(&c.tiles),
-                su,
-                bind_limit,
-            )?;
-            let data = storage(
-                device,
-                &format!("w chunk {i}"),
-                bytemuck::cast_slice(&c.data),
-                su,
-                bind_limit,
-            )?;
-            let bind = bind(
+        let w_chunks = upload_chunks(device, "w", w_packed, su, bind_limit, |tiles, data| {
+            bind(
                 device,
                 "block_coeffs",
                 &pipelines.coeffs,
                 &[
                     (0, &frame_buf),
                     (1, &blocks_buf),
-                    (2, &tiles),
-                    (3, &data),
+                    (2, tiles),
+                    (3, data),
                     (4, &lg),
                     (5, &coeffs),
                     (6, &row_block_buf),
                 ],
-            );
-            w_chunks.push(Chunk {
-                tiles: c.tiles.len() as u32,
-                bind,
-                _buffers: [tiles, data],
-            });
-        }
-        let mut u_chunks = Vec::new();
-        for (i, c) in u_packed.into_iter().enumerate() {
-            if c.tiles.is_empty() {
-                continue;
-            }
-            let tiles = storage(
-                device,
-                "u tiles",
-                bytemuck::cast_slice(&c.tiles),
-                su,
-                bind_limit,
-            )?;
-            let data = storage(
-                device,
-                &format!("u chunk {i}"),
-                bytemuck::cast_slice(&c.data),
-                su,
-                bind_limit,
-            )?;
-            let bind = bind(
+            )
+        })?;
+        let u_chunks = upload_chunks(device, "u", u_packed, su, bind_limit, |tiles, data| {
+            bind(
                 device,
                 "surface",
                 &pipelines.surface,
                 &[
                     (1, &blocks_buf),
-                    (2, &tiles),
-                    (3, &data),
+                    (2, tiles),
+                    (3, data),
                     (4, &coeffs),
                     (5, &slots_buf),
                     (6, &out),
                 ],
-            );
-            u_chunks.push(Chunk {
-                tiles: c.tiles.len() as u32,
-                bind,
-                _buffers: [tiles, data],
-            });
-        }
+            )
+        })?;
 
         let timestamps = device
             .features()
