@@ -88,14 +88,16 @@ fn one_pixel_and_one_texel_per_face() -> anyhow::Result<()> {
     let (_, t) = bake_dense(&bake::default_scene(), &settings)?;
     assert_eq!(t.t.len(), 6);
     assert!(t.t.iter().all(|v| v.is_finite() && *v >= 0.0));
-    if t.mask[0] {
-        let (model, _) = compress::compress(
-            &t,
-            &compress::CompressSettings::default(),
-            &|_: compress::Progress| {},
-        )?;
-        assert!(model.error.rel_error <= 0.05 + 1e-9);
-    }
+    // The single camera ray goes through the camera's target, which lies on the scene.
+    assert!(t.mask[0], "the one pixel missed the scene");
+    assert!(t.t.iter().any(|&v| v > 0.0), "the one pixel sees no light");
+    let (model, _) = compress::compress(
+        &t,
+        &compress::CompressSettings::default(),
+        &|_: compress::Progress| {},
+    )?;
+    assert_eq!(model.blocks.len(), 1);
+    assert!(model.error.rel_error <= 0.05 + 1e-9);
     Ok(())
 }
 
