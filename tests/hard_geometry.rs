@@ -1,4 +1,5 @@
-//! Hard geometry: the transport of a scene does not depend on its units (ray offsets scale), a
+//! Hard geometry: the transport of a scene does not depend on its units (ray offsets scale);
+//! degenerate, coincident and sliver triangles change nothing; a
 //! camera inside an object, a 1 × 1 image with R = 1, a near-mirror Phong lobe. Every row stays
 //! finite and every bake either succeeds or fails with an error.
 
@@ -141,5 +142,183 @@ fn a_near_mirror_lobe_stays_finite_and_bounded() -> anyhow::Result<()> {
             assert!(sum > 0.0 && sum < 1.1, "pixel {x}: Σ_j T = {sum}");
         }
     }
+    Ok(())
+}
+
+/// A grey ground quad with a smaller occluder quad floating above it: shadows, a lit top and
+/// sky around, at 16², R = 8. `extra` adds more meshes before the bake.
+fn ground_and_occluder(
+    extra: impl FnOnce(&mut bake::Scene, u32) -> anyhow::Result<()>,
+) -> anyhow::Result<(bake::Scene, compress::DenseSource)> {
+    let mut scene = bake::Scene::new();
+    let grey = scene.add_material(bake::Material::lambert([0.5, 0.5, 0.5]));
+    let quad = |y: f32, h: f32| {
+        [
+            Vec3::new(-h, y, -h),
+            Vec3::new(h, y, -h),
+            Vec3::new(h, y, h),
+            Vec3::new(-h, y, h),
+        ]
+    };
+    let indices = [0u32, 2, 1, 0, 3, 2];
+    for (name, positions) in [("ground", quad(0.0, 2.0)), ("occluder", quad(0.6, 0.5))] {
+        scene.add_mesh(
+            &bake::MeshData {
+                name,
+                positions: &positions,
+                normals: None,
+                uvs: None,
+                indices: Some(&indices),
+                material: grey,
+            },
+            Mat4::IDENTITY,
+        )?;
+    }
+    extra(&mut scene, grey)?;
+    let mut settings = small(16, 8);
+    settings.camera.eye = Some(Vec3::new(0.0, 2.5, 2.5));
+    settings.camera.target = Some(Vec3::ZERO);
+    settings.camera.fov_deg = Some(50.0);
+    let (_, t) = bake_dense(&scene, &settings)?;
+    assert!(t.t.iter().all(|v| v.is_finite() && *v >= 0.0));
+    Ok((scene, t))
+}
+
+/// Zero-area triangles — a point, a line with its midpoint, two coincident corners, a line far
+/// from the origin — are skipped and counted, and leave T bit for bit as it was.
+#[test]
+fn degenerate_triangles_are_skipped_and_change_nothing() -> anyhow::Result<()> {
+    let (_, reference) = ground_and_occluder(|_, _| Ok(()))?;
+    let (scene, t) = ground_and_occluder(|scene, grey| {
+        let a = Vec3::new(0.2, 0.3, 0.1);
+        let b = Vec3::new(-0.4, 0.9, 0.5);
+        let far = Vec3::splat(1e4);
+        let positions = [
+            a,
+            a,
+            a, // a point
+            a,
+            b,
+            (a + b) * 0.5, // collinear
+            a,
+            a,
+            b, // two corners coincide
+            far,
+            far * 2.0,
+            far * 3.0, // collinear, far away
+        ];
+        // NaN normals on degenerate triangles must not leak either.
+        let normals = [Vec3::NAN; 12];
+        scene.add_mesh(
+            &bake::MeshData {
+                name: "junk",
+                positions: &positions,
+                normals: Some(&normals),
+                uvs: None,
+                indices: None,
+                material: grey,
+            },
+            Mat4::IDENTITY,
+        )?;
+        Ok(())
+    })?;
+    assert_eq!(scene.skipped_degenerate(), 4);
+    assert_eq!(scene.triangle_count(), 4);
+    assert_eq!(t.mask, reference.mask);
+    let differ = t.t.iter().zip(&reference.t).filter(|(a, b)| a != b).count();
+    assert_eq!(differ, 0, "{differ} entries of T changed");
+    Ok(())
+}
+
+/// Coincident geometry: the occluder duplicated in place, once with the same winding and once
+/// reversed (a zero-thickness sheet), with unwelded coincident vertices. Either copy may win a
+/// hit, so T may change only by rounding; nothing self-shadows through the duplicate.
+#[test]
+fn coincident_surfaces_and_vertices_do_not_self_shadow() -> anyhow::Result<()> {
+    let (_, reference) = ground_and_occluder(|_, _| Ok(()))?;
+    let (scene, t) = ground_and_occluder(|scene, grey| {
+        let h = 0.5;
+        // Six vertices for two triangles: no index shares a vertex, but positions coincide.
+        let corners = [
+            Vec3::new(-h, 0.6, -h),
+            Vec3::new(h, 0.6, -h),
+            Vec3::new(h, 0.6, h),
+            Vec3::new(-h, 0.6, h),
+        ];
+        let same = [
+            corners[0], corners[2], corners[1], corners[0], corners[3], corners[2],
+        ];
+        let reversed = [
+            corners[0], corners[1], corners[2], corners[0], corners[2], corners[3],
+        ];
+        for (name, positions) in [("same winding", same), ("reversed", reversed)] {
+            scene.add_mesh(
+                &bake::MeshData {
+                    name,
+                    positions: &positions,
+                    normals: None,
+                    uvs: None,
+                    indices: None,
+                    material: grey,
+                },
+                Mat4::IDENTITY,
+            )?;
+        }
+        Ok(())
+    })?;
+    assert_eq!(scene.triangle_count(), 8);
+    assert_eq!(scene.skipped_degenerate(), 0);
+    assert_eq!(t.mask, reference.mask);
+    let d = rel_diff(&t.t, &reference.t);
+    eprintln!("coincident copies: ‖T − T_ref‖/‖T_ref‖ = {d:.2e}");
+    assert!(d < 1e-5, "duplicated surfaces changed T by {d:e}");
+    Ok(())
+}
+
+/// The occluder cut into a fan of 2000 slivers (aspect ratio ~10³, above the degeneracy
+/// threshold) shades and shadows like the two-triangle quad.
+#[test]
+fn sliver_triangles_shade_like_the_quad() -> anyhow::Result<()> {
+    let (_, reference) = ground_and_occluder(|_, _| Ok(()))?;
+    // Replace nothing: the fan lies exactly on the occluder, so rays hit either surface.
+    let (scene, t) = ground_and_occluder(|scene, grey| {
+        let h = 0.5f32;
+        let k = 500;
+        // Walk the boundary of the square, 4 · k points, and fan from the centre.
+        let mut boundary = Vec::new();
+        for side in 0..4 {
+            for i in 0..k {
+                let s = -h + 2.0 * h * i as f32 / k as f32;
+                boundary.push(match side {
+                    0 => Vec3::new(s, 0.6, -h),
+                    1 => Vec3::new(h, 0.6, s),
+                    2 => Vec3::new(-s, 0.6, h),
+                    _ => Vec3::new(-h, 0.6, -s),
+                });
+            }
+        }
+        let mut positions = vec![Vec3::new(0.0, 0.6, 0.0)];
+        positions.extend(&boundary);
+        let m = boundary.len() as u32;
+        let indices: Vec<u32> = (0..m).flat_map(|i| [0, 1 + i, 1 + (i + 1) % m]).collect();
+        scene.add_mesh(
+            &bake::MeshData {
+                name: "fan",
+                positions: &positions,
+                normals: None,
+                uvs: None,
+                indices: Some(&indices),
+                material: grey,
+            },
+            Mat4::IDENTITY,
+        )?;
+        Ok(())
+    })?;
+    assert_eq!(scene.skipped_degenerate(), 0);
+    assert_eq!(scene.triangle_count(), 4 + 2000);
+    assert_eq!(t.mask, reference.mask);
+    let d = rel_diff(&t.t, &reference.t);
+    eprintln!("sliver fan: ‖T − T_ref‖/‖T_ref‖ = {d:.2e}");
+    assert!(d < 1e-5, "the sliver fan changed T by {d:e}");
     Ok(())
 }
