@@ -229,6 +229,44 @@ fn phong_lobe_at_normal_incidence_integrates_to_its_weight() -> anyhow::Result<(
     Ok(())
 }
 
+/// The sharpest lobe the issue asks for: s = 10⁴ (roughness 0.1189), on a cube fine enough to
+/// keep it (R = 160: s_max = (2R/π)² ≈ 1.04·10⁴). The f32 bake must match the f64 quadrature of
+/// the same lobe, and integrate to 1 up to the midpoint error — no overflow of (s+2)/(2π), no
+/// underflow turning the lobe into zeros, no NaN from powf.
+#[test]
+fn a_phong_exponent_of_ten_thousand_stays_exact() -> anyhow::Result<()> {
+    let r = 160usize;
+    let roughness = (2.0f64 / 10_002.0).sqrt().sqrt() as f32;
+    let mut scene = Scene::new();
+    ground(
+        &mut scene,
+        1000.0,
+        Material::metal_rough([0.9, 0.7, 0.5], 1.0, roughness),
+    );
+    let settings = looking(Vec3::new(0.0, 2.0, 0.0), Vec3::ZERO, 1, 1, r, 10.0);
+    let baker = Baker::new(&scene, &settings)?;
+    assert!(baker.plan().glossy.on, "{}", baker.plan());
+    let rows = all_rows(&baker);
+    assert!(rows.iter().all(|v| v.is_finite() && *v >= 0.0));
+    let lit = rows.iter().filter(|&&v| v > 0.0).count();
+    // The lobe's 1/√s ≈ 0.01 rad covers a few dozen texels of width π/(2R) ≈ 0.0098.
+    assert!(lit >= 20, "only {lit} texels carry the lobe");
+    let sum: f64 = rows.iter().map(|&v| v as f64).sum();
+    // The exponent exactly as the bake computes it, in f32.
+    let a = (roughness * roughness).max(1e-4);
+    let s = f64::from(2.0 / (a * a) - 2.0);
+    assert!((s - 1e4).abs() < 5.0, "s = {s}");
+    let q = quadrature(&baker, |d| {
+        let c = d.y.max(0.0);
+        (s + 2.0) / (2.0 * PI) * c.powf(s) * c
+    });
+    println!("phong s={s:.0} R={r}: Σ T = {sum:.6}, f64 quadrature {q:.6}, {lit} texels lit");
+    assert!((sum - q).abs() < 1e-3 * q, "bake {sum} vs quadrature {q}");
+    let bound = 0.1 * s / (r * r) as f64;
+    assert!((sum - 1.0).abs() < bound, "Σ T = {sum} (bound {bound})");
+    Ok(())
+}
+
 #[test]
 fn lambert_only_scene_never_evaluates_phong() -> anyhow::Result<()> {
     let (scene, settings) = wall_scene(8, 0.8);
