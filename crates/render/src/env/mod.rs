@@ -162,34 +162,65 @@ impl EnvImage {
 ///
 /// The values are validated (see [`EnvImage::validate`]).
 pub fn read_env_image(path: &Path) -> Result<EnvImage, RenderError> {
-    let read_err = |reason: String| RenderError::Read {
+    env_format(path)?;
+    let bytes = std::fs::read(path).map_err(|e| RenderError::Read {
         path: path.to_path_buf(),
-        reason,
-    };
+        reason: e.to_string(),
+    })?;
+    decode_env_image(&bytes, path)
+}
+
+/// The lower-case extension of `path` if it names a format [`decode_env_image`] reads.
+fn env_format(path: &Path) -> Result<String, RenderError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(|e| e.to_ascii_lowercase())
         .unwrap_or_default();
-    let img = match ext.as_str() {
+    match ext.as_str() {
+        "exr" | "hdr" => Ok(ext),
+        _ => Err(RenderError::Read {
+            path: path.to_path_buf(),
+            reason: format!("unknown environment format '.{ext}' (expected .exr or .hdr)"),
+        }),
+    }
+}
+
+/// Decodes the bytes of an `.exr` or `.hdr` file (told by the extension of `path`, which
+/// also names the source in errors) into linear RGB, as [`read_env_image`] does for a file.
+///
+/// The values are validated (see [`EnvImage::validate`]).
+pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderError> {
+    let read_err = |reason: String| RenderError::Read {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let img = match env_format(path)?.as_str() {
         "exr" => {
-            let image = exr::prelude::read_first_rgba_layer_from_file(
-                path,
-                |res, _| EnvImage {
-                    width: res.width() as u32,
-                    height: res.height() as u32,
-                    rgb: vec![[0.0; 3]; res.width() * res.height()],
-                },
-                |img: &mut EnvImage, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
-                    let i = pos.y() * img.width as usize + pos.x();
-                    img.rgb[i] = [r, g, b];
-                },
-            )
-            .map_err(|e| read_err(e.to_string()))?;
+            use exr::prelude::{ReadChannels, ReadLayers};
+            let image = exr::prelude::read()
+                .no_deep_data()
+                .largest_resolution_level()
+                .rgba_channels(
+                    |res, _| EnvImage {
+                        width: res.width() as u32,
+                        height: res.height() as u32,
+                        rgb: vec![[0.0; 3]; res.width() * res.height()],
+                    },
+                    |img: &mut EnvImage, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                        let i = pos.y() * img.width as usize + pos.x();
+                        img.rgb[i] = [r, g, b];
+                    },
+                )
+                .first_valid_layer()
+                .all_attributes()
+                .from_buffered(std::io::Cursor::new(bytes))
+                .map_err(|e| read_err(e.to_string()))?;
             image.layer_data.channel_data.pixels
         }
-        "hdr" => {
-            let dynimg = image::open(path).map_err(|e| read_err(e.to_string()))?;
+        _ => {
+            let dynimg = image::load_from_memory_with_format(bytes, image::ImageFormat::Hdr)
+                .map_err(|e| read_err(e.to_string()))?;
             let rgb = dynimg.into_rgb32f();
             let (width, height) = rgb.dimensions();
             EnvImage {
@@ -197,11 +228,6 @@ pub fn read_env_image(path: &Path) -> Result<EnvImage, RenderError> {
                 height,
                 rgb: rgb.pixels().map(|p| p.0).collect(),
             }
-        }
-        _ => {
-            return Err(read_err(format!(
-                "unknown environment format '.{ext}' (expected .exr or .hdr)"
-            )));
         }
     };
     img.validate(path)?;
