@@ -1,8 +1,10 @@
 // Pass 2 (prepended with cube.wgsl): per block, c_i = W_i L_g (k_i × 3) over the first k_i
 // (kept) local bases. The rows of all blocks form one list in block order (row g is
 // coefficient g, so block i's rows start at its c_offset); tiles of up to 64 consecutive rows
-// (across blocks, so every invocation has work) are stored N × count, m-major, so the
-// invocations of a workgroup, one per row, read consecutive addresses.
+// (across blocks, so every invocation has work) are stored N × quads vec4s, m-major, where a
+// quad is 4 consecutive rows (the last one padded with zeros): one invocation per quad reads
+// one vec4 per global basis, and the invocations of a workgroup read consecutive addresses.
+// L_g[m] is the same for every invocation.
 
 // Mirrors `GpuBlock` in relighter.rs.
 struct BlockInfo {
@@ -12,7 +14,7 @@ struct BlockInfo {
     p: u32,
 }
 
-// Mirrors `GpuTile`: unused, first row, rows, offset of the tile's floats.
+// Mirrors `GpuTile`: unused, first row, rows, offset of the tile's vec4s.
 struct WTile {
     unused: u32,
     first: u32,
@@ -22,15 +24,21 @@ struct WTile {
 
 @group(0) @binding(1) var<storage, read> blocks: array<BlockInfo>;
 @group(0) @binding(2) var<storage, read> wtiles: array<WTile>;
-@group(0) @binding(3) var<storage, read> w: array<f32>;
+@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> lg: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> coeffs: array<vec4<f32>>;
-// Block of each row.
-@group(0) @binding(6) var<storage, read> row_block: array<u32>;
+// Block of each row, padded with the last block to a multiple of 4 rows.
+@group(0) @binding(6) var<storage, read> row_block: array<vec4<u32>>;
 
 const SUM_BLOCK: u32 = 16u;
 
-@compute @workgroup_size(64)
+// Whether row `g` (of block `bi`) is among its block's kept bases.
+fn kept(g: u32, bi: u32) -> bool {
+    let b = blocks[bi];
+    return g - b.c_offset < b.keep;
+}
+
+@compute @workgroup_size(16)
 fn block_coeffs(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -41,28 +49,56 @@ fn block_coeffs(
         return;
     }
     let tile = wtiles[t];
-    let r = lid.x;
-    if r >= tile.count {
+    let quads = (tile.count + 3u) / 4u;
+    let q = lid.x;
+    if q >= quads {
         return;
     }
-    let g = tile.first + r;
-    let b = blocks[row_block[g]];
-    if g - b.c_offset >= b.keep {
+    let g0 = tile.first + 4u * q;
+    let left = tile.count - 4u * q;
+    let rb = row_block[g0 / 4u];
+    // Rows past a block's truncation are not needed this frame; a quad with none kept is
+    // skipped (one with some kept computes all four: the extra rows are never read).
+    let any_kept = kept(g0, rb.x) || (left > 1u && kept(g0 + 1u, rb.y))
+        || (left > 2u && kept(g0 + 2u, rb.z)) || (left > 3u && kept(g0 + 3u, rb.w));
+    if !any_kept {
         return;
     }
     let n_global = frame.n_global;
-    var total = vec3<f32>(0.0);
+    // Red, green and blue of the quad's 4 rows.
+    var r = vec4<f32>(0.0);
+    var g = vec4<f32>(0.0);
+    var bl = vec4<f32>(0.0);
+    var at = tile.w_offset + q;
     var m = 0u;
     loop {
         if m >= n_global {
             break;
         }
         let end = min(m + SUM_BLOCK, n_global);
-        var part = vec3<f32>(0.0);
+        var pr = vec4<f32>(0.0);
+        var pg = vec4<f32>(0.0);
+        var pb = vec4<f32>(0.0);
         for (; m < end; m++) {
-            part += w[tile.w_offset + m * tile.count + r] * lg[m].xyz;
+            let wm = w[at];
+            let l = lg[m];
+            pr += wm * l.x;
+            pg += wm * l.y;
+            pb += wm * l.z;
+            at += quads;
         }
-        total += part;
+        r += pr;
+        g += pg;
+        bl += pb;
     }
-    coeffs[g] = vec4<f32>(total, 0.0);
+    coeffs[g0] = vec4<f32>(r.x, g.x, bl.x, 0.0);
+    if left > 1u {
+        coeffs[g0 + 1u] = vec4<f32>(r.y, g.y, bl.y, 0.0);
+    }
+    if left > 2u {
+        coeffs[g0 + 2u] = vec4<f32>(r.z, g.z, bl.z, 0.0);
+    }
+    if left > 3u {
+        coeffs[g0 + 3u] = vec4<f32>(r.w, g.w, bl.w, 0.0);
+    }
 }

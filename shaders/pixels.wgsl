@@ -1,8 +1,11 @@
 // Pass 3 (prepended with cube.wgsl): the image.
 //
-// `surface`: one workgroup per tile of at most 64 pixels of one block, one invocation per
-// pixel: B_x = a_x ⊙ Σ_{k < k_i} U_i[x, k] c_i[k]. U_i is stored per tile as n × len, k-major,
-// so the invocations read consecutive addresses; the sum runs in blocks of 16 terms.
+// `surface`: one workgroup per tile of at most 64 pixels of one block (so the block's
+// coefficients are the same for the whole workgroup), one invocation per quad of 4 pixels:
+// B_x = a_x ⊙ Σ_{k < k_i} U_i[x, k] c_i[k]. U_i is stored per tile as n × quads vec4 (the
+// tile's pixels padded to a multiple of 4 with zeros), k-major, so each invocation reads one
+// vec4 per basis and the invocations of a workgroup read consecutive addresses. The sum runs in
+// blocks of 16 terms.
 // `background`: pixels that see the environment show its radiance along Rᵀ v (bilinear on the
 // env cube).
 
@@ -14,7 +17,7 @@ struct BlockInfo {
     p: u32,
 }
 
-// Mirrors `GpuTile`.
+// Mirrors `GpuTile`: block, first slot, pixels, offset of the tile's vec4s.
 struct Tile {
     block: u32,
     first: u32,
@@ -36,7 +39,7 @@ struct EnvPixel {
 
 @group(0) @binding(1) var<storage, read> blocks: array<BlockInfo>;
 @group(0) @binding(2) var<storage, read> tiles: array<Tile>;
-@group(0) @binding(3) var<storage, read> u: array<f32>;
+@group(0) @binding(3) var<storage, read> u: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> coeffs: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> slots: array<Slot>;
 @group(0) @binding(6) var<storage, read_write> out: array<vec4<f32>>;
@@ -44,8 +47,10 @@ struct EnvPixel {
 @group(0) @binding(8) var<storage, read> env_radiance: array<vec4<f32>>;
 
 const SUM_BLOCK: u32 = 16u;
+// Quads (invocations) per tile: 64 pixels.
+const QUADS: u32 = 16u;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(16)
 fn surface(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -56,26 +61,55 @@ fn surface(
         return;
     }
     let tile = tiles[t];
+    let b = blocks[tile.block];
+    let quads = (tile.len + 3u) / 4u;
     let q = lid.x;
-    if q >= tile.len {
+    if q >= quads {
         return;
     }
-    let b = blocks[tile.block];
-    let slot = slots[tile.first + q];
-    var total = vec3<f32>(0.0);
+    // Red, green and blue of the quad's 4 pixels.
+    var r = vec4<f32>(0.0);
+    var g = vec4<f32>(0.0);
+    var bl = vec4<f32>(0.0);
+    var at = tile.u_offset + q;
     var k = 0u;
     loop {
         if k >= b.keep {
             break;
         }
         let end = min(k + SUM_BLOCK, b.keep);
-        var part = vec3<f32>(0.0);
+        var pr = vec4<f32>(0.0);
+        var pg = vec4<f32>(0.0);
+        var pb = vec4<f32>(0.0);
         for (; k < end; k++) {
-            part += u[tile.u_offset + k * tile.len + q] * coeffs[b.c_offset + k].xyz;
+            let uk = u[at];
+            let c = coeffs[b.c_offset + k];
+            pr += uk * c.x;
+            pg += uk * c.y;
+            pb += uk * c.z;
+            at += quads;
         }
-        total += part;
+        r += pr;
+        g += pg;
+        bl += pb;
     }
-    out[slot.pixel] = vec4<f32>(slot.albedo * total, 1.0);
+    let s0 = tile.first + 4u * q;
+    let left = tile.len - 4u * q;
+    store_pixel(s0, vec3<f32>(r.x, g.x, bl.x));
+    if left > 1u {
+        store_pixel(s0 + 1u, vec3<f32>(r.y, g.y, bl.y));
+    }
+    if left > 2u {
+        store_pixel(s0 + 2u, vec3<f32>(r.z, g.z, bl.z));
+    }
+    if left > 3u {
+        store_pixel(s0 + 3u, vec3<f32>(r.w, g.w, bl.w));
+    }
+}
+
+fn store_pixel(s: u32, v: vec3<f32>) {
+    let slot = slots[s];
+    out[slot.pixel] = vec4<f32>(slot.albedo * v, 1.0);
 }
 
 @compute @workgroup_size(64)

@@ -201,7 +201,10 @@ struct Row {
     ts_ms: Option<f64>,
     /// Each stage alone, submit → done, best of 5.
     stage_ms: [f64; 5],
+    /// GB/s of the pass-3 `surface` dispatches (kept U, slot table, image writes).
     surface_gbs: f64,
+    /// GB/s of pass 2 (kept rows of W, coefficient writes).
+    coeffs_gbs: f64,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -286,8 +289,9 @@ fn bench_model(
         last = Some(s);
     }
     let s = last.expect("frames ran");
-    let stage_ms = r.profile_stages(dev, q, &params, 5).expect("stages");
+    let stage_ms = r.profile_stages(dev, q, &params, 7).expect("stages");
     let surface_gbs = r.surface_bytes() as f64 / (stage_ms[2] * 1e-3) / 1e9;
+    let coeffs_gbs = r.block_bytes() as f64 / (stage_ms[1] * 1e-3) / 1e9;
     rows.push(Row {
         name: kind.name(),
         res,
@@ -297,6 +301,7 @@ fn bench_model(
         ts_ms: (!ts.is_empty()).then(|| median(&mut ts)),
         stage_ms,
         surface_gbs,
+        coeffs_gbs,
     });
 }
 
@@ -434,10 +439,18 @@ fn main() {
     let env = sky_environment(&SkyParams::default()).resampled(4 * CUBE as usize);
     let mut c = Criterion::default().configure_from_args();
     let mut rows = Vec::new();
-    let mut sizes = vec![128, 256, 512];
-    if std::env::var("RELIGHT_BENCH_1024").is_ok() {
+    let mut sizes: Vec<u32> = match std::env::var("RELIGHT_BENCH_SIZES") {
+        Ok(v) => v
+            .split(',')
+            .map(|x| x.trim().parse().expect("RELIGHT_BENCH_SIZES: comma-separated sizes"))
+            .collect(),
+        Err(_) => vec![128, 256, 512],
+    };
+    if std::env::var("RELIGHT_BENCH_1024").is_ok() && !sizes.contains(&1024) {
         sizes.push(1024);
     }
+    // The roofline before and after the models (the machine may be shared): the best of both.
+    let copy_before = copy_roofline(&gpu, 64 << 20);
     for &res in &sizes {
         bench_model(&mut c, &gpu, &env, Kind::Adaptive, res, &mut rows);
         bench_model(&mut c, &gpu, &env, Kind::Global, res, &mut rows);
@@ -460,8 +473,12 @@ fn main() {
         6 * CUBE * CUBE,
         4 * CUBE
     );
+    let copy = match (copy_before, copy_roofline(&gpu, 64 << 20)) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        (a, b) => a.or(b),
+    };
     println!(
-        "{:<12} {:>6} {:>11} {:>7} {:>9} {:>8} | {:>7} {:>7} {:>8} {:>6} {:>7} | {:>9}",
+        "{:<12} {:>6} {:>11} {:>7} {:>9} {:>8} | {:>7} {:>7} {:>8} {:>6} {:>7} | {:>9} {:>6} | {:>9} {:>6}",
         "model",
         "res",
         "cost",
@@ -473,12 +490,16 @@ fn main() {
         "surface",
         "bg",
         "tonemap",
-        "surf GB/s"
+        "surf GB/s",
+        "/copy",
+        "coef GB/s",
+        "/copy"
     );
+    let pct = |g: f64| copy.map_or(f64::NAN, |c| 100.0 * g / c);
     for r in &rows {
         let p = r.stage_ms;
         println!(
-            "{:<12} {:>6} {:>11} {:>7.1} {:>9.3} {:>8.3} | {:>7.3} {:>7.3} {:>8.3} {:>6.3} {:>7.3} | {:>9.2}",
+            "{:<12} {:>6} {:>11} {:>7.1} {:>9.3} {:>8.3} | {:>7.3} {:>7.3} {:>8.3} {:>6.3} {:>7.3} | {:>9.2} {:>5.0}% | {:>9.2} {:>5.0}%",
             r.name,
             format!("{}²", r.res),
             r.cost_total,
@@ -490,8 +511,17 @@ fn main() {
             p[2],
             p[3],
             p[4],
-            r.surface_gbs
+            r.surface_gbs,
+            pct(r.surface_gbs),
+            r.coeffs_gbs,
+            pct(r.coeffs_gbs),
         );
+    }
+    match copy {
+        Some(c) => println!(
+            "copy roofline (copy.wgsl, 64 MiB, read + write, best of before and after the models): {c:.2} GB/s"
+        ),
+        None => println!("copy roofline: no timestamp queries on this adapter"),
     }
     let pts: Vec<(f64, f64)> = rows
         .iter()
@@ -511,30 +541,21 @@ fn main() {
         r_squared(&pts)
     );
     let find = |name: &str, res: u32| rows.iter().find(|r| r.name == name && r.res == res);
-    for (base, res) in [("global_pca", 512), ("dense_TL", 256)] {
-        if let (Some(a), Some(b)) = (find("adaptive", res), find(base, res)) {
-            let predicted = b.cost_total as f64 / a.cost_total as f64;
-            let measured = b.frame_ms / a.frame_ms;
-            let passes = (b.stage_ms[1] + b.stage_ms[2]) / (a.stage_ms[1] + a.stage_ms[2]);
-            println!(
-                "adaptive over {base} at {res}²: cost model {predicted:.2}×; measured {measured:.2}× whole frame ({:.0} %), {passes:.2}× passes 2 + 3 ({:.0} %)",
-                100.0 * measured / predicted,
-                100.0 * passes / predicted
-            );
-        }
-    }
-    match copy_roofline(&gpu, 64 << 20) {
-        Some(copy) => {
-            println!("copy roofline (64 MiB, read + write): {copy:.2} GB/s");
-            for r in rows.iter().filter(|r| r.res == 512) {
-                let g = r.surface_gbs;
+    println!("\nspeed-up of adaptive (measured / cost model = fraction cashed in):");
+    for &res in &sizes {
+        for base in ["global_pca", "dense_TL", "fixed8_n16"] {
+            if let (Some(a), Some(b)) = (find("adaptive", res), find(base, res)) {
+                let predicted = b.cost_total as f64 / a.cost_total as f64;
+                let measured = b.frame_ms / a.frame_ms;
+                let passes = (b.stage_ms[1] + b.stage_ms[2]) / (a.stage_ms[1] + a.stage_ms[2]);
+                let target = matches!((base, res), ("global_pca", 512) | ("dense_TL", 256));
                 println!(
-                    "  surface pass of {} at 512²: {g:.2} GB/s = {:.0} % of copy",
-                    r.name,
-                    100.0 * g / copy
+                    "  over {base:<10} at {res}²: predicted {predicted:6.2}×, measured {measured:6.2}× whole frame ({:3.0} %), {passes:6.2}× passes 2 + 3 ({:3.0} %){}",
+                    100.0 * measured / predicted,
+                    100.0 * passes / predicted,
+                    if target { "  [target ≥ 80 %]" } else { "" }
                 );
             }
         }
-        None => println!("copy roofline: no timestamp queries on this adapter"),
     }
 }

@@ -99,8 +99,10 @@ pub(super) struct Packed {
 }
 
 /// Packs the rows of every block's `W_i` (row g is coefficient g) into tiles of [`W_TILE`]
-/// consecutive rows, `N × count` m-major, in chunks of at most `chunk_floats` floats; returns
-/// the chunks and the block of each row.
+/// consecutive rows in chunks of at most `chunk_floats` floats. A tile is `N × quads` vec4s,
+/// m-major, where a quad is 4 consecutive rows (the last one padded with zeros); its offset
+/// counts vec4s. Returns the chunks and the block of each row, padded with the last block to a
+/// multiple of 4 rows.
 pub(super) fn pack_w(
     model: &Model,
     chunk_floats: usize,
@@ -110,7 +112,7 @@ pub(super) fn pack_w(
     let c_total: usize = model.blocks.iter().map(|b| b.n as usize).sum();
     // W: every row of every block in one list (row g is coefficient g), cut into tiles of
     // W_TILE consecutive rows (across blocks, so pass-2 workgroups are full), chunked.
-    let mut row_block: Vec<u32> = Vec::with_capacity(c_total);
+    let mut row_block: Vec<u32> = Vec::with_capacity(c_total.next_multiple_of(4));
     let mut row_src: Vec<usize> = Vec::with_capacity(c_total);
     for (bi, b) in model.blocks.iter().enumerate() {
         for k in 0..b.n as usize {
@@ -118,10 +120,13 @@ pub(super) fn pack_w(
             row_src.push(b.w_offset as usize + k * n_global);
         }
     }
+    let last = row_block.last().copied().unwrap_or(0);
+    row_block.resize(c_total.next_multiple_of(4), last);
     let mut w_packed = vec![Packed::default()];
     for g0 in (0..row_src.len()).step_by(W_TILE) {
         let count = (row_src.len() - g0).min(W_TILE);
-        let need = count * n_global;
+        let quads = count.div_ceil(4);
+        let need = quads * 4 * n_global;
         if need > chunk_floats {
             return Err(too_large(
                 format!("a {count}-row tile of W (N = {n_global})"),
@@ -140,11 +145,15 @@ pub(super) fn pack_w(
             block: 0,
             first: g0 as u32,
             count: count as u32,
-            offset: c.data.len() as u32,
+            offset: (c.data.len() / 4) as u32,
         });
         for m in 0..n_global {
-            for r in 0..count {
-                c.data.push(model.w[row_src[g0 + r] + m]);
+            for r in 0..quads * 4 {
+                c.data.push(if r < count {
+                    model.w[row_src[g0 + r] + m]
+                } else {
+                    0.0
+                });
             }
         }
     }
@@ -161,8 +170,10 @@ pub(super) struct PackedU {
     pub(super) covered: Vec<bool>,
 }
 
-/// Packs every block's `U_i` into tiles of at most [`U_TILE`] pixels, `n × len` k-major, in
-/// chunks of at most `chunk_floats` floats.
+/// Packs every block's `U_i` into tiles of at most [`U_TILE`] pixels, in chunks of at most
+/// `chunk_floats` floats. A tile is `n × quads` vec4s, k-major, where a quad is 4 consecutive
+/// pixels of the tile (the last one padded with zeros), so that one invocation evaluates 4
+/// pixels with one vec4 load per basis; the tile's offset counts vec4s.
 pub(super) fn pack_u(
     model: &Model,
     chunk_floats: usize,
@@ -177,7 +188,8 @@ pub(super) fn pack_u(
         let (n, p) = (b.n as usize, b.p as usize);
         for q0 in (0..p).step_by(U_TILE) {
             let len = (p - q0).min(U_TILE);
-            let need = n * len;
+            let quads = len.div_ceil(4);
+            let need = n * quads * 4;
             if need > chunk_floats {
                 return Err(too_large(
                     format!("a {len}-pixel tile of U (block {bi})"),
@@ -196,12 +208,16 @@ pub(super) fn pack_u(
                 block: bi as u32,
                 first: slots.len() as u32,
                 count: len as u32,
-                offset: c.data.len() as u32,
+                offset: (c.data.len() / 4) as u32,
             });
             let base = b.u_offset as usize;
             for k in 0..n {
-                for q in 0..len {
-                    c.data.push(model.u[base + (q0 + q) * n + k]);
+                for q in 0..quads * 4 {
+                    c.data.push(if q < len {
+                        model.u[base + (q0 + q) * n + k]
+                    } else {
+                        0.0
+                    });
                 }
             }
             for q in 0..len {

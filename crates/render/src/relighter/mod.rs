@@ -964,4 +964,11 @@ impl Relighter {
         let slots = self.slots_buf.size();
         u + 2 * slots
     }
+
+    /// Bytes the pass-2 `block_coeffs` dispatches move per frame with the current truncation:
+    /// the kept rows of `W` and their coefficient writes (for bandwidth figures).
+    pub fn block_bytes(&self) -> u64 {
+        let rows: u64 = self.keep.iter().map(|&k| k as u64).sum();
+        rows * (self.n_global as u64 * 4 + 16)
+    }
 }
