@@ -1,6 +1,7 @@
-//! `relight analyze --quick` end to end on a tiny default-scene model (32², R = 8): the CSVs
-//! parse, the Pareto fronts are monotone and undominated, the flatland curves agree, the
-//! resolution-scaling ratio is reported beside its prediction, every plot is a real PNG.
+//! `relight analyze --quick` end to end on a tiny default-scene model (32², R = 8; the
+//! resolution study at 32² and 64², re-baked at R = 4): the CSVs parse, the Pareto fronts are
+//! monotone and undominated, the flatland curves agree, the resolution-scaling ratio is reported
+//! beside its prediction, every plot is a real PNG.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -36,7 +37,19 @@ fn analysis() -> &'static Path {
             String::from_utf8_lossy(&out.stderr)
         );
         let o = d.join("analysis");
-        let mut args = vec!["analyze", m, "-o", o.to_str().unwrap(), "--quick"];
+        // The study's flags: unsorted sides, and a cube below the model's (so every side is
+        // re-baked rather than the model's own T reused).
+        let mut args = vec![
+            "analyze",
+            m,
+            "-o",
+            o.to_str().unwrap(),
+            "--quick",
+            "--resolutions",
+            "64,32",
+            "--scaling-cube",
+            "4",
+        ];
         if std::env::var("RELIGHT_NO_GPU").is_ok_and(|v| !v.is_empty() && v != "0") {
             args.push("--cpu");
         }
@@ -47,6 +60,7 @@ fn analysis() -> &'static Path {
             err.contains("accuracy versus time"),
             "progress goes to stderr:\n{err}"
         );
+        std::fs::write(d.join("analyze.stderr"), err.as_bytes()).unwrap();
         o
     })
 }
@@ -242,24 +256,57 @@ fn flatland_eigenvalues_agree_with_the_dft() {
 #[test]
 fn resolution_scaling_is_reported_beside_the_prediction() {
     let (_, rows) = csv("scaling.csv");
-    assert!(rows.len() >= 2, "two resolutions at least");
+    assert_eq!(rows.len(), 2, "--resolutions 64,32");
     assert_eq!(num(&rows[0], "res"), 32.0);
     assert_eq!(num(&rows[1], "res"), 64.0);
+    assert!(
+        rows.iter().all(|r| num(r, "cube") == 4.0),
+        "--scaling-cube 4"
+    );
+    assert_eq!(rows[0]["measured_ratio"], "nan");
+    assert_eq!(rows[0]["predicted_ratio"], "nan");
     let measured = num(&rows[1], "measured_ratio");
     let expect = num(&rows[1], "min_cost_total") / num(&rows[0], "min_cost_total");
     assert!(
         (measured - expect).abs() < 1e-4 * expect,
         "{measured} vs {expect}"
     );
-    let mu = num(&rows[1], "mu_binary");
+    // The prediction for a doubling is (2μ)² with μ estimated at the smaller size.
+    let mu = num(&rows[0], "mu_binary");
     let predicted = num(&rows[1], "predicted_ratio");
-    assert!(mu > 0.0 && mu <= 1.0);
+    assert!(mu > 0.0 && mu <= 1.0, "μ = {mu}");
     assert!(
         (predicted - 4.0 * mu * mu).abs() < 1e-4,
         "(2μ)² = {predicted}, μ = {mu}"
     );
-    // The minimum over the candidates is the smallest candidate cost at each resolution.
+    // Re-baked at R = 4, and the captions say so.
     let (_, cands) = csv("cost_resolution.csv");
+    let index = std::fs::read_to_string(analysis().join("index.html")).unwrap();
+    assert!(index.contains("smaller cube R = 4"), "{index}");
+    // One progress line per resolution, with the ratio beside its prediction on the second.
+    let err = std::fs::read_to_string(analysis().parent().unwrap().join("analyze.stderr")).unwrap();
+    let line = |tag: &str| err.lines().find(|l| l.contains(tag)).map(str::to_string);
+    assert!(line("32×32: ").is_some(), "{err}");
+    let second = line("64×64: ").unwrap_or_else(|| panic!("no 64² progress line:\n{err}"));
+    assert!(
+        second.contains(&format!("×{measured:.2}"))
+            && second.contains(&format!("{predicted:.2} predicted")),
+        "{second}"
+    );
+    // Fixed blocks at two sizes around the optimum, beside the quadtree, at each side.
+    for res in ["32", "64"] {
+        let methods: Vec<&str> = cands
+            .iter()
+            .filter(|c| c["res"] == res)
+            .map(|c| c["method"].as_str())
+            .collect();
+        assert!(
+            methods.contains(&"adaptive")
+                && methods.iter().filter(|m| m.starts_with("blocks:")).count() == 2,
+            "{res}: {methods:?}"
+        );
+    }
+    // The minimum over the candidates is the smallest candidate cost at each resolution.
     for r in &rows {
         let min = cands
             .iter()
@@ -308,4 +355,35 @@ fn large_models_are_refused_without_force() {
         err.contains("--force") && !err.contains("panicked"),
         "{err}"
     );
+}
+
+#[test]
+fn study_sides_out_of_range_are_refused() {
+    let d = dir();
+    let model = d.join("small.relight");
+    let m = model.to_str().unwrap();
+    let out = relight(&[
+        "bake", "default", "--res", "8", "--cube", "4", "-q", "-o", m,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for (flag, value, hint) in [
+        ("--resolutions", "64,1024", "--force"),
+        ("--resolutions", "4", "from 8 to 512"),
+        ("--scaling-cube", "0", "expected 1 to 16"),
+    ] {
+        let o = d.join("refused");
+        let out = relight(&["analyze", m, "-o", o.to_str().unwrap(), flag, value]);
+        assert!(!out.status.success(), "{flag} {value} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(hint) && !err.contains("panicked"),
+            "{flag} {value}: {err}"
+        );
+        // Refused before any work: nothing written.
+        assert!(!o.join("index.html").exists());
+    }
 }

@@ -33,7 +33,15 @@ pub(crate) struct AnalyzeArgs {
     /// /work/shared/data/envmaps, or the built-in sky when none is found).
     #[arg(long, value_delimiter = ',')]
     pub(crate) envs: Vec<PathBuf>,
-    /// Analyse models larger than 128² pixels or a cube above R = 16.
+    /// Image sides of the cost-versus-resolution study (Fig. 9c), comma-separated, e.g.
+    /// 64,128,256,512 (default 64,128,256; 32,64 with --quick); each is re-baked.
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) resolutions: Vec<usize>,
+    /// Cube resolution R of the study's re-bakes (default: the model's R, at most 8).
+    #[arg(long)]
+    pub(crate) scaling_cube: Option<usize>,
+    /// Analyse models larger than 128² pixels or a cube above R = 16, or study resolutions
+    /// above 512.
     #[arg(long)]
     pub(crate) force: bool,
     /// Time frames with the f64 CPU twin instead of the GPU.
@@ -156,6 +164,22 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             settings.cube
         );
     }
+    let study = sweep::study_resolutions(&args.resolutions, args.quick);
+    if let Some(&r) = study
+        .iter()
+        .find(|&&r| r < sweep::MIN_STUDY_SIDE || (!args.force && r > sweep::MAX_STUDY_SIDE))
+    {
+        bail!(
+            "--resolutions {r}: the cost-versus-resolution study re-bakes each side, which is \
+             meant for sides from {} to {} (pass --force for larger ones)",
+            sweep::MIN_STUDY_SIDE,
+            sweep::MAX_STUDY_SIDE
+        );
+    }
+    let study_cube = sweep::study_cube(args.scaling_cube, settings.cube);
+    if study_cube == 0 || (!args.force && study_cube > MAX_CUBE) {
+        bail!("--scaling-cube {study_cube}: expected 1 to {MAX_CUBE} (--force for more)");
+    }
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;
     let say = |m: String| {
@@ -240,7 +264,14 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     sweep::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
     say("cost versus patch size".into());
     sweep::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
-    say("cost versus resolution".into());
+    say(format!(
+        "cost versus resolution at {} (R = {study_cube})",
+        study
+            .iter()
+            .map(|r| format!("{r}²"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
     sweep::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
     say("dimensionality versus patch area".into());
     sweep::dimensionality(&sc, out, &mut summary, &mut figures)?;

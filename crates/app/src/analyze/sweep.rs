@@ -33,6 +33,9 @@ fn save(
     Ok(())
 }
 
+/// Further seeds [`compress_model`] tries when a factorisation does not converge.
+const FACTORISATION_RETRIES: u64 = 3;
+
 fn compress_model(
     sc: &Scene,
     dense: &compress::DenseSource,
@@ -46,7 +49,21 @@ fn compress_model(
         mu_centres,
         ..Default::default()
     };
-    let (mut m, r) = compress::compress(dense, &cs, &|_| {})?;
+    // A factorisation that does not converge depends on the random sample (faer's thin SVD
+    // fails on some blocks of some 256² bakes): retry with other seeds rather than lose the
+    // point.
+    let mut result = compress::compress(dense, &cs, &|_| {});
+    for k in 1..=FACTORISATION_RETRIES {
+        if !matches!(result, Err(compress::CompressError::Factorization { .. })) {
+            break;
+        }
+        let retry = CompressSettings {
+            seed: cs.seed.wrapping_add(k),
+            ..cs.clone()
+        };
+        result = compress::compress(dense, &retry, &|_| {});
+    }
+    let (mut m, r) = result?;
     if dense.width * dense.height == sc.albedo.len() {
         m.albedo = sc.albedo.clone();
         m.normal = sc.normal.clone();
@@ -550,6 +567,78 @@ pub(crate) fn cost_vs_patch(
     Ok(())
 }
 
+/// Largest image side of the cost-versus-resolution study without `--force`.
+pub(crate) const MAX_STUDY_SIDE: usize = 512;
+/// Smallest image side of the study.
+pub(crate) const MIN_STUDY_SIDE: usize = 8;
+/// Cube resolution the study re-bakes at unless `--scaling-cube` says otherwise (the model's R
+/// when smaller).
+const STUDY_CUBE: usize = 8;
+/// Largest fixed-block side the study tries.
+const MAX_STUDY_BLOCK: usize = 32;
+
+/// Image sides of the cost-versus-resolution study: `requested` sorted and deduplicated, or 64,
+/// 128, 256 (32, 64 when `quick`).
+pub(crate) fn study_resolutions(requested: &[usize], quick: bool) -> Vec<usize> {
+    let mut r = if !requested.is_empty() {
+        requested.to_vec()
+    } else if quick {
+        vec![32, 64]
+    } else {
+        vec![64, 128, 256]
+    };
+    r.sort_unstable();
+    r.dedup();
+    r
+}
+
+/// Cube resolution R of the study's re-bakes: `requested`, or the model's R capped at 8.
+pub(crate) fn study_cube(requested: Option<usize>, model_cube: usize) -> usize {
+    requested.unwrap_or(model_cube.min(STUDY_CUBE))
+}
+
+/// Fixed-block sides around the predicted optimum `p*`: the power of two nearest `√p*` (8 when
+/// `p*` is unknown) with its half and double (with its double only when `quick`), clamped to
+/// `[2, max_side]`, sorted and deduplicated.
+pub(crate) fn block_sides_around(p_star: Option<f64>, max_side: usize, quick: bool) -> Vec<usize> {
+    let max_side = max_side.max(2);
+    let root = p_star
+        .filter(|p| p.is_finite() && *p > 0.0)
+        .map_or(8.0, f64::sqrt);
+    let c = 1usize << (root.log2().round().clamp(1.0, 10.0) as u32);
+    let around = if quick {
+        vec![c, 2 * c]
+    } else {
+        vec![c / 2, c, 2 * c]
+    };
+    let mut s: Vec<usize> = around.into_iter().map(|b| b.clamp(2, max_side)).collect();
+    s.sort_unstable();
+    s.dedup();
+    s
+}
+
+/// `(2μ)²` per doubling of the image side, for a step from side `from` to side `to`:
+/// `(2μ)^(2·log₂(to/from))`.
+pub(crate) fn predicted_ratio(mu: f64, from: usize, to: usize) -> f64 {
+    let doublings = (to as f64 / from as f64).log2();
+    (4.0 * mu * mu).powf(doublings)
+}
+
+/// One resolution of the study.
+struct StudyRow {
+    res: usize,
+    height: usize,
+    active: usize,
+    best: String,
+    cost_total: u64,
+    cost_per_pixel: f64,
+    n_global: usize,
+    /// Binary μ and `p*` (quadtree) estimated at this resolution.
+    mu_binary: Option<f64>,
+    p_star: Option<f64>,
+    seconds: f64,
+}
+
 /// Step 3: the minimum cost at several resolutions against the predicted (2μ)² per doubling
 /// (Fig. 9c), and the adaptive block-size histograms (Fig. 9d, e).
 pub(crate) fn cost_vs_resolution(
@@ -560,63 +649,64 @@ pub(crate) fn cost_vs_resolution(
     figures: &mut Figures,
     say: &dyn Fn(String),
 ) -> anyhow::Result<()> {
-    let base_w = sc.settings.width as usize;
-    let mut ress: Vec<usize> = if args.quick {
-        vec![32, 64]
-    } else {
-        vec![32, 64, 128]
-    };
-    if !ress.contains(&base_w) {
-        ress.push(base_w);
-        ress.sort();
-    }
-    let mu_b = summary["estimate"]["mu_binary"].as_f64();
-    let candidates: Vec<Method> = if args.quick {
-        vec![Method::Adaptive, Method::Blocks(4), Method::Blocks(8)]
-    } else {
-        vec![
-            Method::Adaptive,
-            Method::Blocks(4),
-            Method::Blocks(8),
-            Method::Blocks(16),
-        ]
-    };
+    let (base_w, base_h) = (sc.settings.width as usize, sc.settings.height as usize);
+    let ress = study_resolutions(&args.resolutions, args.quick);
+    let cube = study_cube(args.scaling_cube, sc.settings.cube);
+    let lights = bake::Cubemap::new(cube).lights();
     let mut cand_rows = Vec::new();
-    let mut scale_rows = Vec::new();
     let mut hist_rows = Vec::new();
     let mut curves = Vec::new();
     let mut hists = Vec::new();
-    let mut mins: Vec<(usize, f64)> = Vec::new();
-    let mut scaling = Vec::new();
+    let mut rows: Vec<StudyRow> = Vec::new();
     for (ri, &r) in ress.iter().enumerate() {
-        let h = (r * sc.settings.height as usize / base_w.max(1)).max(1);
+        let t_r = Instant::now();
+        let h = (r * base_h / base_w.max(1)).max(1);
         let traced;
-        let d = if r == base_w {
+        let d = if r == base_w && h == base_h && cube == sc.settings.cube {
             &sc.dense
         } else {
-            say(format!("  re-baking at {r}×{h}"));
             let s = bake::BakeSettings {
                 width: r as u32,
                 height: h as u32,
+                cube,
                 ..sc.settings.clone()
             };
             traced = super::trace(&sc.scene, &s, args.quiet)?.0;
             &traced
         };
+        let active = d.mask.iter().filter(|&&m| m).count();
         let mut best: Option<(String, u64, f64, usize)> = None;
-        let mut curve = Vec::new();
-        let mut adaptive_pt = None;
-        for &m in &candidates {
-            let (model, rep) = match compress_model(sc, d, 0.05, m, 0) {
-                Ok(x) => x,
-                Err(e) => {
-                    say(format!("  skipped {m} at {r}²: {e}"));
-                    continue;
-                }
-            };
+        let mut consider = |name: String, rep: &compress::CompressReport| {
             let mean_p = rep.active_pixels as f64 / rep.blocks.max(1) as f64;
-            if m == Method::Adaptive {
-                adaptive_pt = Some((mean_p, rep.cost_total as f64));
+            cand_rows.push(vec![
+                r.to_string(),
+                name.clone(),
+                f(mean_p),
+                rep.cost_total.to_string(),
+                f(rep.cost_per_pixel),
+                rep.n_global.to_string(),
+                f(rep.rel_error),
+            ]);
+            if best.as_ref().is_none_or(|b| rep.cost_total < b.1) {
+                best = Some((name, rep.cost_total, rep.cost_per_pixel, rep.n_global));
+            }
+            mean_p
+        };
+        // The adaptive quadtree, with the μ estimate at this resolution.
+        let (mut mu_b, mut p_star) = (None, None);
+        match compress_model(sc, d, 0.05, Method::Adaptive, 4) {
+            Ok((model, rep)) => {
+                mu_b = rep.estimate.mu_binary;
+                p_star = rep.estimate.p_star;
+                let mean_p = consider("adaptive".into(), &rep);
+                curves.push(
+                    Series::new(
+                        format!("{r}×{h} adaptive"),
+                        vec![(mean_p, rep.cost_total as f64)],
+                        Kind::Points,
+                    )
+                    .colour(ri),
+                );
                 let mut bins = std::collections::BTreeMap::<u32, usize>::new();
                 for b in &model.blocks {
                     *bins
@@ -642,62 +732,60 @@ pub(crate) fn cost_vs_resolution(
                         c.to_string(),
                     ]);
                 }
-            } else {
-                curve.push((mean_p, rep.cost_total as f64));
             }
-            cand_rows.push(vec![
-                r.to_string(),
-                m.to_string(),
-                f(mean_p),
-                rep.cost_total.to_string(),
-                f(rep.cost_per_pixel),
-                rep.n_global.to_string(),
-                f(rep.rel_error),
-            ]);
-            if best.as_ref().is_none_or(|b| rep.cost_total < b.1) {
-                best = Some((
-                    m.to_string(),
-                    rep.cost_total,
-                    rep.cost_per_pixel,
-                    rep.n_global,
-                ));
+            Err(e) => say(format!("  skipped adaptive at {r}×{h}: {e}")),
+        }
+        // Fixed blocks at a few sides around the optimum.
+        let mut curve = Vec::new();
+        let max_side = (r.min(h) / 2).min(MAX_STUDY_BLOCK);
+        for b in block_sides_around(p_star, max_side, args.quick) {
+            let m = Method::Blocks(b);
+            match compress_model(sc, d, 0.05, m, 0) {
+                Ok((_, rep)) => {
+                    let mean_p = consider(m.to_string(), &rep);
+                    curve.push((mean_p, rep.cost_total as f64));
+                }
+                Err(e) => say(format!("  skipped {m} at {r}×{h}: {e}")),
             }
         }
         curves
             .push(Series::new(format!("{r}×{h} fixed blocks"), curve, Kind::LinePoints).colour(ri));
-        if let Some(a) = adaptive_pt {
-            curves.push(Series::new(format!("{r}×{h} adaptive"), vec![a], Kind::Points).colour(ri));
-        }
         let Some((bm, cost, cpp, n)) = best else {
+            say(format!("  {r}×{h}: no compression succeeded"));
             continue;
         };
-        let active = d.mask.iter().filter(|&&m| m).count();
-        let measured = mins.last().map(|&(_, c)| cost as f64 / c);
-        let predicted = mu_b.map(|m| (2.0 * m) * (2.0 * m));
-        let doubling = mins.last().is_some_and(|&(pr, _)| pr * 2 == r);
-        scale_rows.push(vec![
-            r.to_string(),
-            h.to_string(),
-            active.to_string(),
-            bm.clone(),
-            cost.to_string(),
-            f(cpp),
-            n.to_string(),
-            measured.map_or("nan".into(), f),
-            if doubling {
-                predicted.map_or("nan".into(), f)
-            } else {
-                "nan".into()
-            },
-            mu_b.map_or("nan".into(), f),
-        ]);
-        if let (Some(me), Some(pr), true) = (measured, predicted, doubling) {
-            scaling.push(json!({ "from": mins.last().map(|m| m.0), "to": r, "measured_ratio": me, "predicted_ratio": pr }));
-        }
-        mins.push((r, cost as f64));
+        let row = StudyRow {
+            res: r,
+            height: h,
+            active,
+            best: bm,
+            cost_total: cost,
+            cost_per_pixel: cpp,
+            n_global: n,
+            mu_binary: mu_b,
+            p_star,
+            seconds: t_r.elapsed().as_secs_f64(),
+        };
+        let step = rows.last().map(|p| {
+            let measured = row.cost_total as f64 / p.cost_total as f64;
+            let predicted = p.mu_binary.map(|m| predicted_ratio(m, p.res, r));
+            (measured, predicted)
+        });
+        say(format!(
+            "  {r}×{h}: {active} active pixels, minimum cost {cost} ({}, {cpp:.1}/px, N = {n}), \
+             μ = {}{} [{:.1} s]",
+            row.best,
+            mu_b.map_or("?".into(), |m| format!("{m:.2}")),
+            step.map_or(String::new(), |(me, pr)| format!(
+                ", ×{me:.2} over the previous size against (2μ)² = {} predicted",
+                pr.map_or("?".into(), |p| format!("{p:.2}"))
+            )),
+            row.seconds
+        ));
+        rows.push(row);
     }
     let plot = Plot {
-        title: "total cost versus patch size at each resolution (ε = 0.05)".into(),
+        title: format!("total cost versus patch size at each resolution (ε = 0.05, R = {cube})"),
         x_label: "mean patch area p, pixels".into(),
         y_label: "total multiply-adds Σ n_i (N + p_i)".into(),
         log_x: true,
@@ -705,11 +793,23 @@ pub(crate) fn cost_vs_resolution(
         legend: Some(SeriesLabelPosition::UpperMiddle),
         series: curves,
     };
+    let rebake = if cube == sc.settings.cube {
+        format!("re-baked at the model's cube R = {cube}")
+    } else {
+        format!(
+            "re-baked at a smaller cube R = {cube} ({lights} lights; the model has R = {}) \
+             to keep the study affordable",
+            sc.settings.cube
+        )
+    };
     save(
         out,
         "cost_resolution",
-        "Fig. 9c: total cost of fixed blocks (lines) and the adaptive quadtree (dots) at each \
-         resolution; the minimum should grow by only (2μ)² per doubling of the side.",
+        &format!(
+            "Fig. 9c: total cost of fixed blocks at a few sizes around the predicted optimum \
+             (lines) and of the adaptive quadtree (dots) at each resolution, {rebake}; the \
+             minimum should grow by only (2μ)² per doubling of the side."
+        ),
         &plot,
         &[
             "res",
@@ -723,15 +823,59 @@ pub(crate) fn cost_vs_resolution(
         &cand_rows,
         figures,
     )?;
+
+    let mut scale_rows = Vec::new();
+    let mut ratios = Vec::new();
     let mut pred_line = Vec::new();
-    if let (Some(&(r0, c0)), Some(m)) = (mins.first(), mu_b) {
-        for &(r, _) in &mins {
-            let k = (r as f64 / r0 as f64).log2();
-            pred_line.push((r as f64, c0 * (4.0 * m * m).powf(k)));
+    for (i, row) in rows.iter().enumerate() {
+        let prev = i.checked_sub(1).map(|j| &rows[j]);
+        let measured = prev.map(|p| row.cost_total as f64 / p.cost_total as f64);
+        let mu_prev = prev.and_then(|p| p.mu_binary);
+        let predicted = prev.and_then(|p| p.mu_binary.map(|m| predicted_ratio(m, p.res, row.res)));
+        match (prev, predicted) {
+            (None, _) => pred_line.push((row.res as f64, row.cost_total as f64)),
+            (Some(_), Some(pr)) => {
+                if let Some(&(_, c)) = pred_line.last() {
+                    pred_line.push((row.res as f64, c * pr));
+                }
+            }
+            (Some(_), None) => {}
         }
+        if let (Some(p), Some(me)) = (prev, measured) {
+            ratios.push(json!({
+                "from": p.res, "to": row.res, "measured_ratio": me,
+                "predicted_ratio": predicted, "mu_binary": mu_prev,
+            }));
+        }
+        scale_rows.push(vec![
+            row.res.to_string(),
+            row.height.to_string(),
+            row.active.to_string(),
+            cube.to_string(),
+            row.best.clone(),
+            row.cost_total.to_string(),
+            f(row.cost_per_pixel),
+            row.n_global.to_string(),
+            row.mu_binary.map_or("nan".into(), f),
+            row.p_star.map_or("nan".into(), f),
+            measured.map_or("nan".into(), f),
+            predicted.map_or("nan".into(), f),
+            f(row.seconds),
+        ]);
     }
+    let linear: Vec<(f64, f64)> = rows
+        .first()
+        .map(|r0| {
+            rows.iter()
+                .map(|r| {
+                    let k = r.res as f64 / r0.res as f64;
+                    (r.res as f64, r0.cost_total as f64 * k * k)
+                })
+                .collect()
+        })
+        .unwrap_or_default();
     let plot = Plot {
-        title: "minimum total cost versus resolution".into(),
+        title: format!("minimum total cost versus resolution (R = {cube})"),
         x_label: "image side, pixels".into(),
         y_label: "minimum total cost".into(),
         log_x: true,
@@ -740,50 +884,44 @@ pub(crate) fn cost_vs_resolution(
         series: vec![
             Series::new(
                 "measured",
-                mins.iter().map(|&(r, c)| (r as f64, c)).collect(),
+                rows.iter()
+                    .map(|r| (r.res as f64, r.cost_total as f64))
+                    .collect(),
                 Kind::LinePoints,
             )
             .colour(0),
             Series::new(
-                format!(
-                    "predicted (2μ)² per doubling, μ = {:.2}",
-                    mu_b.unwrap_or(f64::NAN)
-                ),
+                "predicted: (2μ)² per doubling, μ at the smaller size",
                 pred_line,
                 Kind::Thin,
             )
             .colour(1),
-            Series::new(
-                "linear in pixels (4× per doubling)",
-                mins.first()
-                    .map(|&(r0, c0)| {
-                        mins.iter()
-                            .map(|&(r, _)| (r as f64, c0 * (r as f64 / r0 as f64).powi(2)))
-                            .collect()
-                    })
-                    .unwrap_or_default(),
-                Kind::Thin,
-            )
-            .colour(7),
+            Series::new("linear in pixels (4× per doubling)", linear, Kind::Thin).colour(7),
         ],
     };
     save(
         out,
         "scaling",
-        "Fig. 9c, summarised: the minimum total cost at each resolution, the measured ratio per \
-         doubling beside the predicted (2μ)² (binary μ from the patch estimate).",
+        &format!(
+            "Fig. 9c, summarised: the minimum total cost at each resolution ({rebake}); each \
+             step's measured ratio sits beside the predicted (2μ)² per doubling, with the binary \
+             μ estimated from patches at the smaller of the two sizes."
+        ),
         &plot,
         &[
             "res",
             "height",
             "active_pixels",
+            "cube",
             "best_method",
             "min_cost_total",
             "min_cost_per_pixel",
             "N",
+            "mu_binary",
+            "p_star",
             "measured_ratio",
             "predicted_ratio",
-            "mu_binary",
+            "seconds",
         ],
         &scale_rows,
         figures,
@@ -800,13 +938,16 @@ pub(crate) fn cost_vs_resolution(
     save(
         out,
         "block_sizes",
-        "Fig. 9d, e: histogram of the adaptive blocks' areas at each resolution.",
+        &format!(
+            "Fig. 9d, e: histogram of the adaptive quadtree's block areas at each resolution \
+             ({rebake}); the paper shows CPCA cluster sizes."
+        ),
         &plot,
         &["res", "p_low", "p_high", "blocks"],
         &hist_rows,
         figures,
     )?;
-    summary["scaling"] = json!(scaling);
+    summary["scaling"] = json!({ "cube": cube, "ratios": ratios });
     Ok(())
 }
 
@@ -1132,6 +1273,46 @@ mod tests {
         let pts = [(1.0, 0.5), (2.0, 0.6), (3.0, 0.1), (0.5, 0.9), (3.0, 0.05)];
         let front = pareto(&pts);
         assert_eq!(front, vec![true, false, false, true, true]);
+    }
+
+    #[test]
+    fn study_resolutions_default_sort_and_dedup() {
+        assert_eq!(study_resolutions(&[], false), vec![64, 128, 256]);
+        assert_eq!(study_resolutions(&[], true), vec![32, 64]);
+        assert_eq!(
+            study_resolutions(&[512, 64, 256, 64, 128], false),
+            vec![64, 128, 256, 512]
+        );
+        assert_eq!(study_cube(None, 16), 8);
+        assert_eq!(study_cube(None, 4), 4);
+        assert_eq!(study_cube(Some(12), 16), 12);
+    }
+
+    #[test]
+    fn block_sides_bracket_the_optimum() {
+        // √48 ≈ 6.9 → 8: its half and double.
+        assert_eq!(block_sides_around(Some(48.0), 32, false), vec![4, 8, 16]);
+        // √300 ≈ 17.3 → 16, the double clamped to the largest side.
+        assert_eq!(block_sides_around(Some(300.0), 16, false), vec![8, 16]);
+        assert_eq!(block_sides_around(Some(48.0), 32, true), vec![8, 16]);
+        // Unknown or degenerate p*: around 8; a tiny p* still gives sides ≥ 2.
+        assert_eq!(block_sides_around(None, 32, false), vec![4, 8, 16]);
+        assert_eq!(
+            block_sides_around(Some(f64::NAN), 32, false),
+            vec![4, 8, 16]
+        );
+        assert_eq!(block_sides_around(Some(1.0), 32, false), vec![2, 4]);
+    }
+
+    #[test]
+    fn predicted_ratio_is_two_mu_squared_per_doubling() {
+        assert!((predicted_ratio(0.68, 128, 256) - 1.8496).abs() < 1e-12);
+        assert!((predicted_ratio(0.5, 64, 128) - 1.0).abs() < 1e-12);
+        // Two doublings at once: the square of one.
+        let one = predicted_ratio(0.7, 64, 128);
+        assert!((predicted_ratio(0.7, 64, 256) - one * one).abs() < 1e-12);
+        // μ = 1 (no gain from subdividing): cost linear in pixels.
+        assert!((predicted_ratio(1.0, 64, 128) - 4.0).abs() < 1e-12);
     }
 
     #[test]
