@@ -1,8 +1,12 @@
 //! `relight bake`: scene → effect plan → transport rows → compressed model.
 
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use compress::{Checkpoint, CompressSettings, Fingerprint};
+use indicatif::ProgressBar;
 use serde_json::json;
 
 use crate::cli::{BakeArgs, parse_res};
@@ -54,6 +58,7 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         energy: args.energy,
         method,
         seed: args.seed,
+        tile: args.tile,
         ..Default::default()
     };
 
@@ -97,11 +102,16 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         None => None,
     };
 
+    let mut checkpoint = None;
     let (mut model, report) = match &dense {
         Some(d) => crate::pipeline::compress_with_progress(d, &baker, &cs, args.quiet)?,
         None => {
             let source = BakeSource { baker: &baker };
-            crate::pipeline::compress_with_progress(&source, &baker, &cs, args.quiet)?
+            if !args.no_checkpoint {
+                let fp = crate::source::fingerprint(&args.scene, &settings, &baker)?;
+                checkpoint = Some(open_checkpoint(args, &source, &cs, &fp)?);
+            }
+            compress_checkpointed(&source, &baker, &cs, checkpoint.as_ref(), args.quiet)?
         }
     };
     let t_bake_compress = t_start.elapsed().as_secs_f64() - t_setup;
@@ -123,11 +133,15 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         "report": report,
         "rays": rays,
         "seconds": { "setup": t_setup, "bake_and_compress": t_bake_compress },
+        "checkpoint": checkpoint.as_ref().map(checkpoint_json),
     });
     model.meta_json = meta.to_string();
     model
         .write(&args.output)
         .with_context(|| format!("writing {}", args.output.display()))?;
+    if let Some(ck) = checkpoint {
+        finish_checkpoint(ck, args.quiet);
+    }
 
     let summary = crate::info_cmd::summary(&model, Some(t_start.elapsed().as_secs_f64()));
     if args.json {
@@ -142,4 +156,120 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Where a bake to `output` saves its finished work: `OUTPUT.partial/` beside it.
+pub(crate) fn partial_dir(output: &Path) -> PathBuf {
+    let mut name = output
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_else(|| "scene.relight".into());
+    name.push(".partial");
+    output.with_file_name(name)
+}
+
+fn open_checkpoint(
+    args: &BakeArgs,
+    source: &BakeSource<'_>,
+    cs: &CompressSettings,
+    fp: &Fingerprint,
+) -> anyhow::Result<Checkpoint> {
+    let dir = partial_dir(&args.output);
+    let ck = Checkpoint::open(&dir, source, cs, fp, args.resume).with_context(|| {
+        if args.resume {
+            format!("resuming the bake saved in {}", dir.display())
+        } else {
+            format!("preparing {} for the bake's finished work", dir.display())
+        }
+    })?;
+    if !args.quiet {
+        if args.resume && ck.resumed() {
+            eprintln!("resuming from the work saved in {}", dir.display());
+        } else if args.resume {
+            eprintln!(
+                "nothing to resume in {}: baking from the start",
+                dir.display()
+            );
+        } else if ck.discarded_previous() {
+            eprintln!(
+                "deleted the unfinished bake in {} (pass --resume to continue one)",
+                dir.display()
+            );
+        }
+    }
+    Ok(ck)
+}
+
+fn checkpoint_json(ck: &Checkpoint) -> serde_json::Value {
+    let s = ck.stats();
+    json!({
+        "resumed": ck.resumed(),
+        "basis_reused": s.basis_reused,
+        "mu_reused": s.mu_reused,
+        "tiles_reused": s.tiles_reused,
+        "written": s.written,
+        "damaged": s.damaged.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "write_error": s.write_error,
+    })
+}
+
+/// Reports what the checkpoint did and deletes it (the model is written).
+fn finish_checkpoint(ck: Checkpoint, quiet: bool) {
+    let s = ck.stats();
+    for p in &s.damaged {
+        eprintln!(
+            "warning: damaged checkpoint file {} was ignored and its work redone",
+            p.display()
+        );
+    }
+    if let Some(e) = &s.write_error {
+        eprintln!("warning: could not save finished work ({e}); nothing more was saved");
+    }
+    if !quiet && ck.resumed() {
+        eprintln!(
+            "resumed: {} global basis, {} μ estimate and {} tiles reused",
+            s.basis_reused, s.mu_reused, s.tiles_reused
+        );
+    }
+    let dir = ck.dir().to_path_buf();
+    if let Err(e) = ck.remove() {
+        eprintln!("warning: could not delete {}: {e}", dir.display());
+    }
+}
+
+/// `crate::pipeline::compress_with_progress` with a checkpoint: the same progress bars.
+fn compress_checkpointed(
+    source: &dyn compress::TransportSource,
+    baker: &bake::Baker,
+    cs: &CompressSettings,
+    checkpoint: Option<&Checkpoint>,
+    quiet: bool,
+) -> anyhow::Result<(compress::Model, compress::CompressReport)> {
+    let bar = Mutex::new(None::<(ProgressBar, &'static str)>);
+    let rays_at_start = baker.rays_traced();
+    let t0 = Instant::now();
+    let progress = |p: compress::Progress| {
+        if quiet {
+            return;
+        }
+        let mut guard = bar.lock().unwrap_or_else(|e| e.into_inner());
+        if guard.as_ref().is_none_or(|(_, stage)| *stage != p.stage) {
+            if let Some((old, _)) = guard.take() {
+                old.finish();
+            }
+            guard.replace((progress_bar(false, p.stage, p.total as u64), p.stage));
+        }
+        if let Some((b, _)) = guard.as_ref() {
+            b.set_length(p.total as u64);
+            b.set_position(p.done as u64);
+            let secs = t0.elapsed().as_secs_f64().max(1e-9);
+            let rays = baker.rays_traced() - rays_at_start;
+            b.set_message(format!("{:.1} Mrays/s", rays as f64 / secs / 1e6));
+        }
+    };
+    let result = compress::compress_with_checkpoint(source, cs, &progress, checkpoint);
+    if let Some((b, _)) = bar.lock().unwrap_or_else(|e| e.into_inner()).take() {
+        b.finish();
+    }
+    Ok(result?)
 }

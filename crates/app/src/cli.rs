@@ -29,6 +29,15 @@ pub(crate) enum Command {
 
 /// `relight bake`.
 #[derive(Args, Debug)]
+#[command(after_help = "\
+Interrupted bakes: finished work (the global basis, the μ estimate and every finished tile) is \
+saved in OUTPUT.partial/ beside the output as it completes, each file written whole or not at \
+all. A bake killed by Ctrl-C or a signal leaves the previous OUTPUT untouched (the model is \
+written to a temporary file and renamed) and its OUTPUT.partial/ behind; the same command with \
+--resume continues from it and writes a model identical, bit for bit, to an uninterrupted \
+bake (only the timings in its metadata differ). --resume refuses saved work made from another \
+scene file, other bake or compression settings, or another relight version. Without --resume \
+an old OUTPUT.partial/ is deleted and the bake starts over. A successful bake deletes it.")]
 pub(crate) struct BakeArgs {
     /// A .gltf / .glb file, or `default` for the built-in scene.
     pub(crate) scene: String,
@@ -83,6 +92,19 @@ pub(crate) struct BakeArgs {
     /// Seed of the random row sample for the global basis.
     #[arg(long, default_value_t = 1)]
     pub(crate) seed: u64,
+    /// Side of the square pixel tiles that are traced, factored and checkpointed together
+    /// (the quadtree's root block).
+    #[arg(long, default_value_t = 64)]
+    pub(crate) tile: usize,
+    /// Continue an interrupted bake of the same OUTPUT from the work saved in OUTPUT.partial/
+    /// (the result is identical to an uninterrupted bake); bakes from the start when there is
+    /// none.
+    #[arg(long, conflicts_with_all = ["raw", "no_checkpoint"])]
+    pub(crate) resume: bool,
+    /// Do not save finished work in OUTPUT.partial/ (an interrupted bake then starts over).
+    /// Bakes with --raw never save it.
+    #[arg(long)]
+    pub(crate) no_checkpoint: bool,
     /// Print a machine-readable summary on stdout.
     #[arg(long)]
     pub(crate) json: bool,

@@ -23,6 +23,7 @@
 
 pub mod analysis;
 mod basis;
+pub mod checkpoint;
 mod cpca;
 pub mod file;
 mod leaf;
@@ -35,9 +36,10 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
+pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
 pub use model::{Block, ErrorStats, Model};
-pub use pipeline::{CompressReport, Seconds, compress};
+pub use pipeline::{CompressReport, Seconds, compress, compress_with_checkpoint};
 pub use settings::{CompressSettings, Method, Progress};
 pub use source::{DenseSource, SourceError, TransportSource};
 

@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::basis::{GlobalBasis, global_basis};
+use crate::checkpoint::{Checkpoint, TileResult, Tiles};
 use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
 use crate::linalg::FactorPath;
 use crate::params::{MuEstimate, estimate_mu};
@@ -130,11 +131,33 @@ pub fn compress(
     settings: &CompressSettings,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<(Model, CompressReport), CompressError> {
+    compress_with_checkpoint(source, settings, progress, None)
+}
+
+/// [`compress`], saving each finished stage and tile in `checkpoint` and reusing what an
+/// earlier, interrupted run saved there (see [`Checkpoint`]).
+///
+/// The model is the same, bit for bit, as [`compress`] gives for the same source and
+/// settings, however much of it was resumed; only the timings in the report differ. Errors as
+/// [`compress`], and [`CompressError::Settings`] when `checkpoint` was opened for other
+/// settings or another source. Failures to save are not errors: see
+/// [`Checkpoint::stats`].
+pub fn compress_with_checkpoint(
+    source: &dyn TransportSource,
+    settings: &CompressSettings,
+    progress: &(dyn Fn(Progress) + Sync),
+    checkpoint: Option<&Checkpoint>,
+) -> Result<(Model, CompressReport), CompressError> {
+    if checkpoint.is_some_and(|c| !c.matches(source, settings)) {
+        return Err(CompressError::Settings(
+            "the checkpoint was opened for other settings or another source".into(),
+        ));
+    }
     let t_start = Instant::now();
     let mut s = settings.clone();
     let mut retries = 0;
     loop {
-        match compress_once(source, &s, progress) {
+        match compress_once(source, &s, progress, checkpoint) {
             Err(CompressError::NoBlockBudget { .. })
                 if settings.energy.is_none()
                     && s.sample_rows < source.width() * source.height() =>
@@ -156,7 +179,9 @@ fn compress_once(
     source: &dyn TransportSource,
     settings: &CompressSettings,
     progress: &(dyn Fn(Progress) + Sync),
+    checkpoint: Option<&Checkpoint>,
 ) -> Result<(Model, CompressReport), CompressError> {
+    let saved = checkpoint.map(|c| c.attempt(settings.sample_rows));
     let t_start = Instant::now();
     settings.validate()?;
     let (width, height, l) = (source.width(), source.height(), source.lights());
@@ -187,14 +212,26 @@ fn compress_once(
         total: 1,
     });
     let t0 = Instant::now();
-    let basis = global_basis(
-        source,
-        &active,
-        settings.sample_rows,
-        energy,
-        settings.energy.is_none(),
-        settings.seed,
-    )?;
+    let basis = match saved.as_ref().and_then(|a| a.load_basis(l)) {
+        Some(b) => b,
+        None => {
+            // This fit is a function of the seed and sample size alone: loaded earlier
+            // attempts need no replay.
+            let _ = checkpoint.map(Checkpoint::take_replays);
+            let b = global_basis(
+                source,
+                &active,
+                settings.sample_rows,
+                energy,
+                settings.energy.is_none(),
+                settings.seed,
+            )?;
+            if let Some(a) = &saved {
+                a.save_basis(&b);
+            }
+            b
+        }
+    };
     let n_global = basis.n();
     let mut report = CompressReport {
         method: settings.method.to_string(),
@@ -257,7 +294,16 @@ fn compress_once(
             .copied()
             .collect();
         let max_side = settings.tile.clamp(2, 32);
-        report.estimate = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers)?;
+        report.estimate = match saved.as_ref().and_then(|a| a.load_mu()) {
+            Some(m) => m,
+            None => {
+                let m = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers)?;
+                if let Some(a) = &saved {
+                    a.save_mu(&m);
+                }
+                m
+            }
+        };
         progress(Progress {
             stage: "mu estimate",
             done: 1,
@@ -276,8 +322,10 @@ fn compress_once(
     };
     let (leaves, sums, stats) = match settings.method {
         Method::Adaptive | Method::Blocks(_) => {
-            let pass =
-                |ctx: &BlockCtx<'_>| streamed(source, settings, &basis, ctx, &timers, progress);
+            let pass = |ctx: &BlockCtx<'_>| {
+                let store = saved.as_ref().map(|a| a.leaves(ctx.tau, ctx.tau_keep));
+                streamed(source, settings, &basis, ctx, &timers, progress, store)
+            };
             let t0 = Instant::now();
             let (leaves, sums, stats) = pass(&ctx)?;
             report.seconds.tiles = t0.elapsed().as_secs_f64();
@@ -302,7 +350,8 @@ fn compress_once(
         }
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
             let t0 = Instant::now();
-            let all = project_all(source, settings.tile, &basis, &timers, progress)?;
+            let store = saved.as_ref().map(|a| a.projected());
+            let all = project_all(source, settings.tile, &basis, &timers, progress, store)?;
             report.seconds.tiles = t0.elapsed().as_secs_f64();
             let budget = exact_budget(&all.sums, eps2, settings.tolerance)?;
             let tau = budget / big_p as f64;
@@ -478,6 +527,7 @@ fn streamed(
     ctx: &BlockCtx<'_>,
     timers: &Timers,
     progress: &(dyn Fn(Progress) + Sync),
+    store: Option<Tiles<'_>>,
 ) -> Result<Streamed, CompressError> {
     let tile = match settings.method {
         Method::Blocks(b) => b * settings.tile.div_ceil(b),
@@ -492,30 +542,43 @@ fn streamed(
         done: 0,
         total,
     });
-    let per_tile: Vec<(Vec<Leaf>, Sums, TreeStats)> = rects
+    let per_tile: Vec<TileResult> = rects
         .par_iter()
-        .map(|&rect| {
-            let td = project_tile(source, rect, basis, timers)?;
-            let t0 = Instant::now();
-            let (leaves, stats) = match settings.method {
-                Method::Blocks(b) => (fixed_blocks(&td, width, b, ctx)?, TreeStats::default()),
-                _ => quadtree(&td, width, ctx)?,
+        .enumerate()
+        .map(|(i, &rect)| {
+            let saved = store
+                .as_ref()
+                .and_then(|s| s.load_leaves(i, rect, width, ctx.n_global));
+            let result = match saved {
+                Some(r) => r,
+                None => {
+                    let td = project_tile(source, rect, basis, timers)?;
+                    let t0 = Instant::now();
+                    let (leaves, stats) = match settings.method {
+                        Method::Blocks(b) => {
+                            (fixed_blocks(&td, width, b, ctx)?, TreeStats::default())
+                        }
+                        _ => quadtree(&td, width, ctx)?,
+                    };
+                    Timers::add(&timers.blocks, t0);
+                    let sums = Sums {
+                        norm2: td.norm2,
+                        loss2: td.loss2,
+                    };
+                    let r = (leaves, sums, stats);
+                    if let Some(s) = &store {
+                        s.save_leaves(i, rect, &r);
+                    }
+                    r
+                }
             };
-            Timers::add(&timers.blocks, t0);
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(Progress {
                 stage: "tiles",
                 done: d,
                 total,
             });
-            Ok((
-                leaves,
-                Sums {
-                    norm2: td.norm2,
-                    loss2: td.loss2,
-                },
-                stats,
-            ))
+            Ok(result)
         })
         .collect::<Result<_, CompressError>>()?;
     let mut leaves = Vec::new();
@@ -543,6 +606,7 @@ pub(crate) fn project_all(
     basis: &GlobalBasis,
     timers: &Timers,
     progress: &(dyn Fn(Progress) + Sync),
+    store: Option<Tiles<'_>>,
 ) -> Result<Projected, CompressError> {
     let rects = tiles(source.width(), source.height(), tile);
     let done = AtomicUsize::new(0);
@@ -552,10 +616,24 @@ pub(crate) fn project_all(
         done: 0,
         total,
     });
+    let width = source.width() as u32;
     let parts: Vec<TileData> = rects
         .par_iter()
-        .map(|&rect| {
-            let td = project_tile(source, rect, basis, timers)?;
+        .enumerate()
+        .map(|(i, &rect)| {
+            let saved = store
+                .as_ref()
+                .and_then(|s| s.load_projected(i, rect, width, basis.n()));
+            let td = match saved {
+                Some(t) => t,
+                None => {
+                    let t = project_tile(source, rect, basis, timers)?;
+                    if let Some(s) = &store {
+                        s.save_projected(i, &t);
+                    }
+                    t
+                }
+            };
             let d = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(Progress {
                 stage: "tiles",
