@@ -1,8 +1,8 @@
 // Pass 1: rotate the environment and project it, L_g = V_gᵀ L (N × 3).
 // Prepended with cube.wgsl.
 //
-// `splat`: one invocation per env texel e adds its energy L_e Δω_e, bilinearly, at its rotated
-// direction R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
+// `splat`: one invocation per run of SPLAT_RUN env texels e adds their energies L_e Δω_e,
+// bilinearly, at their rotated directions R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
 // frame). The weights sum to one, so no energy is lost at any rotation.
 // `normalize`: L_j = l_energy_j / Δω_j (radiance on the bake cubemap, plain floats).
 // `project`: one workgroup per global basis vector k, L_g[k] = Σ_j V_g[j, k] L_j, each
@@ -27,25 +27,71 @@ fn atomic_add_f32(i: u32, v: f32) {
     }
 }
 
+// Env texels per `splat` invocation: consecutive texels (neighbours along u) that land in the
+// same bilinear cell of the bake cubemap are summed before one set of atomics.
+const SPLAT_RUN: u32 = 8u;
+
+// Adds the energies `a0..a3` at the bilinear corners `idx` (r, g, b atomics each).
+fn flush_corners(idx: vec4<u32>, a0: vec3<f32>, a1: vec3<f32>, a2: vec3<f32>, a3: vec3<f32>) {
+    let z = vec3<f32>(0.0);
+    if any(a0 != z) {
+        add_rgb(idx.x, a0);
+    }
+    if any(a1 != z) {
+        add_rgb(idx.y, a1);
+    }
+    if any(a2 != z) {
+        add_rgb(idx.z, a2);
+    }
+    if any(a3 != z) {
+        add_rgb(idx.w, a3);
+    }
+}
+
+fn add_rgb(texel: u32, v: vec3<f32>) {
+    let j = 3u * texel;
+    atomic_add_f32(j, v.x);
+    atomic_add_f32(j + 1u, v.y);
+    atomic_add_f32(j + 2u, v.z);
+}
+
 @compute @workgroup_size(64)
 fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let e = gid.x + gid.y * nwg.x * 64u;
-    if e >= frame.env_texels {
+    let e0 = (gid.x + gid.y * nwg.x * 64u) * SPLAT_RUN;
+    if e0 >= frame.env_texels {
         return;
     }
-    let en = env_energy[e].xyz;
-    if all(en == vec3<f32>(0.0)) {
-        return;
-    }
-    let b = cube_bilinear(rotate(env_dir[e].xyz), frame.cube_r);
-    for (var q = 0u; q < 4u; q++) {
-        let w = b.w[q];
-        if w != 0.0 {
-            let j = 3u * b.idx[q];
-            atomic_add_f32(j, w * en.x);
-            atomic_add_f32(j + 1u, w * en.y);
-            atomic_add_f32(j + 2u, w * en.z);
+    let e1 = min(e0 + SPLAT_RUN, frame.env_texels);
+    var idx = vec4<u32>(0u);
+    var a0 = vec3<f32>(0.0);
+    var a1 = vec3<f32>(0.0);
+    var a2 = vec3<f32>(0.0);
+    var a3 = vec3<f32>(0.0);
+    var pending = false;
+    for (var e = e0; e < e1; e++) {
+        let en = env_energy[e].xyz;
+        if all(en == vec3<f32>(0.0)) {
+            continue;
         }
+        let b = cube_bilinear(rotate(env_dir[e].xyz), frame.cube_r);
+        if !(pending && all(b.idx == idx)) {
+            if pending {
+                flush_corners(idx, a0, a1, a2, a3);
+            }
+            idx = b.idx;
+            a0 = vec3<f32>(0.0);
+            a1 = vec3<f32>(0.0);
+            a2 = vec3<f32>(0.0);
+            a3 = vec3<f32>(0.0);
+            pending = true;
+        }
+        a0 += b.w.x * en;
+        a1 += b.w.y * en;
+        a2 += b.w.z * en;
+        a3 += b.w.w * en;
+    }
+    if pending {
+        flush_corners(idx, a0, a1, a2, a3);
     }
 }
 

@@ -199,17 +199,34 @@ struct Row {
     frame_ms: f64,
     /// Median frame time from timestamps, where the adapter has them.
     ts_ms: Option<f64>,
-    /// Each stage alone, submit → done, best of 5.
+    /// Each stage alone, submit → done, best of 7.
     stage_ms: [f64; 5],
+    /// Each stage alone, process CPU time (CPU adapters), best of 7: the work, whatever the
+    /// load of a shared machine.
+    stage_cpu_ms: Option<[f64; 5]>,
     /// GB/s of the pass-3 `surface` dispatches (kept U, slot table, image writes).
     surface_gbs: f64,
     /// GB/s of pass 2 (kept rows of W, coefficient writes).
     coeffs_gbs: f64,
+    /// Bytes of pass 3 `surface` and of pass 2.
+    surface_bytes: u64,
+    block_bytes: u64,
 }
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
+}
+
+/// CPU time of this process (all threads, so llvmpipe's workers too) in milliseconds, from
+/// `/proc/self/task/*/schedstat` (nanoseconds on the CPU); `None` where that is not readable.
+fn process_cpu_ms() -> Option<f64> {
+    let mut ns = 0u64;
+    for t in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok()?;
+        ns += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-6)
 }
 
 /// lavapipe's timestamps do not bracket the work of a pass: on a CPU adapter, time frames
@@ -292,6 +309,13 @@ fn bench_model(
     let stage_ms = r.profile_stages(dev, q, &params, 7).expect("stages");
     let surface_gbs = r.surface_bytes() as f64 / (stage_ms[2] * 1e-3) / 1e9;
     let coeffs_gbs = r.block_bytes() as f64 / (stage_ms[1] * 1e-3) / 1e9;
+    let stage_cpu_ms = (cpu_adapter && process_cpu_ms().is_some()).then(|| {
+        r.profile_stages_with_clock(dev, q, &params, 7, &mut || {
+            process_cpu_ms().unwrap_or(f64::NAN)
+        })
+        .expect("stages")
+    });
+    let (surface_bytes, block_bytes) = (r.surface_bytes(), r.block_bytes());
     rows.push(Row {
         name: kind.name(),
         res,
@@ -300,13 +324,18 @@ fn bench_model(
         frame_ms: median(&mut times),
         ts_ms: (!ts.is_empty()).then(|| median(&mut ts)),
         stage_ms,
+        stage_cpu_ms,
         surface_gbs,
         coeffs_gbs,
+        surface_bytes,
+        block_bytes,
     });
 }
 
-/// GB/s (read + write) of the plain copy shader over `bytes`.
-fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
+/// GB/s (read + write) of the plain copy shader over `bytes`: from timestamps on hardware,
+/// submit → done on a CPU adapter, best of 7; and on a CPU adapter, GB/s per process
+/// CPU-second (the work, whatever the load).
+fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<(f64, Option<f64>)> {
     use wgpu::util::DeviceExt;
     let dev = &gpu.device;
     if !dev.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
@@ -371,6 +400,7 @@ fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
     let (x, y) = (groups.min(max), groups.div_ceil(groups.min(max)));
     let cpu_adapter = gpu.adapter_info.device_type == wgpu::DeviceType::Cpu;
     let mut best = f64::MAX;
+    let mut best_cpu = f64::MAX;
     for _ in 0..7 {
         let mut enc = dev.create_command_encoder(&Default::default());
         {
@@ -388,10 +418,15 @@ fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
         }
         enc.resolve_query_set(&set, 0..2, &resolve, 0);
         enc.copy_buffer_to_buffer(&resolve, 0, &read, 0, 16);
+        let cmd = enc.finish();
+        let cpu0 = process_cpu_ms();
         let started = std::time::Instant::now();
-        gpu.queue.submit([enc.finish()]);
+        gpu.queue.submit([cmd]);
         dev.poll(wgpu::PollType::wait_indefinitely()).expect("poll");
         let wall = started.elapsed().as_secs_f64() * 1e3;
+        if let (Some(a), Some(b)) = (cpu0, process_cpu_ms()) {
+            best_cpu = best_cpu.min(b - a);
+        }
         read.slice(..).map_async(wgpu::MapMode::Read, |_| {});
         dev.poll(wgpu::PollType::wait_indefinitely()).expect("poll");
         let t: Vec<u64> =
@@ -400,7 +435,11 @@ fn copy_roofline(gpu: &Gpu, bytes: u64) -> Option<f64> {
         let ms = (t[1] - t[0]) as f64 * gpu.queue.get_timestamp_period() as f64 * 1e-6;
         best = best.min(if cpu_adapter { wall } else { ms });
     }
-    Some(2.0 * bytes as f64 / (best * 1e-3) / 1e9)
+    let gbs = |ms: f64| 2.0 * bytes as f64 / (ms * 1e-3) / 1e9;
+    Some((
+        gbs(best),
+        (cpu_adapter && best_cpu < f64::MAX).then(|| gbs(best_cpu)),
+    ))
 }
 
 fn r_squared(points: &[(f64, f64)]) -> f64 {
@@ -442,7 +481,11 @@ fn main() {
     let mut sizes: Vec<u32> = match std::env::var("RELIGHT_BENCH_SIZES") {
         Ok(v) => v
             .split(',')
-            .map(|x| x.trim().parse().expect("RELIGHT_BENCH_SIZES: comma-separated sizes"))
+            .map(|x| {
+                x.trim()
+                    .parse()
+                    .expect("RELIGHT_BENCH_SIZES: comma-separated sizes")
+            })
             .collect(),
         Err(_) => vec![128, 256, 512],
     };
@@ -473,10 +516,16 @@ fn main() {
         6 * CUBE * CUBE,
         4 * CUBE
     );
-    let copy = match (copy_before, copy_roofline(&gpu, 64 << 20)) {
-        (Some(a), Some(b)) => Some(a.max(b)),
-        (a, b) => a.or(b),
+    let copy_after = copy_roofline(&gpu, 64 << 20);
+    let best_of = |f: fn(&(f64, Option<f64>)) -> Option<f64>| {
+        [copy_before, copy_after]
+            .iter()
+            .flatten()
+            .filter_map(f)
+            .reduce(f64::max)
     };
+    let copy = best_of(|c| Some(c.0));
+    let copy_cpu = best_of(|c| c.1);
     println!(
         "{:<12} {:>6} {:>11} {:>7} {:>9} {:>8} | {:>7} {:>7} {:>8} {:>6} {:>7} | {:>9} {:>6} | {:>9} {:>6}",
         "model",
@@ -522,6 +571,44 @@ fn main() {
             "copy roofline (copy.wgsl, 64 MiB, read + write, best of before and after the models): {c:.2} GB/s"
         ),
         None => println!("copy roofline: no timestamp queries on this adapter"),
+    }
+    if let Some(cc) = copy_cpu {
+        println!(
+            "\nthe same passes by process CPU time (the work, independent of other load on a shared machine); copy {cc:.2} GB/s per CPU-second"
+        );
+        println!(
+            "{:<12} {:>6} | {:>7} {:>7} {:>8} {:>6} {:>7} | {:>9} {:>6} | {:>9} {:>6}",
+            "model",
+            "res",
+            "light",
+            "coeffs",
+            "surface",
+            "bg",
+            "tonemap",
+            "surf GB/s",
+            "/copy",
+            "coef GB/s",
+            "/copy"
+        );
+        for r in &rows {
+            let Some(p) = r.stage_cpu_ms else { continue };
+            let gbs = |bytes: u64, ms: f64| bytes as f64 / (ms * 1e-3) / 1e9;
+            let (sg, cg) = (gbs(r.surface_bytes, p[2]), gbs(r.block_bytes, p[1]));
+            println!(
+                "{:<12} {:>6} | {:>7.3} {:>7.3} {:>8.3} {:>6.3} {:>7.3} | {:>9.2} {:>5.0}% | {:>9.2} {:>5.0}%",
+                r.name,
+                format!("{}²", r.res),
+                p[0],
+                p[1],
+                p[2],
+                p[3],
+                p[4],
+                sg,
+                100.0 * sg / cc,
+                cg,
+                100.0 * cg / cc
+            );
+        }
     }
     let pts: Vec<(f64, f64)> = rows
         .iter()

@@ -34,6 +34,8 @@ pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
 /// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
 pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
+/// Env texels per pass-1 `splat` invocation (`SPLAT_RUN` in `light.wgsl`).
+const SPLAT_RUN: u32 = 8;
 /// How long a frame or readback may take before the device counts as lost.
 const GPU_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -752,7 +754,7 @@ impl Relighter {
             0 => {
                 pass.set_pipeline(&self.pipelines.splat);
                 pass.set_bind_group(0, &self.env.splat_bind, &[]);
-                dispatch(pass, self.env.texels.div_ceil(64), max);
+                dispatch(pass, self.env.texels.div_ceil(64 * SPLAT_RUN), max);
                 pass.set_pipeline(&self.pipelines.normalize);
                 pass.set_bind_group(0, &self.normalize_bind, &[]);
                 dispatch(pass, self.lights.div_ceil(64), max);
@@ -800,6 +802,24 @@ impl Relighter {
         params: &FrameParams,
         reps: usize,
     ) -> Result<[f64; 5], RenderError> {
+        let start = Instant::now();
+        self.profile_stages_with_clock(device, queue, params, reps, &mut || {
+            start.elapsed().as_secs_f64() * 1e3
+        })
+    }
+
+    /// [`profile_stages`](Self::profile_stages) with another clock (milliseconds): the
+    /// minimum over `reps` of `clock()` after the stage is done minus `clock()` before its
+    /// submission. On a CPU adapter shared with other processes, the process's CPU time
+    /// measures the work independently of the load.
+    pub fn profile_stages_with_clock(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        params: &FrameParams,
+        reps: usize,
+        clock: &mut dyn FnMut() -> f64,
+    ) -> Result<[f64; 5], RenderError> {
         self.render(device, queue, params)?;
         let mut best = [f64::MAX; 5];
         for (stage, b) in best.iter_mut().enumerate() {
@@ -818,11 +838,12 @@ impl Relighter {
                         });
                         self.encode_stage(&mut pass, stage);
                     }
-                    let started = Instant::now();
-                    Ok((queue.submit([enc.finish()]), started))
+                    let cmd = enc.finish();
+                    let started = clock();
+                    Ok((queue.submit([cmd]), started))
                 })?;
                 wait(device, index)?;
-                *b = b.min(started.elapsed().as_secs_f64() * 1e3);
+                *b = b.min(clock() - started);
             }
         }
         Ok(best)
