@@ -740,8 +740,15 @@ pub(crate) fn cost_vs_resolution(
         let max_side = (r.min(h) / 2).min(MAX_STUDY_BLOCK);
         for b in block_sides_around(p_star, max_side, args.quick) {
             let m = Method::Blocks(b);
-            match compress_model(sc, d, 0.05, m, 0) {
+            // The μ estimate does not depend on the method: take it from the blocks when the
+            // quadtree failed.
+            let centres = if mu_b.is_none() { 4 } else { 0 };
+            match compress_model(sc, d, 0.05, m, centres) {
                 Ok((_, rep)) => {
+                    if mu_b.is_none() {
+                        mu_b = rep.estimate.mu_binary;
+                        p_star = rep.estimate.p_star;
+                    }
                     let mean_p = consider(m.to_string(), &rep);
                     curve.push((mean_p, rep.cost_total as f64));
                 }
@@ -790,7 +797,7 @@ pub(crate) fn cost_vs_resolution(
         y_label: "total multiply-adds Σ n_i (N + p_i)".into(),
         log_x: true,
         log_y: true,
-        legend: Some(SeriesLabelPosition::UpperMiddle),
+        legend: Some(SeriesLabelPosition::LowerRight),
         series: curves,
     };
     let rebake = if cube == sc.settings.cube {
