@@ -196,6 +196,12 @@ fn open_checkpoint(
                 dir.display()
             );
         }
+        if !ck.resumed() {
+            eprintln!(
+                "saving finished work in {} (if interrupted, run the same command with --resume)",
+                dir.display()
+            );
+        }
     }
     Ok(ck)
 }
