@@ -38,6 +38,11 @@ use crate::error::RenderError;
 mod sky;
 pub use sky::{SkyParams, sky_environment, sky_environment_with_res};
 
+/// The most pixels an `.exr` environment image may declare (16384 × 8192, 1.5 GiB as f32 RGB):
+/// a larger header is refused before anything is allocated. (`.hdr` files are held to the
+/// `image` crate's default limit of 512 MiB per allocation.)
+pub const MAX_ENV_PIXELS: usize = 1 << 27;
+
 /// Default env-cube resolution: 128 texels per face edge (0.7° texels), four times the bake's
 /// default `R = 32`.
 pub const DEFAULT_ENV_RES: usize = 128;
@@ -198,6 +203,21 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
     let img = match env_format(path)?.as_str() {
         "exr" => {
             use exr::prelude::{ReadChannels, ReadLayers};
+            // The header alone sizes the pixel buffer: refuse a huge one before allocating.
+            let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+                .map_err(|e| read_err(e.to_string()))?;
+            if let Some(size) = meta
+                .headers
+                .iter()
+                .map(|h| h.layer_size)
+                .find(|s| s.area() > MAX_ENV_PIXELS)
+            {
+                return Err(read_err(format!(
+                    "{}×{} pixels exceed the limit of {MAX_ENV_PIXELS} pixels",
+                    size.width(),
+                    size.height()
+                )));
+            }
             let image = exr::prelude::read()
                 .no_deep_data()
                 .largest_resolution_level()
@@ -602,6 +622,56 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// `save_exr`'s bytes of a small lat-long image.
+    fn exr_bytes(name: &str) -> Vec<u8> {
+        let (w, h) = (8u32, 4u32);
+        let rgb = (0..w * h).map(|i| [i as f32, 0.5, 2.0]).collect();
+        let dir = std::env::temp_dir().join(format!("render-env-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        crate::output::save_exr(
+            &p,
+            &crate::Image {
+                width: w,
+                height: h,
+                rgb,
+            },
+        )
+        .unwrap();
+        std::fs::read(&p).unwrap()
+    }
+
+    #[test]
+    fn exr_bytes_decode_like_the_file() {
+        let bytes = exr_bytes("ok.exr");
+        let img = decode_env_image(&bytes, Path::new("x.exr")).unwrap();
+        assert_eq!((img.width, img.height), (8, 4));
+        assert_eq!(img.rgb[13], [13.0, 0.5, 2.0]);
+        let err = decode_env_image(&bytes, Path::new("x.png")).unwrap_err();
+        assert!(
+            err.to_string().contains("unknown environment format"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn exr_with_a_huge_data_window_is_refused_before_allocating() {
+        // Found by `cargo fuzz run env_exr` (fuzz/README.md): a data window of 2³⁰ × 8 pixels
+        // in a 1 KB file made the loader allocate 103 GB and abort.
+        let mut bytes = exr_bytes("huge.exr");
+        let tag = b"dataWindow\0box2i\0";
+        let at = bytes
+            .windows(tag.len())
+            .position(|w| w == tag)
+            .expect("dataWindow attribute")
+            + tag.len()
+            + 4;
+        bytes[at + 8..at + 12].copy_from_slice(&0x3FFF_FFF0i32.to_le_bytes());
+        let err = decode_env_image(&bytes, Path::new("huge.exr")).unwrap_err();
+        assert!(matches!(err, RenderError::Read { .. }), "{err}");
+        assert!(err.to_string().contains("exceed the limit"), "{err}");
     }
 
     #[test]
