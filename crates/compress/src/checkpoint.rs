@@ -65,8 +65,8 @@ pub enum CheckpointError {
     },
     /// The saved work was made from other inputs, so it cannot be resumed.
     #[error(
-        "the partial work in {dir} was made with a different {what} (saved: {saved}; now: {now}); \
-         start over instead of resuming"
+        "the partial work in {dir} does not match this run in \"{what}\" (saved: {saved}; now: \
+         {now}); start over instead of resuming"
     )]
     Mismatch {
         /// The checkpoint directory.
@@ -346,8 +346,15 @@ fn source_key(source: &dyn TransportSource) -> String {
     )
 }
 
+/// Whether `dir` holds nothing but temporary files of [`write_atomic`] (a run killed before
+/// its manifest was renamed into place).
 fn is_empty_dir(dir: &Path) -> bool {
-    std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_none())
+    std::fs::read_dir(dir).is_ok_and(|d| {
+        d.flatten().all(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.starts_with('.') && name.contains(".tmp") && e.path().is_file()
+        })
+    })
 }
 
 fn check_manifest(dir: &Path, manifest: &Path, fp: &Fingerprint) -> Result<(), CheckpointError> {

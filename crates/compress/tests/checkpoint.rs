@@ -308,6 +308,15 @@ fn starting_over_deletes_only_a_checkpoint() {
     let fresh = tmp.path().join("none");
     let ck = Checkpoint::open(&fresh, &src, &s, &fp("a"), true).unwrap();
     assert!(!ck.resumed() && !ck.discarded_previous());
+    // A run killed before its manifest was renamed into place left only a temporary file.
+    for resume in [false, true] {
+        let killed = tmp.path().join(format!("killed-{resume}"));
+        std::fs::create_dir(&killed).unwrap();
+        std::fs::write(killed.join(".manifest.json.tmp123"), "{\"entr").unwrap();
+        let ck = Checkpoint::open(&killed, &src, &s, &fp("a"), resume).unwrap();
+        assert!(!ck.resumed());
+        assert!(killed.join("manifest.json").exists());
+    }
     // A directory of someone else's files is never deleted.
     let foreign = tmp.path().join("foreign");
     std::fs::create_dir(&foreign).unwrap();
