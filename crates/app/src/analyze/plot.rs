@@ -107,6 +107,16 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
+/// `v` rounded to two significant digits: the tick labels of a log axis sit at powers of
+/// 10^(1/k), which print as 31.62 or 158.5 otherwise.
+fn two_digits(v: f64) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let scale = 10f64.powf(v.abs().log10().floor() - 1.0);
+    (v / scale).round() * scale
+}
+
 fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in vals {
@@ -172,8 +182,8 @@ impl Plot {
                 .build_cartesian_2d(x0..x1, y0..y1)
                 .map_err(|e| pe(&e))?;
             let (lx, ly) = (self.log_x, self.log_y);
-            let fx = move |v: &f64| fmt_num(if lx { 10f64.powf(*v) } else { *v });
-            let fy = move |v: &f64| fmt_num(if ly { 10f64.powf(*v) } else { *v });
+            let fx = move |v: &f64| fmt_num(if lx { two_digits(10f64.powf(*v)) } else { *v });
+            let fy = move |v: &f64| fmt_num(if ly { two_digits(10f64.powf(*v)) } else { *v });
             let xd = if lx {
                 format!("{} (log)", self.x_label)
             } else {
@@ -279,5 +289,11 @@ mod tests {
         assert_eq!(fmt_num(0.05), "0.05");
         assert_eq!(fmt_num(1e-5), "1e-5");
         assert_eq!(fmt_num(2.5e-3), "2.5e-3");
+        // Log-axis ticks at 10^1.5, 10^2.2, 10^3.5, 10^-1.5.
+        assert_eq!(fmt_num(two_digits(10f64.powf(1.5))), "32");
+        assert_eq!(fmt_num(two_digits(10f64.powf(2.2))), "160");
+        assert_eq!(fmt_num(two_digits(10f64.powf(3.5))), "3200");
+        assert_eq!(fmt_num(two_digits(10f64.powf(-1.5))), "0.032");
+        assert_eq!(fmt_num(two_digits(2.5e5)), "2.5e5");
     }
 }

@@ -624,6 +624,11 @@ pub(crate) fn predicted_ratio(mu: f64, from: usize, to: usize) -> f64 {
     (4.0 * mu * mu).powf(doublings)
 }
 
+/// The histogram bin of a block of `p` pixels: `k` with `4^k ≤ p < 4^(k+1)`.
+pub(crate) fn area_bin(p: u32) -> u32 {
+    p.max(1).ilog2() / 2
+}
+
 /// One resolution of the study.
 struct StudyRow {
     res: usize,
@@ -707,18 +712,18 @@ pub(crate) fn cost_vs_resolution(
                     )
                     .colour(ri),
                 );
+                // Bins [4^k, 4^(k+1)): one per quadtree level (blocks the mask clips fall
+                // into the bin below their square's).
                 let mut bins = std::collections::BTreeMap::<u32, usize>::new();
                 for b in &model.blocks {
-                    *bins
-                        .entry((b.p.max(1) as f64).log2().floor() as u32)
-                        .or_default() += 1;
+                    *bins.entry(area_bin(b.p)).or_default() += 1;
                 }
                 let total = model.blocks.len().max(1) as f64;
                 hists.push(
                     Series::new(
                         format!("{r}×{h} ({} blocks)", model.blocks.len()),
                         bins.iter()
-                            .map(|(&k, &c)| ((1u64 << k) as f64, c as f64 / total))
+                            .map(|(&k, &c)| ((1u64 << (2 * k)) as f64, c as f64 / total))
                             .collect(),
                         Kind::LinePoints,
                     )
@@ -727,8 +732,8 @@ pub(crate) fn cost_vs_resolution(
                 for (&k, &c) in &bins {
                     hist_rows.push(vec![
                         r.to_string(),
-                        (1u64 << k).to_string(),
-                        (1u64 << (k + 1)).to_string(),
+                        (1u64 << (2 * k)).to_string(),
+                        (1u64 << (2 * k + 2)).to_string(),
                         c.to_string(),
                     ]);
                 }
@@ -935,7 +940,7 @@ pub(crate) fn cost_vs_resolution(
     )?;
     let plot = Plot {
         title: "adaptive block sizes".into(),
-        x_label: "block area p (bin start, powers of 2)".into(),
+        x_label: "block area p, pixels (bins from 4^k to 4^(k+1))".into(),
         y_label: "fraction of blocks".into(),
         log_x: true,
         log_y: false,
@@ -1309,6 +1314,16 @@ mod tests {
             vec![4, 8, 16]
         );
         assert_eq!(block_sides_around(Some(1.0), 32, false), vec![2, 4]);
+    }
+
+    #[test]
+    fn block_areas_bin_by_quadtree_level() {
+        let bins: Vec<u32> = [1, 3, 4, 15, 16, 63, 64, 255, 256, 1024]
+            .into_iter()
+            .map(area_bin)
+            .collect();
+        assert_eq!(bins, vec![0, 0, 1, 1, 2, 2, 3, 3, 4, 5]);
+        assert_eq!(area_bin(0), 0);
     }
 
     #[test]
