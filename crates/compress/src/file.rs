@@ -101,11 +101,16 @@ impl Model {
     pub fn validate(&self) -> Result<(), ModelError> {
         let pixels = self.width as usize * self.height as usize;
         let n_global = self.n_global as usize;
-        if self.basis.len() != self.lights() * n_global {
+        // `l·N` in checked u64 arithmetic: a damaged header's `R` may be anything up to 2³²
+        // (found by `cargo fuzz run model_reader`, fuzz/README.md). Once it matches the basis
+        // length, `lights()` cannot overflow either.
+        let cube = self.cube as u64;
+        let lights = (cube * cube).checked_mul(6);
+        if lights.and_then(|l| l.checked_mul(n_global as u64)) != Some(self.basis.len() as u64) {
             return Err(bad(format!(
-                "basis has {} floats, expected l·N = {}·{}",
+                "basis has {} floats, expected l·N = 6·{}²·{}",
                 self.basis.len(),
-                self.lights(),
+                self.cube,
                 n_global
             )));
         }

@@ -145,3 +145,19 @@ fn inconsistent_sizes_are_rejected() -> anyhow::Result<()> {
     ));
     Ok(())
 }
+
+#[test]
+fn a_cube_size_whose_light_count_overflows_is_an_error() -> anyhow::Result<()> {
+    // Found by `cargo fuzz run model_reader` (fuzz/README.md): R = 0x4dff_ffff made
+    // `l·N = 6 R² N` overflow (a panic with overflow checks, a wrong length without).
+    let m = model()?;
+    for cube in [0x4dff_ffff, u32::MAX, 1 << 31] {
+        let huge = Model { cube, ..m.clone() };
+        match Model::from_bytes(&huge.to_bytes()) {
+            Err(ModelError::Inconsistent(msg)) => assert!(msg.contains("basis has"), "{msg}"),
+            other => panic!("cube {cube}: {other:?}"),
+        }
+        assert!(huge.validate().is_err());
+    }
+    Ok(())
+}
