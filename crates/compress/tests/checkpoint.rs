@@ -378,3 +378,20 @@ fn a_resume_after_sample_retries_matches() {
     same(&run(&src, &s, &ck).unwrap(), &want, "resumed");
     assert_eq!(ck.stats().basis_reused, 1);
 }
+
+#[test]
+fn a_failed_save_stops_saving_but_not_the_run() {
+    let src = scene(16, 16, 2);
+    let s = settings(Method::Adaptive);
+    let want = reference(&src, &s);
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("w");
+    let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), false).unwrap();
+    // A file where the attempt's directory must go: every save fails.
+    std::fs::write(dir.join("s4096"), "in the way").unwrap();
+    same(&run(&src, &s, &ck).unwrap(), &want, "with failing saves");
+    let st = ck.stats();
+    assert_eq!(st.written, 0);
+    let e = st.write_error.expect("the failure is reported");
+    assert!(e.contains("basis.bin"), "{e}");
+}
