@@ -24,7 +24,16 @@ pub enum RenderError {
         /// wgpu's message.
         reason: String,
     },
-    /// The device was lost (driver reset, GPU removed) or a wait on it failed.
+    /// The device could not allocate a buffer or texture (wgpu's out-of-memory error).
+    #[error("out of GPU memory during {during}: {reason}")]
+    OutOfMemory {
+        /// What was being done.
+        during: &'static str,
+        /// wgpu's message.
+        reason: String,
+    },
+    /// The device was lost (destroyed, driver reset, GPU removed) or a wait on it failed or
+    /// timed out.
     #[error("GPU device lost: {0}")]
     DeviceLost(String),
     /// A buffer the model needs does not fit the adapter's limits (never silently clamped).

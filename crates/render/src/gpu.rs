@@ -64,18 +64,31 @@ impl Gpu {
     /// adapters whose name contains it (case-insensitive). The device gets the adapter's real
     /// limits and, where offered, `TIMESTAMP_QUERY`. No adapter is an error.
     pub fn new(pref: AdapterPreference) -> Result<Gpu, RenderError> {
-        Self::with_binding_cap(pref, None)
+        Self::with_limits(pref, |_| {})
     }
 
     /// A software-first device whose storage bindings are capped at `max_binding` bytes, to
     /// exercise the splitting of models across bindings on any adapter.
     pub fn new_limited(max_binding: u64) -> Result<Gpu, RenderError> {
-        Self::with_binding_cap(AdapterPreference::Software, Some(max_binding))
+        Self::new_with_limits(AdapterPreference::Software, |l| {
+            l.max_storage_buffer_binding_size = l.max_storage_buffer_binding_size.min(max_binding);
+        })
     }
 
-    fn with_binding_cap(
+    /// A headless device (as [`Gpu::new`]) whose limits are the adapter's, changed by
+    /// `adjust` (for instance a lower `max_buffer_size`, to exercise the size checks).
+    /// Limits above the adapter's make device creation fail with
+    /// [`RenderError::RequestDevice`].
+    pub fn new_with_limits(
         pref: AdapterPreference,
-        max_binding: Option<u64>,
+        adjust: impl FnOnce(&mut wgpu::Limits),
+    ) -> Result<Gpu, RenderError> {
+        Self::with_limits(pref, adjust)
+    }
+
+    fn with_limits(
+        pref: AdapterPreference,
+        adjust: impl FnOnce(&mut wgpu::Limits),
     ) -> Result<Gpu, RenderError> {
         let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends = desc.backends;
@@ -104,10 +117,7 @@ impl Gpu {
         let adapter_info = adapter.get_info();
         let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
         let mut limits = adapter.limits();
-        if let Some(cap) = max_binding {
-            limits.max_storage_buffer_binding_size =
-                limits.max_storage_buffer_binding_size.min(cap);
-        }
+        adjust(&mut limits);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("relight"),
             required_features: features,

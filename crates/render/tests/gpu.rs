@@ -5,7 +5,10 @@ mod common;
 
 use common::{Spec, max_err, random_model};
 use render::env::{Environment, sky_environment_with_res};
-use render::{FrameParams, Relighter, SkyParams, Tonemap, cpu};
+use std::time::{Duration, Instant};
+
+use render::gpu::AdapterPreference;
+use render::{FrameParams, Gpu, Relighter, RenderError, SkyParams, Tonemap, cpu};
 
 fn spec(seed: u64) -> Spec {
     Spec {
@@ -347,7 +350,7 @@ fn bad_models_are_clear_errors() {
 }
 
 #[test]
-fn a_lost_device_is_an_error_not_a_panic() {
+fn a_lost_device_is_a_clear_error_on_the_next_call() {
     let Some(gpu) = common::gpu() else { return };
     let model = random_model(&spec(4));
     let env = sky_environment_with_res(&SkyParams::default(), 8);
@@ -355,9 +358,76 @@ fn a_lost_device_is_an_error_not_a_panic() {
     r.render(&gpu.device, &gpu.queue, &FrameParams::default())
         .unwrap();
     gpu.device.destroy();
+    let started = Instant::now();
+    let is_lost =
+        |e: &RenderError| matches!(e, RenderError::DeviceLost(m) if m.contains("destroyed"));
     let err = r
         .render(&gpu.device, &gpu.queue, &FrameParams::default())
         .expect_err("rendered on a destroyed device");
     eprintln!("{err}");
-    assert!(r.read_linear(&gpu.device, &gpu.queue).is_err());
+    assert!(is_lost(&err), "render: {err}");
+    let err = r.read_linear(&gpu.device, &gpu.queue).unwrap_err();
+    assert!(is_lost(&err), "read_linear: {err}");
+    let err = r.read_display(&gpu.device, &gpu.queue).unwrap_err();
+    assert!(is_lost(&err), "read_display: {err}");
+    let err = r
+        .set_environment(&gpu.device, &gpu.queue, &env)
+        .unwrap_err();
+    assert!(is_lost(&err), "set_environment: {err}");
+    let err = r
+        .profile_stages(&gpu.device, &gpu.queue, &FrameParams::default(), 1)
+        .unwrap_err();
+    assert!(is_lost(&err), "profile_stages: {err}");
+    // A new relighter on the lost device is the same error, not a panic.
+    let err = Relighter::new(&gpu.device, &gpu.queue, &model, &env)
+        .err()
+        .expect("a relighter built on a destroyed device");
+    assert!(is_lost(&err), "new: {err}");
+    // No call waited for the GPU timeout.
+    assert!(
+        started.elapsed() < Duration::from_secs(20),
+        "took {:?}",
+        started.elapsed()
+    );
+}
+
+#[test]
+fn buffers_larger_than_the_device_allows_are_clear_errors() {
+    let Some(_) = common::gpu() else { return };
+    // A device whose buffers may hold at most 256 KiB.
+    let cap = 256 * 1024;
+    let gpu = Gpu::new_with_limits(AdapterPreference::Software, |l| l.max_buffer_size = cap)
+        .expect("device with a small max_buffer_size");
+    assert_eq!(gpu.device.limits().max_buffer_size, cap);
+    let small_env = sky_environment_with_res(&SkyParams::default(), 8);
+    // A basis V_gᵀ of 48 × 1536 floats (288 KiB) cannot be one buffer.
+    let mut s = spec(21);
+    s.cube = 16;
+    let model = random_model(&s);
+    match Relighter::new(&gpu.device, &gpu.queue, &model, &small_env) {
+        Err(RenderError::TooLarge { what, bytes, limit }) => {
+            assert!(what.contains("basis"), "{what}");
+            assert!(bytes > limit && limit == cap, "{bytes} {limit}");
+        }
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a basis larger than max_buffer_size was accepted"),
+    }
+    // A model that fits renders; an env cube of 6 · 64² texels (384 KiB of directions) does
+    // not fit, and the relighter keeps its old environment.
+    let model = random_model(&spec(22));
+    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &small_env).unwrap();
+    let big_env = sky_environment_with_res(&SkyParams::default(), 64);
+    let err = r
+        .set_environment(&gpu.device, &gpu.queue, &big_env)
+        .unwrap_err();
+    assert!(
+        matches!(&err, RenderError::TooLarge { what, .. } if what.contains("env")),
+        "{err}"
+    );
+    r.render(&gpu.device, &gpu.queue, &FrameParams::default())
+        .unwrap();
+    let img = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+    let want = cpu::render(&model, &small_env, &FrameParams::default()).unwrap();
+    let (e, peak) = max_err(&img.rgb, &want);
+    assert!(e <= 1e-4 * peak, "after the refused upload: {e} of {peak}");
 }

@@ -8,6 +8,7 @@
 //! The environment is uploaded once per [`Relighter::set_environment`]; a frame writes only
 //! the 96-byte frame uniform (and the block table when the truncation changes).
 
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bake::cubemap::Cubemap;
@@ -164,6 +165,8 @@ pub struct Relighter {
     timestamps: Option<Timestamps>,
     writes: u64,
     bytes_written: u64,
+    /// Set by the device-lost callback: why the device was lost.
+    lost: Arc<Mutex<Option<String>>>,
     _keep_alive: Vec<wgpu::Buffer>,
 }
 
@@ -177,8 +180,68 @@ impl Relighter {
         env: &Environment,
     ) -> Result<Relighter, RenderError> {
         validate_model(model)?;
-        scoped(device, "building the relighter", || {
+        // wgpu keeps one device-lost callback per device: this one records why, and every
+        // later call returns that as [`RenderError::DeviceLost`]. On a device that is already
+        // lost, wgpu calls it at the next poll.
+        let lost: Arc<Mutex<Option<String>>> = Arc::default();
+        let flag = Arc::clone(&lost);
+        device.set_device_lost_callback(move |reason, msg| {
+            let why = match reason {
+                wgpu::DeviceLostReason::Destroyed => "the device was destroyed",
+                _ => "the device was lost (driver reset or GPU removed)",
+            };
+            let text = if msg.is_empty() {
+                why.to_string()
+            } else {
+                format!("{why}: {msg}")
+            };
+            if let Ok(mut l) = flag.lock() {
+                *l = Some(text);
+            }
+        });
+        let _ = device.poll(wgpu::PollType::Poll);
+        if let Some(why) = lost.lock().ok().and_then(|l| l.clone()) {
+            return Err(RenderError::DeviceLost(why));
+        }
+        let built = scoped(device, "building the relighter", || {
             Self::build(device, queue, model, env)
+        });
+        let _ = device.poll(wgpu::PollType::Poll);
+        if let Some(why) = lost.lock().ok().and_then(|l| l.clone()) {
+            return Err(RenderError::DeviceLost(why));
+        }
+        let mut r = built?;
+        r.lost = lost;
+        Ok(r)
+    }
+
+    /// The device-lost error, if the device-lost callback has fired.
+    fn lost_error(&self) -> Option<RenderError> {
+        let why = self.lost.lock().ok()?.clone()?;
+        Some(RenderError::DeviceLost(why))
+    }
+
+    /// Fails with [`RenderError::DeviceLost`] when the device is known to be lost. The
+    /// non-blocking poll runs wgpu's maintenance, which calls the callback of a destroyed or
+    /// lost device.
+    fn alive(&self, device: &wgpu::Device) -> Result<(), RenderError> {
+        let _ = device.poll(wgpu::PollType::Poll);
+        match self.lost_error() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// `r`, with an error replaced by the device-lost error when the device was lost (a lost
+    /// device makes every call fail with a less telling message).
+    fn or_lost<T>(
+        &self,
+        device: &wgpu::Device,
+        r: Result<T, RenderError>,
+    ) -> Result<T, RenderError> {
+        r.map_err(|e| {
+            let _ = device.poll(wgpu::PollType::Poll);
+            self.lost_error().unwrap_or(e)
         })
     }
 
@@ -515,6 +578,7 @@ impl Relighter {
             timestamps,
             writes: 0,
             bytes_written: 0,
+            lost: Arc::default(),
             _keep_alive: vec![basis_buf, solid_buf, lg, coeffs, row_block_buf, light_buf],
         })
     }
@@ -602,6 +666,16 @@ impl Relighter {
         _queue: &wgpu::Queue,
         env: &Environment,
     ) -> Result<(), RenderError> {
+        self.alive(device)?;
+        let r = self.upload_environment(device, env);
+        self.or_lost(device, r)
+    }
+
+    fn upload_environment(
+        &mut self,
+        device: &wgpu::Device,
+        env: &Environment,
+    ) -> Result<(), RenderError> {
         let limits = device.limits();
         let limit = limits
             .max_storage_buffer_binding_size
@@ -645,6 +719,17 @@ impl Relighter {
         queue: &wgpu::Queue,
         params: &FrameParams,
     ) -> Result<FrameStats, RenderError> {
+        self.alive(device)?;
+        let r = self.render_frame(device, queue, params);
+        self.or_lost(device, r)
+    }
+
+    fn render_frame(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        params: &FrameParams,
+    ) -> Result<FrameStats, RenderError> {
         if let Some(a) = params.accuracy
             && !a.is_finite()
         {
@@ -668,7 +753,10 @@ impl Relighter {
             }
             let bytes = bytemuck::cast_slice(&self.gpu_blocks).to_vec();
             if !bytes.is_empty() {
-                self.write(queue, true, &bytes);
+                scoped(device, "uploading the block table", || {
+                    self.write(queue, true, &bytes);
+                    Ok(())
+                })?;
             }
             self.accuracy = params.accuracy;
         }
@@ -687,7 +775,10 @@ impl Relighter {
             tonemap: params.tonemap.code(),
             pad: [0; 3],
         };
-        self.write(queue, false, bytemuck::bytes_of(&uniform));
+        scoped(device, "uploading the frame uniform", || {
+            self.write(queue, false, bytemuck::bytes_of(&uniform));
+            Ok(())
+        })?;
 
         let (index, started) = scoped(device, "rendering a frame", || {
             let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -820,6 +911,19 @@ impl Relighter {
         reps: usize,
         clock: &mut dyn FnMut() -> f64,
     ) -> Result<[f64; 5], RenderError> {
+        self.alive(device)?;
+        let r = self.profile_stages_inner(device, queue, params, reps, clock);
+        self.or_lost(device, r)
+    }
+
+    fn profile_stages_inner(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        params: &FrameParams,
+        reps: usize,
+        clock: &mut dyn FnMut() -> f64,
+    ) -> Result<[f64; 5], RenderError> {
         self.render(device, queue, params)?;
         let mut best = [f64::MAX; 5];
         for (stage, b) in best.iter_mut().enumerate() {
@@ -880,6 +984,16 @@ impl Relighter {
         device: &wgpu::Device,
         queue: &wgpu::Queue,
     ) -> Result<Image, RenderError> {
+        self.alive(device)?;
+        let r = self.read_linear_inner(device, queue);
+        self.or_lost(device, r)
+    }
+
+    fn read_linear_inner(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+    ) -> Result<Image, RenderError> {
         let size = self.out.size();
         let staging = self.copy_out(device, queue, size, |enc, staging| {
             enc.copy_buffer_to_buffer(&self.out, 0, staging, 0, size);
@@ -898,6 +1012,16 @@ impl Relighter {
 
     /// The last frame after exposure, tone map and sRGB: RGBA8, row 0 at the top.
     pub fn read_display(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+    ) -> Result<Vec<u8>, RenderError> {
+        self.alive(device)?;
+        let r = self.read_display_inner(device, queue);
+        self.or_lost(device, r)
+    }
+
+    fn read_display_inner(
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,

@@ -3,8 +3,6 @@
 
 use std::sync::mpsc;
 
-use wgpu::util::DeviceExt;
-
 use super::GPU_TIMEOUT;
 use crate::error::RenderError;
 
@@ -17,6 +15,10 @@ pub(super) fn too_large(what: impl Into<String>, bytes: u64, limit: u64) -> Rend
 }
 
 /// A storage buffer holding `bytes` (at least 16 bytes, so empty tables still bind).
+///
+/// Unlike `wgpu::util::DeviceExt::create_buffer_init`, which panics when the new buffer
+/// cannot be mapped (its creation failed: out of memory, lost device), a failed mapping is an
+/// error; inside [`scoped`], wgpu's own error for the creation replaces it.
 pub(super) fn storage(
     device: &wgpu::Device,
     label: &str,
@@ -27,25 +29,29 @@ pub(super) fn storage(
     if bytes.len() as u64 > limit {
         return Err(too_large(label, bytes.len() as u64, limit));
     }
-    let usage = wgpu::BufferUsages::STORAGE | extra;
-    if bytes.len() < 16 {
-        let mut padded = [0u8; 16];
-        padded[..bytes.len()].copy_from_slice(bytes);
-        return Ok(
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: &padded,
-                usage,
-            }),
-        );
+    let size = (bytes.len() as u64)
+        .max(16)
+        .next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+    let buf = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size,
+        usage: wgpu::BufferUsages::STORAGE | extra,
+        mapped_at_creation: true,
+    });
+    {
+        let mut view = buf
+            .slice(..)
+            .get_mapped_range_mut()
+            .map_err(|e| RenderError::Gpu {
+                during: "filling a new buffer",
+                reason: format!(
+                    "{label} could not be created (out of memory, or the device is lost): {e}"
+                ),
+            })?;
+        view.slice(..bytes.len()).copy_from_slice(bytes);
     }
-    Ok(
-        device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytes,
-            usage,
-        }),
-    )
+    buf.unmap();
+    Ok(buf)
 }
 
 pub(super) fn zeroed(
@@ -96,22 +102,46 @@ pub(super) fn dispatch(pass: &mut wgpu::ComputePass<'_>, groups: u32, max: u32) 
     pass.dispatch_workgroups(x, groups.div_ceil(x), 1);
 }
 
-/// Runs `f` inside validation and out-of-memory error scopes and turns a captured error into
-/// [`RenderError::Gpu`].
+/// wgpu's message with the chain of its sources.
+fn describe(e: &wgpu::Error) -> String {
+    let mut msg = e.to_string();
+    let mut src = std::error::Error::source(e);
+    while let Some(s) = src {
+        let part = s.to_string();
+        if !msg.contains(&part) {
+            msg.push_str(": ");
+            msg.push_str(&part);
+        }
+        src = s.source();
+    }
+    msg
+}
+
+/// Runs `f` inside out-of-memory, internal and validation error scopes and turns a captured
+/// error into [`RenderError::OutOfMemory`] or [`RenderError::Gpu`], so that no wgpu error
+/// raised by `f` reaches the device's uncaptured-error handler (which panics by default).
 pub(super) fn scoped<T>(
     device: &wgpu::Device,
     during: &'static str,
     f: impl FnOnce() -> Result<T, RenderError>,
 ) -> Result<T, RenderError> {
     let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let internal = device.push_error_scope(wgpu::ErrorFilter::Internal);
     let val = device.push_error_scope(wgpu::ErrorFilter::Validation);
     let out = f();
     let v = pollster::block_on(val.pop());
+    let i = pollster::block_on(internal.pop());
     let o = pollster::block_on(oom.pop());
-    if let Some(e) = v.or(o) {
+    if let Some(e) = o {
+        return Err(RenderError::OutOfMemory {
+            during,
+            reason: describe(&e),
+        });
+    }
+    if let Some(e) = v.or(i) {
         return Err(RenderError::Gpu {
             during,
-            reason: e.to_string(),
+            reason: describe(&e),
         });
     }
     out
@@ -179,4 +209,68 @@ pub(super) fn module(device: &wgpu::Device, label: &str, src: &str) -> wgpu::Sha
         label: Some(label),
         source: wgpu::ShaderSource::Wgsl(src.into()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wgpu_errors_inside_a_scope_are_errors_not_panics() {
+        if crate::gpu_tests_disabled() {
+            return;
+        }
+        let gpu = crate::Gpu::new_headless().expect("a GPU adapter (lavapipe)");
+        let dev = &gpu.device;
+        // A buffer larger than the device allows, asked of wgpu directly (the relighter's own
+        // checks refuse it before): wgpu's validation error comes back as an error.
+        let too_big = dev.limits().max_buffer_size + 1024;
+        let err = scoped(dev, "a test", || {
+            let _b = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("huge"),
+                size: too_big,
+                usage: wgpu::BufferUsages::STORAGE,
+                mapped_at_creation: false,
+            });
+            Ok(())
+        })
+        .unwrap_err();
+        assert!(
+            matches!(&err, RenderError::Gpu { during: "a test", reason } if reason.contains("huge")),
+            "{err}"
+        );
+        // A buffer wgpu refuses inside `storage` (MAP_READ cannot go with STORAGE): the failed
+        // mapping is an error, replaced by wgpu's reason, where `create_buffer_init` panics.
+        let err = scoped(dev, "a test", || {
+            storage(
+                dev,
+                "refused",
+                &[1u8; 64],
+                wgpu::BufferUsages::MAP_READ,
+                u64::MAX,
+            )
+        })
+        .unwrap_err();
+        assert!(
+            matches!(&err, RenderError::Gpu { during: "a test", reason } if reason.contains("refused")),
+            "{err}"
+        );
+        // Our own limit check names the buffer and both sizes.
+        let err = storage(dev, "table", &[0u8; 100], wgpu::BufferUsages::empty(), 64).unwrap_err();
+        assert!(
+            matches!(&err, RenderError::TooLarge { what, bytes: 100, limit: 64 } if what == "table"),
+            "{err}"
+        );
+        // The device still works afterwards.
+        let ok = scoped(dev, "a test", || {
+            storage(
+                dev,
+                "fine",
+                &[7u8; 64],
+                wgpu::BufferUsages::empty(),
+                u64::MAX,
+            )
+        });
+        assert!(ok.is_ok(), "{:?}", ok.err());
+    }
 }
