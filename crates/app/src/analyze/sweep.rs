@@ -598,23 +598,23 @@ pub(crate) fn study_cube(requested: Option<usize>, model_cube: usize) -> usize {
 }
 
 /// Fixed-block sides around the predicted optimum `p*`: the power of two nearest `√p*` (8 when
-/// `p*` is unknown) with its half and double (with its double only when `quick`), clamped to
-/// `[2, max_side]`, sorted and deduplicated.
+/// `p*` is unknown) with its half and double (with its double only when `quick`). Sides are
+/// powers of two in `[2, max_side]`; near either end the window shifts inwards, so there are
+/// always three (two) distinct sides when the range holds them.
 pub(crate) fn block_sides_around(p_star: Option<f64>, max_side: usize, quick: bool) -> Vec<usize> {
-    let max_side = max_side.max(2);
+    let powers: Vec<usize> = (1..usize::BITS)
+        .map(|k| 1usize << k)
+        .take_while(|&b| b <= max_side.max(2))
+        .collect();
     let root = p_star
         .filter(|p| p.is_finite() && *p > 0.0)
         .map_or(8.0, f64::sqrt);
-    let c = 1usize << (root.log2().round().clamp(1.0, 10.0) as u32);
-    let around = if quick {
-        vec![c, 2 * c]
-    } else {
-        vec![c / 2, c, 2 * c]
-    };
-    let mut s: Vec<usize> = around.into_iter().map(|b| b.clamp(2, max_side)).collect();
-    s.sort_unstable();
-    s.dedup();
-    s
+    let want = root.log2().round().max(1.0) as usize;
+    let centre = (want - 1).min(powers.len() - 1);
+    let (below, len) = if quick { (0, 2) } else { (1, 3) };
+    let len = len.min(powers.len());
+    let start = centre.saturating_sub(below).min(powers.len() - len);
+    powers[start..start + len].to_vec()
 }
 
 /// `(2μ)²` per doubling of the image side, for a step from side `from` to side `to`:
@@ -1304,16 +1304,22 @@ mod tests {
     fn block_sides_bracket_the_optimum() {
         // √48 ≈ 6.9 → 8: its half and double.
         assert_eq!(block_sides_around(Some(48.0), 32, false), vec![4, 8, 16]);
-        // √300 ≈ 17.3 → 16, the double clamped to the largest side.
-        assert_eq!(block_sides_around(Some(300.0), 16, false), vec![8, 16]);
         assert_eq!(block_sides_around(Some(48.0), 32, true), vec![8, 16]);
-        // Unknown or degenerate p*: around 8; a tiny p* still gives sides ≥ 2.
+        // √300 ≈ 17.3 → 16 at the top of the range: the window shifts down.
+        assert_eq!(block_sides_around(Some(300.0), 16, false), vec![4, 8, 16]);
+        assert_eq!(block_sides_around(Some(300.0), 16, true), vec![8, 16]);
+        assert_eq!(block_sides_around(Some(1e6), 16, true), vec![8, 16]);
+        // A tiny p*: the window shifts up from 2.
+        assert_eq!(block_sides_around(Some(1.0), 32, false), vec![2, 4, 8]);
+        // Unknown or degenerate p*: around 8.
         assert_eq!(block_sides_around(None, 32, false), vec![4, 8, 16]);
         assert_eq!(
             block_sides_around(Some(f64::NAN), 32, false),
             vec![4, 8, 16]
         );
-        assert_eq!(block_sides_around(Some(1.0), 32, false), vec![2, 4]);
+        // A range too small for three.
+        assert_eq!(block_sides_around(Some(48.0), 2, false), vec![2]);
+        assert_eq!(block_sides_around(Some(48.0), 5, false), vec![2, 4]);
     }
 
     #[test]
