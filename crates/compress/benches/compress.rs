@@ -4,7 +4,8 @@
 //! masked-out corner. Also the Gram-versus-SVD choice per block shape.
 //!
 //! `cargo bench -p compress --bench compress` (env: `RES` = 256, `CUBE` = 32,
-//! `METHODS` = "adaptive,blocks:8,blocks:16,global,cpca-adaptive,cpca:64", `TOL` = 0.05).
+//! `METHODS` = "adaptive,blocks:8,blocks:16,global,cpca-adaptive,cpca:64", `TOL` = 0.05,
+//! `FACTOR_PATHS` = 0 skips the per-shape factor timing).
 
 use std::time::Instant;
 
@@ -197,6 +198,11 @@ fn main() -> anyhow::Result<()> {
             if r.second_pass { "  (second pass)" } else { "" }
         );
         if method == Method::Adaptive {
+            let b = &r.seconds.global_basis_split;
+            println!(
+                "  global basis: rows {:.2} s, Gram {:.2} s, Ritz {:.2} s, choosing N {:.2} s; sample {} rows",
+                b.rows, b.gram, b.eigen, b.choose, r.sample_rows
+            );
             println!(
                 "  estimate: slope {:?} μ {:?} p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
                 r.estimate.slope,
@@ -210,6 +216,9 @@ fn main() -> anyhow::Result<()> {
         }
     }
 
+    if env("FACTOR_PATHS", "1") == "0" {
+        return Ok(());
+    }
     // Gram/eigen versus thin SVD per block shape (p × N), both in f64.
     println!("\nfactor path per block shape (ms per block, max |σ_gram − σ_svd| / σ_max):");
     let n = 200;
@@ -226,6 +235,12 @@ fn main() -> anyhow::Result<()> {
             }
             Ok((t.elapsed().as_secs_f64() * 1e3 / reps as f64, s))
         };
+        if p > 4 * n {
+            // The Gram route's p³ eigen decomposition is hopeless here (tens of seconds).
+            let (ts, _) = time(FactorPath::Svd)?;
+            println!("  p {p:>5} × N {n}: gram        —     svd {ts:>9.3} ms  (auto: svd)");
+            continue;
+        }
         let (tg, sg) = time(FactorPath::Gram)?;
         let (ts, ss) = time(FactorPath::Svd)?;
         let gap = sg

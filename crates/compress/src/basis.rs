@@ -1,12 +1,41 @@
 //! The global light basis `V_g` (DESIGN §5.1, paper §4.1 and §5.1): the leading right singular
 //! vectors of a stratified random sample of transport rows.
+//!
+//! **Cache.** A [`BasisCache`] lives for one [`crate::compress`] call. It keeps the nested
+//! stratified sample, the light Gram matrix `FᵀF` of the fitted rows (or the rows themselves
+//! when `l` is too large for an `l × l` matrix), the held-out rows and the last Ritz basis, so
+//! that growing the sample (the stability loop below, or a retry of `compress`) only fetches
+//! and adds the new rows: nothing is recomputed from scratch.
+//!
+//! **Route.** Only the leading `N ≪ l` eigenvectors of `FᵀF` are needed, so there is no dense
+//! `l × l` eigen decomposition (≈ 9 l³ flops, 2·10¹² at l = 6144): a randomized block subspace
+//! iteration ([`ritz`]) with a few power steps and a Rayleigh–Ritz step costs
+//! `(q + 1) · 2 l² b` flops for `b ≈ 1.25 N` columns, warm-started from the previous sample's
+//! basis. The operator is the explicit light Gram while `l ≤` [`LIGHT_GRAM_MAX`]: it is built
+//! incrementally in `l²/2` flops per row (linear in the sample, so a doubling only pays for its
+//! new rows), and once the sample has more rows than `l / 2` one product with it is cheaper than
+//! going through the rows twice (`2 l² b` against `4 s l b`). Above that size (`l²` f64 would
+//! pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
+//!
+//! **N.** Under the default energy, `N` is chosen on held-out rows (every [`HOLD`]-th sampled
+//! row is left out of the fit): the smallest `N` whose estimated global loss
+//! `(P / h) ‖H (I − V_N V_Nᵀ)‖²` is at most `(1 − energy)` of the estimated `‖T‖²`. That is a
+//! consistent, unbiased estimate of the true loss of the fitted basis, so `N` converges as the
+//! sample grows (from above: a larger sample fits a better basis), and the sample is doubled
+//! until `N` changes by at most [`N_STABLE`] between doublings (at most [`GROW_MAX`] times the
+//! asked sample). With an explicit energy, or when the sample is every active row, `N` keeps
+//! that fraction of the fitted rows' energy (in-sample, as before).
 
-use faer::{Mat, MatRef, Side};
+use std::time::Instant;
+
+use faer::linalg::matmul::triangular::{self, BlockStructure};
+use faer::{Accum, Mat, MatRef, Side};
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use serde::Serialize;
 
-use crate::linalg::matmul;
+use crate::linalg::{matmul, par};
 use crate::rows::fetch_rows;
 
 use crate::{CompressError, TransportSource};
@@ -23,7 +52,7 @@ pub(crate) struct GlobalBasis {
     pub norm2_est: f64,
     /// The global loss estimate: on the held-out rows, or in-sample (optimistic).
     pub loss2_est: f64,
-    /// `[sample rows, N]` for nested stratified sub-samples (¼, ½, all): N's stability.
+    /// `[sample rows, N]` for every sample size evaluated (0: no N met the target).
     pub n_by_sample: Vec<[usize; 2]>,
     /// Whether N was chosen on held-out rows.
     pub held_out: bool,
@@ -40,191 +69,530 @@ impl GlobalBasis {
     }
 }
 
-/// One pixel drawn uniformly from each of `s` equal strata of `active` (raster order, so the
-/// strata are bands of the image); all of `active` when `s ≥ P`.
-pub(crate) fn stratified_sample(active: &[u32], s: usize, seed: u64) -> Vec<u32> {
-    let p = active.len();
-    if s >= p {
-        return active.to_vec();
-    }
-    let mut rng = Pcg64::seed_from_u64(seed);
-    (0..s)
-        .map(|k| {
-            let lo = k * p / s;
-            let hi = ((k + 1) * p / s).max(lo + 1);
-            active[rng.random_range(lo..hi)]
-        })
-        .collect()
+/// Wall seconds inside the global basis, summed over the calls of one compression.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BasisSeconds {
+    /// Fetching the sampled rows from the source (the bake of the sample).
+    pub rows: f64,
+    /// Adding the rows to the light Gram matrix.
+    pub gram: f64,
+    /// Subspace iterations and Rayleigh–Ritz steps.
+    pub eigen: f64,
+    /// Projecting the held-out rows and choosing N.
+    pub choose: f64,
 }
 
-/// Number of leading terms of `lambda` (descending energies) holding the fraction `energy`.
-fn count_for_energy(lambda: &[f64], energy: f64) -> usize {
-    let total: f64 = lambda.iter().sum();
-    if total <= 0.0 {
-        return 1;
+/// One sampled row in `HOLD` is held out of the fit to estimate the global loss.
+pub(crate) const HOLD: usize = 5;
+
+/// Largest light count whose `l × l` Gram matrix is kept (f64: 512 MiB at 8192).
+pub const LIGHT_GRAM_MAX: usize = 8192;
+
+/// `N` is stable when it changes by at most this fraction between two sample doublings.
+pub const N_STABLE: f64 = 0.25;
+
+/// The stability loop grows the sample to at most this many times the asked size.
+pub const GROW_MAX: usize = 2;
+
+/// Rows fetched per source call while sampling.
+const BATCH: usize = 1024;
+
+/// Power steps of a cold / warm-started subspace iteration.
+const ITERS_COLD: usize = 3;
+const ITERS_WARM: usize = 2;
+
+/// The fitted rows, as their light Gram or as the rows themselves.
+enum Fit {
+    /// Lower triangle of `FᵀF` (`l × l`), accumulated in f64.
+    Gram(Mat<f64>),
+    /// Batches of fitted rows (`rows × l` each).
+    Rows(Vec<Mat<f64>>),
+}
+
+/// One stratum `[lo, hi)` of the active pixels with the index of its sampled pixel.
+#[derive(Clone, Copy)]
+struct Cell {
+    lo: usize,
+    hi: usize,
+    chosen: usize,
+}
+
+/// What one compression keeps of its global-basis sample across sample growths and retries.
+pub(crate) struct BasisCache {
+    active: Vec<u32>,
+    lights: usize,
+    rng: Pcg64,
+    cells: Vec<Cell>,
+    taken: Vec<bool>,
+    sample: Vec<u32>,
+    fit: Fit,
+    fit_rows: usize,
+    /// Held-out rows in batches (`rows × l` each).
+    hold: Vec<Mat<f64>>,
+    hold_rows: usize,
+    norm2_fit: f64,
+    norm2_hold: f64,
+    max_abs: f32,
+    /// The last Ritz basis (warm start) and the N chosen with it.
+    warm: Option<(Mat<f64>, usize)>,
+    history: Vec<[usize; 2]>,
+    /// Time split.
+    pub seconds: BasisSeconds,
+}
+
+impl BasisCache {
+    /// An empty cache for the active pixels of a source with `lights` lights.
+    pub(crate) fn new(active: &[u32], lights: usize, seed: u64) -> BasisCache {
+        let fit = if lights <= LIGHT_GRAM_MAX {
+            Fit::Gram(Mat::zeros(lights, lights))
+        } else {
+            Fit::Rows(Vec::new())
+        };
+        BasisCache {
+            active: active.to_vec(),
+            lights,
+            rng: Pcg64::seed_from_u64(seed),
+            cells: Vec::new(),
+            taken: vec![false; active.len()],
+            sample: Vec::new(),
+            fit,
+            fit_rows: 0,
+            hold: Vec::new(),
+            hold_rows: 0,
+            norm2_fit: 0.0,
+            norm2_hold: 0.0,
+            max_abs: 0.0,
+            warm: None,
+            history: Vec::new(),
+            seconds: BasisSeconds::default(),
+        }
+    }
+
+    /// Grows the nested stratified sample to at least `target` rows (all active rows when
+    /// `target ≥ P`): the first sample has one pixel per stratum of `target` equal strata
+    /// (bands of the image in raster order); each doubling splits every stratum in two and
+    /// draws a pixel in the half without one, so every sample contains the smaller ones.
+    fn grow_to(
+        &mut self,
+        source: &dyn TransportSource,
+        target: usize,
+    ) -> Result<(), CompressError> {
+        let p = self.active.len();
+        let mut new: Vec<usize> = Vec::new();
+        if target >= p {
+            new.extend((0..p).filter(|&i| !self.taken[i]));
+        } else if self.cells.is_empty() {
+            for k in 0..target {
+                let lo = k * p / target;
+                let hi = ((k + 1) * p / target).max(lo + 1);
+                let chosen = self.rng.random_range(lo..hi);
+                self.cells.push(Cell { lo, hi, chosen });
+                new.push(chosen);
+            }
+        } else {
+            while self.sample.len() + new.len() < target {
+                let mut cells = Vec::with_capacity(2 * self.cells.len());
+                let before = new.len();
+                for c in &self.cells {
+                    if c.hi - c.lo < 2 {
+                        cells.push(*c);
+                        continue;
+                    }
+                    let mid = (c.lo + c.hi) / 2;
+                    let (lo_half, hi_half) = ((c.lo, mid), (mid, c.hi));
+                    let (own, other) = if c.chosen < mid {
+                        (lo_half, hi_half)
+                    } else {
+                        (hi_half, lo_half)
+                    };
+                    let pick = self.rng.random_range(other.0..other.1);
+                    cells.push(Cell {
+                        lo: own.0,
+                        hi: own.1,
+                        chosen: c.chosen,
+                    });
+                    cells.push(Cell {
+                        lo: other.0,
+                        hi: other.1,
+                        chosen: pick,
+                    });
+                    new.push(pick);
+                }
+                cells.sort_by_key(|c| c.lo);
+                self.cells = cells;
+                if new.len() == before {
+                    break;
+                }
+            }
+        }
+        let new: Vec<usize> = new.into_iter().filter(|&i| !self.taken[i]).collect();
+        for &i in &new {
+            self.taken[i] = true;
+        }
+        let pixels: Vec<u32> = new.iter().map(|&i| self.active[i]).collect();
+        for chunk in pixels.chunks(BATCH) {
+            self.add_rows(source, chunk)?;
+        }
+        Ok(())
+    }
+
+    /// Fetches `pixels` and adds them to the fit or the held-out rows.
+    fn add_rows(
+        &mut self,
+        source: &dyn TransportSource,
+        pixels: &[u32],
+    ) -> Result<(), CompressError> {
+        let l = self.lights;
+        let t0 = Instant::now();
+        let rows = fetch_rows(source, pixels)?;
+        self.seconds.rows += t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let base = self.sample.len();
+        let (fit_idx, hold_idx): (Vec<usize>, Vec<usize>) =
+            (0..pixels.len()).partition(|i| (base + i) % HOLD != HOLD - 1);
+        self.sample.extend_from_slice(pixels);
+        self.max_abs = rows.iter().fold(self.max_abs, |m, &x| m.max(x.abs()));
+        let f = Mat::from_fn(fit_idx.len(), l, |i, j| rows[fit_idx[i] * l + j] as f64);
+        let h = Mat::from_fn(hold_idx.len(), l, |i, j| rows[hold_idx[i] * l + j] as f64);
+        self.norm2_fit += f.squared_norm_l2();
+        self.norm2_hold += h.squared_norm_l2();
+        self.fit_rows += f.nrows();
+        if h.nrows() > 0 {
+            self.hold_rows += h.nrows();
+            self.hold.push(h);
+        }
+        match &mut self.fit {
+            Fit::Gram(g) if f.nrows() > 0 => triangular::matmul(
+                g.as_mut(),
+                BlockStructure::TriangularLower,
+                Accum::Add,
+                f.as_ref().transpose(),
+                BlockStructure::Rectangular,
+                f.as_ref(),
+                BlockStructure::Rectangular,
+                1.0,
+                par(),
+            ),
+            Fit::Gram(_) => {}
+            Fit::Rows(batches) => batches.push(f),
+        }
+        self.seconds.gram += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// `A Q` for `A = FᵀF` (plus `HᵀH` when `with_hold`); the Gram must be mirrored.
+    fn apply(&self, q: MatRef<'_, f64>, with_hold: bool) -> Mat<f64> {
+        let mut y = match &self.fit {
+            Fit::Gram(g) => matmul(g.as_ref(), q),
+            Fit::Rows(batches) => {
+                let mut y = Mat::<f64>::zeros(q.nrows(), q.ncols());
+                for f in batches {
+                    add_gram_product(&mut y, f.as_ref(), q);
+                }
+                y
+            }
+        };
+        if with_hold {
+            for h in &self.hold {
+                add_gram_product(&mut y, h.as_ref(), q);
+            }
+        }
+        y
+    }
+
+    /// `H Q` over the held-out batches (`h × b`).
+    fn hold_times(&self, q: MatRef<'_, f64>) -> Mat<f64> {
+        let mut out = Mat::<f64>::zeros(self.hold_rows, q.ncols());
+        let mut off = 0;
+        for h in &self.hold {
+            let part = matmul(h.as_ref(), q);
+            out.as_mut()
+                .subrows_mut(off, h.nrows())
+                .copy_from(part.as_ref());
+            off += h.nrows();
+        }
+        out
+    }
+
+    /// Copies the accumulated lower triangle of the light Gram into its upper triangle (the
+    /// next additions touch only the lower one).
+    fn mirror(&mut self) {
+        if let Fit::Gram(g) = &mut self.fit {
+            let l = g.nrows();
+            for j in 0..l {
+                for i in 0..j {
+                    g[(i, j)] = g[(j, i)];
+                }
+            }
+        }
+    }
+
+    /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
+    /// Returns the basis (`l × N`, orthonormal) and `N`.
+    fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
+        let l = self.lights;
+        let rows_in_op = if cv {
+            self.fit_rows
+        } else {
+            self.fit_rows + self.hold_rows
+        };
+        let cap = l.min(rows_in_op).max(1);
+        self.mirror();
+        let s = self.sample.len();
+        let norm2_all = self.norm2_fit + self.norm2_hold;
+        let mut b = match &self.warm {
+            Some((_, n)) => (n + n / 4 + 16).max(32),
+            None => (rows_in_op / 3).max(64),
+        }
+        .min(cap);
+        loop {
+            let t0 = Instant::now();
+            let iters = if self.warm.is_some() {
+                ITERS_WARM
+            } else {
+                ITERS_COLD
+            };
+            let mut rng = Pcg64::seed_from_u64(self.rng.random());
+            let warm = self.warm.as_ref().map(|w| w.0.as_ref());
+            let (v, lambda) = ritz(|q| self.apply(q, !cv), l, b, warm, iters, &mut rng)?;
+            self.seconds.eigen += t0.elapsed().as_secs_f64();
+            let exact = b == cap;
+            let accept = if exact { b } else { (b * 4 / 5).max(1) };
+            let t0 = Instant::now();
+            let n = if cv {
+                // Held-out loss of the first k Ritz vectors: ‖H‖² − Σ_{j<k} ‖H v_j‖².
+                let hv = self.hold_times(v.as_ref());
+                let h = self.hold_rows as f64;
+                let target = (1.0 - energy) * norm2_all / s as f64 * h;
+                let mut left = self.norm2_hold;
+                let mut found = None;
+                for k in 0..accept {
+                    left -= hv.col(k).squared_norm_l2();
+                    if left <= target {
+                        found = Some(k + 1);
+                        break;
+                    }
+                }
+                found
+            } else {
+                count_for_energy(&lambda[..accept], norm2_all, energy, exact)
+            };
+            self.seconds.choose += t0.elapsed().as_secs_f64();
+            match n {
+                Some(n) => {
+                    let basis = v.as_ref().subcols(0, n).to_owned();
+                    self.warm = Some((v, n));
+                    return Ok(Some(basis));
+                }
+                None if !exact => {
+                    b = (2 * b).min(cap);
+                    self.warm = Some((v, accept));
+                }
+                None => {
+                    self.warm = Some((v, accept));
+                    return Ok(None);
+                }
+            }
+        }
+    }
+}
+
+/// `y += Fᵀ (F q)`.
+fn add_gram_product(y: &mut Mat<f64>, f: MatRef<'_, f64>, q: MatRef<'_, f64>) {
+    let fq = matmul(f, q);
+    faer::linalg::matmul::matmul(
+        y.as_mut(),
+        Accum::Add,
+        f.transpose(),
+        fq.as_ref(),
+        1.0,
+        par(),
+    );
+}
+
+/// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
+/// semi-definite `l × l` operator `apply`: `b` columns (the columns of `warm` first, then
+/// uniform random ones), `iters` power steps with re-orthonormalisation, then a Rayleigh–Ritz
+/// step. Returns `b` orthonormal Ritz vectors and their Ritz values, descending; the sum of
+/// the first `k` Ritz values is the energy the first `k` vectors capture exactly (and at most
+/// the true top-`k` eigenvalue sum).
+pub(crate) fn ritz(
+    apply: impl Fn(MatRef<'_, f64>) -> Mat<f64>,
+    l: usize,
+    b: usize,
+    warm: Option<MatRef<'_, f64>>,
+    iters: usize,
+    rng: &mut Pcg64,
+) -> Result<(Mat<f64>, Vec<f64>), CompressError> {
+    let b = b.clamp(1, l);
+    let w = warm.map_or(0, |w| w.ncols().min(b));
+    let mut q = Mat::from_fn(l, b, |_, _| 0.0);
+    for j in 0..b {
+        for i in 0..l {
+            q[(i, j)] = match warm {
+                Some(wm) if j < w => wm[(i, j)],
+                _ => rng.random_range(-1.0..1.0),
+            };
+        }
+    }
+    let mut q = orthonormalise(q.as_ref());
+    for _ in 0..iters {
+        let y = apply(q.as_ref());
+        q = orthonormalise(y.as_ref());
+    }
+    let z = apply(q.as_ref());
+    let small = matmul(q.as_ref().transpose(), z.as_ref());
+    let small = Mat::from_fn(b, b, |i, j| 0.5 * (small[(i, j)] + small[(j, i)]));
+    let evd = small
+        .self_adjoint_eigen(Side::Lower)
+        .map_err(|_| CompressError::Factorization {
+            what: "Rayleigh–Ritz eigen decomposition",
+        })?;
+    let sdiag = evd.S().column_vector();
+    let lambda: Vec<f64> = (0..b).rev().map(|k| sdiag[k].max(0.0)).collect();
+    let u = Mat::from_fn(b, b, |i, j| evd.U()[(i, b - 1 - j)]);
+    Ok((matmul(q.as_ref(), u.as_ref()), lambda))
+}
+
+/// Number of leading terms of `lambda` (descending energies, a prefix of a spectrum whose
+/// total is `total`) holding the fraction `energy`; `None` when the prefix does not. With
+/// `complete` (the prefix is the whole spectrum) the count never fails.
+fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> Option<usize> {
+    if total <= 0.0 || lambda.is_empty() {
+        return Some(1);
     }
     if energy >= 1.0 {
         // Numerical rank of the sample.
         let tol = lambda[0] * 1e-26;
-        return lambda.iter().filter(|&&x| x > tol).count().max(1);
+        return Some(lambda.iter().filter(|&&x| x > tol).count().max(1));
     }
     let target = energy * total;
     let mut acc = 0.0;
     for (k, &x) in lambda.iter().enumerate() {
         acc += x;
         if acc >= target {
-            return k + 1;
+            return Some(k + 1);
         }
     }
-    lambda.len().max(1)
+    complete.then_some(lambda.len())
 }
 
-/// Descending eigenvalues of the Gram matrix of the smaller side of `s` (σ² of `s`).
-fn sample_energies(s: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
-    let g = if s.nrows() <= s.ncols() {
-        matmul(s, s.transpose())
-    } else {
-        matmul(s.transpose(), s)
-    };
-    let mut ev =
-        g.self_adjoint_eigenvalues(Side::Lower)
-            .map_err(|_| CompressError::Factorization {
-                what: "sample Gram eigenvalues",
-            })?;
-    ev.reverse();
-    Ok(ev.into_iter().map(|x| x.max(0.0)).collect())
-}
-
-/// One sampled row in `HOLD` is held out of the fit to estimate the global loss.
-pub(crate) const HOLD: usize = 5;
-
-/// Fits the global basis to a stratified sample of `sample_rows` active pixels.
-///
-/// `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1). With `held_out`,
-/// every [`HOLD`]-th sampled row is left out of the fit and the global loss is estimated on
-/// those rows: unbiased, where the in-sample loss underestimates it.
+/// Fits the global basis to the cached sample grown to `sample_rows` active pixels (see the
+/// module doc for the route and the choice of N).
 pub(crate) fn global_basis(
+    cache: &mut BasisCache,
     source: &dyn TransportSource,
-    active: &[u32],
     sample_rows: usize,
     energy: f64,
     held_out: bool,
-    seed: u64,
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
-    let sample = stratified_sample(active, sample_rows, seed);
-    let s = sample.len();
-    let rows = fetch_rows(source, &sample)?;
-    let scale = rows.iter().fold(0.0f32, |m, &x| m.max(x.abs())) as f64;
-    let inv = if scale > 0.0 { 1.0 / scale } else { 1.0 };
-    // Scaled sample, s × l.
-    let sm = Mat::from_fn(s, l, |i, j| rows[i * l + j] as f64 * inv);
-    let ratio = active.len() as f64 / s as f64;
-    let norm2_all = sm.squared_norm_l2();
-
-    let cv = held_out && s >= 64 && s < active.len() && scale > 0.0;
-    let (fit_rows, v, loss_rows): (Mat<f64>, Mat<f64>, Option<Mat<f64>>) = if cv {
-        let fit_idx: Vec<usize> = (0..s).filter(|i| i % HOLD != HOLD - 1).collect();
-        let hold_idx: Vec<usize> = (0..s).filter(|i| i % HOLD == HOLD - 1).collect();
-        let fit = Mat::from_fn(fit_idx.len(), l, |i, j| sm[(fit_idx[i], j)]);
-        let hold = Mat::from_fn(hold_idx.len(), l, |i, j| sm[(hold_idx[i], j)]);
-        let v = fit_basis(fit.as_ref(), energy)?;
-        (fit, v, Some(hold))
+    let p = cache.active.len();
+    cache.grow_to(source, sample_rows.min(p))?;
+    let limit = sample_rows.saturating_mul(GROW_MAX).min(p);
+    let (v, cv) = if energy >= 1.0 - 1e-8 {
+        (exact_basis(cache, source, energy)?, false)
+    } else if cache.max_abs == 0.0 {
+        (
+            Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
+            false,
+        )
     } else {
-        let v = fit_basis(sm.as_ref(), energy)?;
-        (sm.to_owned(), v, None)
+        loop {
+            let s = cache.sample.len();
+            let cv = held_out && s >= 64 && s < p;
+            let chosen = cache.choose(energy, cv)?;
+            let n = chosen.as_ref().map_or(0, |v| v.ncols());
+            let prev = cache.history.last().map_or(0, |h| h[1]);
+            cache.history.push([s, n]);
+            let stable = n > 0 && prev > 0 && (n as f64 - prev as f64).abs() <= N_STABLE * n as f64;
+            if !cv || stable || s >= limit {
+                let v = match chosen {
+                    Some(v) => v,
+                    // No N met the held-out target within the limit: every Ritz vector, and
+                    // the estimate tells the caller the budget is short.
+                    None => cache.warm.as_ref().map_or_else(
+                        || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
+                        |w| w.0.clone(),
+                    ),
+                };
+                break (v, cv);
+            }
+            cache.grow_to(source, (2 * s).min(p))?;
+        }
     };
 
     // Round to the f32 values the model stores; all error accounting uses these.
     let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
     let gram = matmul(v.as_ref().transpose(), v.as_ref());
 
-    // Budget estimates (unscaled units): the loss on the held-out rows when there are some,
-    // else on the sample itself (optimistic).
-    let lr = loss_rows.as_ref().unwrap_or(&sm);
-    let x = matmul(lr.as_ref(), v.as_ref());
-    let loss2 = crate::rows::global_loss2(lr.squared_norm_l2(), x.as_ref(), gram.as_ref());
-    let norm2_est = norm2_all * scale * scale * ratio;
-    let loss2_est = loss2 * scale * scale * active.len() as f64 / lr.nrows() as f64;
-
-    // In-sample N on nested stratified sub-samples of the fitted rows (every 4th, every 2nd,
-    // all): how N grows with the sample.
-    let mut n_by_sample = Vec::new();
-    let f = fit_rows.nrows();
-    if scale > 0.0 {
-        for step in [4usize, 2, 1] {
-            if f / step < 16 {
-                continue;
-            }
-            let idx: Vec<usize> = (0..f).step_by(step).collect();
-            let sub = Mat::from_fn(idx.len(), l, |i, j| fit_rows[(idx[i], j)]);
-            let lambda = sample_energies(sub.as_ref())?;
-            n_by_sample.push([idx.len(), count_for_energy(&lambda, energy)]);
-        }
-    }
+    // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
+    // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
+    let t0 = Instant::now();
+    let s = cache.sample.len();
+    let norm2_all = cache.norm2_fit + cache.norm2_hold;
+    let norm2_est = norm2_all * p as f64 / s as f64;
+    let loss2_est = if cv {
+        let x = cache.hold_times(v.as_ref());
+        let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), gram.as_ref());
+        loss2 * p as f64 / cache.hold_rows as f64
+    } else {
+        in_sample_loss2(cache, v.as_ref(), gram.as_ref()) * p as f64 / s as f64
+    };
+    cache.seconds.choose += t0.elapsed().as_secs_f64();
 
     Ok(GlobalBasis {
         v,
         gram,
-        sample,
+        sample: cache.sample.clone(),
         norm2_est,
         loss2_est,
-        n_by_sample,
+        n_by_sample: cache.history.clone(),
         held_out: cv,
     })
 }
 
-/// Leading right singular vectors of `sm` (rows × l) holding the fraction `energy` of its
-/// energy, orthonormal.
-fn fit_basis(sm: MatRef<'_, f64>, energy: f64) -> Result<Mat<f64>, CompressError> {
-    let (s, l) = (sm.nrows(), sm.ncols());
-    if sm.norm_max() == 0.0 {
+/// `Σ_sampled ‖t (I − V Vᵀ)‖²` for any `V` with Gram `G = VᵀV`, from the cached fit and
+/// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`.
+fn in_sample_loss2(cache: &mut BasisCache, v: MatRef<'_, f64>, g: MatRef<'_, f64>) -> f64 {
+    cache.mirror();
+    let av = cache.apply(v, true);
+    let m = matmul(v.transpose(), av.as_ref());
+    let mut tr = 0.0;
+    let mut trg = 0.0;
+    for i in 0..m.nrows() {
+        tr += m[(i, i)];
+        for j in 0..m.ncols() {
+            trg += g[(i, j)] * m[(j, i)];
+        }
+    }
+    (cache.norm2_fit + cache.norm2_hold - 2.0 * tr + trg).max(0.0)
+}
+
+/// Near-lossless energies: the thin SVD of the sampled rows (refetched), which resolves small
+/// singular values that a Gram matrix would square away.
+fn exact_basis(
+    cache: &BasisCache,
+    source: &dyn TransportSource,
+    energy: f64,
+) -> Result<Mat<f64>, CompressError> {
+    let l = source.lights();
+    let rows = fetch_rows(source, &cache.sample)?;
+    let s = cache.sample.len();
+    let scale = rows.iter().fold(0.0f32, |m, &x| m.max(x.abs())) as f64;
+    if scale == 0.0 {
         return Ok(Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }));
     }
-    if energy >= 1.0 - 1e-8 {
-        // Near-lossless: the thin SVD of Sᵀ resolves small singular values that the Gram
-        // matrix would square away.
-        let svd = sm
-            .transpose()
-            .thin_svd()
-            .map_err(|_| CompressError::Factorization { what: "sample SVD" })?;
-        let sv = svd.S().column_vector();
-        let lambda: Vec<f64> = (0..sv.nrows()).map(|k| sv[k] * sv[k]).collect();
-        let n = count_for_energy(&lambda, energy);
-        return Ok(svd.U().subcols(0, n).to_owned());
-    }
-    if s <= l {
-        // Gram of the sample rows (s × s), V = Sᵀ U Σ⁻¹, re-orthonormalised by QR.
-        let g = matmul(sm, sm.transpose());
-        let evd = g
-            .self_adjoint_eigen(Side::Lower)
-            .map_err(|_| CompressError::Factorization {
-                what: "sample Gram eigen decomposition",
-            })?;
-        let sdiag = evd.S().column_vector();
-        let lambda: Vec<f64> = (0..s).rev().map(|k| sdiag[k].max(0.0)).collect();
-        let n = count_for_energy(&lambda, energy);
-        let uvec = Mat::from_fn(s, n, |i, j| evd.U()[(i, s - 1 - j)]);
-        let mut vt = matmul(sm.transpose(), uvec.as_ref());
-        for j in 0..n {
-            let inv_sigma = 1.0 / lambda[j].sqrt().max(f64::MIN_POSITIVE);
-            for i in 0..l {
-                vt[(i, j)] *= inv_sigma;
-            }
-        }
-        return Ok(orthonormalise(vt.as_ref()));
-    }
-    // More sample rows than lights: eigenvectors of the l × l Gram SᵀS.
-    let g = matmul(sm.transpose(), sm);
-    let evd = g
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| CompressError::Factorization {
-            what: "light Gram eigen decomposition",
-        })?;
-    let sdiag = evd.S().column_vector();
-    let lambda: Vec<f64> = (0..l).rev().map(|k| sdiag[k].max(0.0)).collect();
-    let n = count_for_energy(&lambda, energy);
-    Ok(Mat::from_fn(l, n, |i, j| evd.U()[(i, l - 1 - j)]))
+    let sm = Mat::from_fn(s, l, |i, j| rows[i * l + j] as f64 / scale);
+    let svd = sm
+        .transpose()
+        .thin_svd()
+        .map_err(|_| CompressError::Factorization { what: "sample SVD" })?;
+    let sv = svd.S().column_vector();
+    let lambda: Vec<f64> = (0..sv.nrows()).map(|k| sv[k] * sv[k]).collect();
+    let total: f64 = lambda.iter().sum();
+    let n = count_for_energy(&lambda, total, energy, true).unwrap_or(lambda.len());
+    Ok(svd.U().subcols(0, n.min(sv.nrows())).to_owned())
 }
 
 /// Orthonormal basis of the column span of `a` (thin QR, Q factor), column signs kept.

@@ -28,6 +28,7 @@ mod cpca;
 pub mod file;
 mod leaf;
 pub mod linalg;
+mod memory;
 pub mod model;
 pub mod params;
 mod pipeline;
@@ -36,8 +37,10 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
+pub use basis::{BasisSeconds, GROW_MAX, LIGHT_GRAM_MAX, N_STABLE};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
+pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
 pub use pipeline::{CompressReport, Seconds, compress, compress_with_checkpoint};
 pub use settings::{CompressSettings, Method, Progress};

@@ -66,6 +66,69 @@ pub struct MuEstimate {
     pub predicted_clusters: Option<usize>,
 }
 
+/// Mean patch areas and the scale-local `μ_k = Σ n(p_k) / Σ n(p_{k+1})` between consecutive
+/// sides, summed over the centres that have every side: the sum weights each centre by its
+/// dimensionality, as the cost does, and μ is taken at each scale instead of one slope for all.
+/// `None` with fewer than two sides or a zero sum.
+pub fn scale_local(points: &[Vec<(usize, usize)>]) -> Option<(Vec<f64>, Vec<f64>)> {
+    let sides = points.iter().map(Vec::len).max().unwrap_or(0);
+    let full: Vec<&Vec<(usize, usize)>> = points.iter().filter(|p| p.len() == sides).collect();
+    if sides < 2 || full.is_empty() {
+        return None;
+    }
+    let areas: Vec<f64> = (0..sides)
+        .map(|k| full.iter().map(|c| c[k].0 as f64).sum::<f64>() / full.len() as f64)
+        .collect();
+    let sums: Vec<usize> = (0..sides)
+        .map(|k| full.iter().map(|c| c[k].1).sum())
+        .collect();
+    if sums.contains(&0) {
+        return None;
+    }
+    let mu = (0..sides - 1)
+        .map(|k| sums[k] as f64 / sums[k + 1] as f64)
+        .collect();
+    Some((areas, mu))
+}
+
+/// `p*` where splitting stops paying, from the scale-local μ: for the split of a block of
+/// `areas[k + 1]` pixels into children of `areas[k]`, eq. (27) gives `p*_k`, and the split pays
+/// (`d > 0`) exactly when `areas[k + 1] > p*_k`. Going down from the largest block, the
+/// answer is where `g = ln areas[k + 1] − ln p*_k` changes sign (interpolated linearly in
+/// `ln p`); `p*_k` at the smallest scale when every split pays, at the largest when none does.
+/// `r` is the branching the formula assumes (μ for r = 2 is `√μ₄`, the same slope).
+pub fn p_star_scale_local(n_global: usize, areas: &[f64], mu4: &[f64], r: f64) -> Option<f64> {
+    let k = mu4.len().min(areas.len().saturating_sub(1));
+    if k == 0 {
+        return None;
+    }
+    let star: Vec<f64> = (0..k)
+        .map(|i| {
+            let m = if r == 4.0 {
+                mu4[i]
+            } else {
+                mu4[i].powf(r.ln() / 4f64.ln())
+            };
+            // μ ≥ 1: splitting never pays at this scale.
+            p_star(n_global, m, r).unwrap_or(f64::INFINITY).max(1.0)
+        })
+        .collect();
+    let g: Vec<f64> = (0..k).map(|i| areas[i + 1].ln() - star[i].ln()).collect();
+    // From the top: the first scale (going down) whose split does not pay.
+    for i in (0..k).rev() {
+        if g[i] <= 0.0 {
+            if i + 1 < k && g[i + 1] > 0.0 && star[i].is_finite() {
+                // Crossing between the parents areas[i + 1] and areas[i + 2].
+                let (x0, x1) = (areas[i + 1].ln(), areas[i + 2].ln());
+                let t = -g[i] / (g[i + 1] - g[i]);
+                return Some((x0 + t * (x1 - x0)).exp());
+            }
+            return star[i].is_finite().then_some(star[i]);
+        }
+    }
+    Some(star[0])
+}
+
 /// Estimates μ from square patches of sides 2, 4, … up to `max_side` around `centres`, each
 /// truncated to the per-pixel squared budget `tau`.
 pub(crate) fn estimate_mu(
@@ -134,9 +197,16 @@ pub(crate) fn estimate_mu(
         est.mu_binary = Some(m2);
         est.p_star = p_star(basis.n(), m4, 4.0);
         est.p_star_binary = p_star(basis.n(), m2, 2.0);
-        est.predicted_clusters = est
-            .p_star_binary
-            .map(|p| ((active_count as f64 / p.max(1.0)).round() as usize).max(1));
     }
+    // Scale-local μ (see [`scale_local`]) replaces the single-slope p* where every side was
+    // measured; `mu` and `slope` stay the single-slope values (`p_star(N, mu, 4)` gives the
+    // single-slope p* back).
+    if let Some((areas, mu4)) = scale_local(&est.points) {
+        est.p_star = p_star_scale_local(basis.n(), &areas, &mu4, 4.0);
+        est.p_star_binary = p_star_scale_local(basis.n(), &areas, &mu4, 2.0);
+    }
+    est.predicted_clusters = est
+        .p_star_binary
+        .map(|p| ((active_count as f64 / p.max(1.0)).round() as usize).max(1));
     Ok(est)
 }

@@ -8,7 +8,7 @@ use faer::Mat;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::basis::{GlobalBasis, global_basis};
+use crate::basis::{BasisCache, BasisSeconds, GlobalBasis, global_basis};
 use crate::checkpoint::{Checkpoint, TileResult, Tiles};
 use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
 use crate::linalg::FactorPath;
@@ -22,8 +22,10 @@ use crate::{
 /// Wall and thread-summed times of a compression, in seconds.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Seconds {
-    /// Sampling rows and fitting `V_g` (wall).
+    /// Sampling rows and fitting `V_g` (wall, the last attempt).
     pub global_basis: f64,
+    /// Where the global basis time went, summed over every attempt (sample growth, retries).
+    pub global_basis_split: BasisSeconds,
     /// The §5.1 μ estimate (wall).
     pub mu_estimate: f64,
     /// The pass over all tiles (wall), including rows, projection and per-tile blocks.
@@ -156,8 +158,10 @@ pub fn compress_with_checkpoint(
     let t_start = Instant::now();
     let mut s = settings.clone();
     let mut retries = 0;
+    // The global-basis sample survives retries: a retry only fetches and adds the new rows.
+    let mut cache = None;
     loop {
-        match compress_once(source, &s, progress, checkpoint) {
+        match compress_once(source, &s, progress, checkpoint, &mut cache) {
             Err(CompressError::NoBlockBudget { .. })
                 if settings.energy.is_none()
                     && s.sample_rows < source.width() * source.height() =>
@@ -180,6 +184,7 @@ fn compress_once(
     settings: &CompressSettings,
     progress: &(dyn Fn(Progress) + Sync),
     checkpoint: Option<&Checkpoint>,
+    cache: &mut Option<BasisCache>,
 ) -> Result<(Model, CompressReport), CompressError> {
     let saved = checkpoint.map(|c| c.attempt(settings.sample_rows));
     let t_start = Instant::now();
@@ -215,16 +220,18 @@ fn compress_once(
     let basis = match saved.as_ref().and_then(|a| a.load_basis(l)) {
         Some(b) => b,
         None => {
-            // This fit is a function of the seed and sample size alone: loaded earlier
-            // attempts need no replay.
-            let _ = checkpoint.map(Checkpoint::take_replays);
+            let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
+            // Earlier attempts whose basis was loaded did not grow the cache: replay them, so
+            // this fit starts where it would in an uninterrupted run.
+            for rows in checkpoint.map(Checkpoint::take_replays).unwrap_or_default() {
+                global_basis(cache, source, rows, energy, settings.energy.is_none())?;
+            }
             let b = global_basis(
+                cache,
                 source,
-                &active,
                 settings.sample_rows,
                 energy,
                 settings.energy.is_none(),
-                settings.seed,
             )?;
             if let Some(a) = &saved {
                 a.save_basis(&b);
@@ -251,6 +258,9 @@ fn compress_once(
         ..Default::default()
     };
     report.seconds.global_basis = t0.elapsed().as_secs_f64();
+    if let Some(c) = cache.as_ref() {
+        report.seconds.global_basis_split = c.seconds.clone();
+    }
     progress(Progress {
         stage: "global basis",
         done: 1,

@@ -5,7 +5,7 @@ use faer::MatRef;
 
 use crate::CompressError;
 use crate::leaf::Leaf;
-use crate::linalg::{FactorPath, Spectrum, factor, gather_rows};
+use crate::linalg::{FactorPath, Spectrum, factor, gather_rows, matmul, smallest_n};
 use crate::rows::{Rect, TileData};
 
 /// Cost of a block, paper eq. (19): `c = n (p + N)` multiply-adds per frame.
@@ -104,11 +104,37 @@ fn quadrants(r: Rect, min_block: usize) -> Vec<Rect> {
     out
 }
 
+/// Blocks with more pixels than this are factored from their children's leading components
+/// (see [`merged`]) instead of from their rows.
+pub const MERGE_MIN: usize = 64;
+
+/// A child passes its parent the components it needs for a per-pixel budget this many times
+/// smaller than the one leaves keep: what it leaves out (at most this fraction of the keep
+/// budget, per level) only loosens the parent's tails, never the exact accounting.
+pub const MERGE_DELTA: f64 = 0.02;
+
 struct Node {
     rect: Rect,
     rows: Vec<usize>,
     spec: Spectrum,
     x: faer::Mat<f64>,
+    /// `U_kᵀ X` for the first `k` vectors the parent merges (`k × N`).
+    w: faer::Mat<f64>,
+}
+
+fn rows_in(tile: &TileData, width: u32, rect: Rect) -> Vec<usize> {
+    tile.pixels
+        .iter()
+        .enumerate()
+        .filter(|&(_, &p)| rect.contains(p % width, p / width))
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// `U_kᵀ X` for the vectors a parent merges.
+fn merge_rows(spec: &Spectrum, x: MatRef<'_, f64>, p: usize, ctx: &BlockCtx<'_>) -> faer::Mat<f64> {
+    let k = spec.smallest_n(MERGE_DELTA * ctx.tau_keep * p as f64);
+    spec.coefficients(x, k)
 }
 
 fn node(
@@ -117,27 +143,100 @@ fn node(
     rect: Rect,
     ctx: &BlockCtx<'_>,
 ) -> Result<Option<Node>, CompressError> {
-    let rows: Vec<usize> = tile
-        .pixels
-        .iter()
-        .enumerate()
-        .filter(|&(_, &p)| rect.contains(p % width, p / width))
-        .map(|(i, _)| i)
-        .collect();
+    let rows = rows_in(tile, width, rect);
     if rows.is_empty() {
         return Ok(None);
     }
+    direct(tile, rect, rows, ctx).map(Some)
+}
+
+/// A node factored from its own rows, with nothing for a parent to merge.
+fn direct(
+    tile: &TileData,
+    rect: Rect,
+    rows: Vec<usize>,
+    ctx: &BlockCtx<'_>,
+) -> Result<Node, CompressError> {
     let x = gather_rows(tile.x.as_ref(), &rows);
     let spec = factor(x.as_ref(), ctx.path)?;
-    Ok(Some(Node {
+    let w = faer::Mat::zeros(0, x.ncols());
+    Ok(Node {
         rect,
         rows,
         spec,
         x,
-    }))
+        w,
+    })
 }
 
-fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx<'_>) -> Leaf {
+/// A node factored from its children: with `X_j ≈ U_j W_j` (each child's first `k_j`
+/// vectors, `U_j` orthonormal, residual `R_j ⟂ U_j`), the parent's rows are `X = B Z + R` with
+/// `B = blockdiag(U_j)` orthonormal and `Z` the stacked `W_j`, so `XᵀX = ZᵀZ + RᵀR`. The SVD
+/// `Z = U_Z Σ V_Zᵀ` gives the parent's vectors `U = B U_Z`, which capture exactly
+/// `Σ_{i<n} σ_i²` of `X`: the tails `‖X‖² − Σ_{i<n} σ_i²` are exact for this `U` and exceed the
+/// optimal ones by at most `‖R‖²`. The factorisation costs `(Σ k_j)² N` instead of `p N²` or
+/// `p² N`: much less wherever the children are low dimensional.
+fn merged(
+    rect: Rect,
+    rows: Vec<usize>,
+    x: faer::Mat<f64>,
+    children: &[&Node],
+    ctx: &BlockCtx<'_>,
+) -> Result<Node, CompressError> {
+    let big_n = x.ncols();
+    let kz: usize = children.iter().map(|c| c.w.nrows()).sum();
+    let mut z = faer::Mat::<f64>::zeros(kz, big_n);
+    let mut off = 0;
+    for c in children {
+        z.as_mut()
+            .subrows_mut(off, c.w.nrows())
+            .copy_from(c.w.as_ref());
+        off += c.w.nrows();
+    }
+    let sz = factor(z.as_ref(), FactorPath::Auto)?;
+    let e = x.squared_norm_l2();
+    let resid = (e - sz.energy()).max(0.0);
+    let p = rows.len();
+    let mut tails: Vec<f64> = sz.tails.iter().map(|t| t + resid).collect();
+    let mut sigma = sz.sigma.clone();
+    // Columns the leaves and the parent can ask for.
+    let k = smallest_n(&tails, MERGE_DELTA * ctx.tau_keep * p as f64).min(sigma.len());
+    sigma.truncate(k);
+    tails.truncate(k + 1);
+    // U = B U_Z, in the parent's row order.
+    let mut pos = vec![usize::MAX; rows.last().map_or(0, |&r| r + 1)];
+    for (i, &r) in rows.iter().enumerate() {
+        pos[r] = i;
+    }
+    let mut u = faer::Mat::<f64>::zeros(p, k);
+    let mut off = 0;
+    for c in children {
+        let kc = c.w.nrows();
+        if kc > 0 && k > 0 {
+            let part = matmul(
+                c.spec.u.as_ref().subcols(0, kc),
+                sz.u.as_ref().subrows(off, kc).subcols(0, k),
+            );
+            for (i, &r) in c.rows.iter().enumerate() {
+                let pi = pos[r];
+                for j in 0..k {
+                    u[(pi, j)] = part[(i, j)];
+                }
+            }
+        }
+        off += kc;
+    }
+    let w = sz.coefficients(z.as_ref(), k);
+    Ok(Node {
+        rect,
+        rows,
+        spec: Spectrum { u, sigma, tails },
+        x,
+        w,
+    })
+}
+
+fn leaf_of(tile: &TileData, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
     let p = nd.rows.len();
     let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
     let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
@@ -155,66 +254,111 @@ fn leaf_of(tile: &TileData, nd: Node, ctx: &BlockCtx<'_>) -> Leaf {
 /// `c′` is the cost of its children *after their own best subdivision* (computed bottom-up,
 /// down to `min_block`): with leaf children this is eq. (22) exactly, and looking further
 /// down keeps a split that pays only two levels deeper, so the result is never worse than any
-/// fixed block size the tree contains.
+/// fixed block size the tree contains. Blocks above [`MERGE_MIN`] pixels are factored from
+/// their children's leading components ([`merged`]).
 pub(crate) fn quadtree(
     tile: &TileData,
     width: u32,
     ctx: &BlockCtx<'_>,
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let mut stats = TreeStats::default();
-    let Some(root) = node(tile, width, tile.rect, ctx)? else {
+    let rows = rows_in(tile, width, tile.rect);
+    let Some(root) = subtree(tile, width, tile.rect, rows, ctx, &mut stats)? else {
         return Ok((Vec::new(), stats));
     };
-    let (_, mut leaves) = best_subtree(tile, width, root, ctx, &mut stats)?;
+    let mut leaves = root.leaves;
     leaves.sort_by_key(|l| (l.rect.y0, l.rect.x0));
     Ok((leaves, stats))
 }
 
-fn best_subtree(
+/// A node with the cost and leaves of its best subdivision.
+struct Sub {
+    node: Node,
+    cost: f64,
+    leaves: Vec<Leaf>,
+}
+
+fn subtree(
     tile: &TileData,
     width: u32,
-    nd: Node,
+    rect: Rect,
+    rows: Vec<usize>,
     ctx: &BlockCtx<'_>,
     stats: &mut TreeStats,
-) -> Result<(f64, Vec<Leaf>), CompressError> {
-    let p = nd.rows.len();
-    let n = nd.spec.smallest_n(ctx.tau * p as f64);
-    let c = cost(n, p, ctx.n_global);
-    let kids = if n == 0 {
+) -> Result<Option<Sub>, CompressError> {
+    if rows.is_empty() {
+        return Ok(None);
+    }
+    let x = gather_rows(tile.x.as_ref(), &rows);
+    let kids = if x.norm_max() == 0.0 {
         Vec::new()
     } else {
-        quadrants(nd.rect, ctx.min_block)
+        quadrants(rect, ctx.min_block)
     };
     let mut children = Vec::new();
     for r in kids {
-        if let Some(ch) = node(tile, width, r, ctx)? {
+        let child_rows: Vec<usize> = rows
+            .iter()
+            .copied()
+            .filter(|&i| {
+                let p = tile.pixels[i];
+                r.contains(p % width, p / width)
+            })
+            .collect();
+        if let Some(ch) = subtree(tile, width, r, child_rows, ctx, stats)? {
             children.push(ch);
         }
     }
+    let p = rows.len();
+    let nd = if p > MERGE_MIN && !children.is_empty() {
+        let refs: Vec<&Node> = children.iter().map(|c| &c.node).collect();
+        merged(rect, rows, x, &refs, ctx)?
+    } else {
+        let spec = factor(x.as_ref(), ctx.path)?;
+        let w = merge_rows(&spec, x.as_ref(), p, ctx);
+        Node {
+            rect,
+            rows,
+            spec,
+            x,
+            w,
+        }
+    };
+    let n = nd.spec.smallest_n(ctx.tau * p as f64);
+    let c = cost(n, p, ctx.n_global);
     if children.is_empty() {
-        return Ok((c, vec![leaf_of(tile, nd, ctx)]));
+        let leaves = vec![leaf_of(tile, &nd, ctx)];
+        return Ok(Some(Sub {
+            node: nd,
+            cost: c,
+            leaves,
+        }));
     }
     let nj: Vec<usize> = children
         .iter()
-        .map(|ch| ch.spec.smallest_n(ctx.tau * ch.rows.len() as f64))
+        .map(|ch| ch.node.spec.smallest_n(ctx.tau * ch.node.rows.len() as f64))
         .collect();
     stats.splits_tried += 1;
     if let Some(m) = mu(n, &nj) {
         stats.mu_sum += m;
         stats.mu_count += 1;
     }
-    let mut c_split = 0.0;
-    let mut leaves = Vec::new();
-    for ch in children {
-        let (cc, l) = best_subtree(tile, width, ch, ctx, stats)?;
-        c_split += cc;
-        leaves.extend(l);
-    }
+    let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
     if c - c_split > 0.0 {
         stats.splits_taken += 1;
-        Ok((c_split, leaves))
+        let leaves = children.into_iter().flat_map(|ch| ch.leaves).collect();
+        Ok(Some(Sub {
+            node: nd,
+            cost: c_split,
+            leaves,
+        }))
     } else {
-        Ok((c, vec![leaf_of(tile, nd, ctx)]))
+        let leaves = vec![leaf_of(tile, &nd, ctx)];
+        Ok(Some(Sub {
+            node: nd,
+            cost: c,
+            leaves,
+        }))
     }
 }
 
@@ -237,7 +381,7 @@ pub(crate) fn fixed_blocks(
                 h: (b as u32).min(r.y0 + r.h - y0),
             };
             if let Some(nd) = node(tile, width, rect, ctx)? {
-                leaves.push(leaf_of(tile, nd, ctx));
+                leaves.push(leaf_of(tile, &nd, ctx));
             }
         }
     }

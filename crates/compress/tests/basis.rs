@@ -1,0 +1,115 @@
+//! The global basis count N: right where the answer is known (low rank plus noise), stable as
+//! the sample grows, and close to the N that every row would give.
+
+mod common;
+
+use compress::{CompressSettings, DenseSource, Method, N_STABLE, compress};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// `rank` components with energies ∝ 1/(k+1) (the weakest holds ≈ 1/(rank·ln rank) of the
+/// energy) plus white noise holding about `noise_frac` of it, on `w × h` pixels and
+/// `l = 6 r²` lights.
+fn low_rank_plus_noise(
+    w: usize,
+    h: usize,
+    r: usize,
+    rank: usize,
+    noise_frac: f64,
+    seed: u64,
+) -> DenseSource {
+    let l = 6 * r * r;
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let b: Vec<f64> = (0..rank * l).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let sig: Vec<f64> = (0..rank).map(|k| (1.0 / (k as f64 + 1.0)).sqrt()).collect();
+    // Per-entry signal variance: Σ σ_k² · E[a²] E[b²] = Σ σ_k² / 9.
+    let signal_var: f64 = sig.iter().map(|s| s * s).sum::<f64>() / 9.0;
+    let noise_amp = (3.0 * noise_frac * signal_var).sqrt();
+    let mut t = vec![0.0f32; w * h * l];
+    for p in 0..w * h {
+        let a: Vec<f64> = (0..rank).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for j in 0..l {
+            let s: f64 = (0..rank).map(|k| a[k] * sig[k] * b[k * l + j]).sum();
+            t[p * l + j] = (s + noise_amp * rng.random_range(-1.0..1.0)) as f32;
+        }
+    }
+    DenseSource {
+        width: w,
+        height: h,
+        lights: l,
+        t,
+        mask: Vec::new(),
+    }
+}
+
+/// Low rank 12 plus 0.01 % noise: the target loss (ε²/2 = 0.125 %) sits between the noise
+/// and the weakest component (≈ 2.7 %), so the right N is 12, at every sample size.
+#[test]
+fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
+    let src = low_rank_plus_noise(64, 64, 6, 12, 1e-4, 7);
+    let s = CompressSettings {
+        method: Method::Blocks(8),
+        sample_rows: 128,
+        mu_centres: 0,
+        ..Default::default()
+    };
+    let (m, r) = compress(&src, &s, &|_| {})?;
+    eprintln!(
+        "N by sample {:?}, held out {}",
+        r.n_by_sample, r.loss_estimated_on_held_out_rows
+    );
+    assert!(r.loss_estimated_on_held_out_rows);
+    assert!(r.n_by_sample.len() >= 2, "no stability check");
+    for &[rows, n] in &r.n_by_sample {
+        assert_eq!(n, 12, "N {n} at {rows} sample rows");
+    }
+    assert_eq!(r.n_global, 12);
+    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    Ok(())
+}
+
+/// On the structured scene, N from a 512-row sample is stable between the last two
+/// doublings and within 25 % of the N of every row (exact), and the held-out estimate of the
+/// global loss is within 30 % of the true one.
+#[test]
+fn n_is_stable_and_near_the_all_rows_n() -> anyhow::Result<()> {
+    let src = common::structured(64, 64, 6, 40.0);
+    let run = |sample_rows| {
+        let s = CompressSettings {
+            method: Method::Blocks(8),
+            sample_rows,
+            mu_centres: 0,
+            ..Default::default()
+        };
+        compress(&src, &s, &|_| {})
+    };
+    let (_, all) = run(4096)?;
+    let (m, r) = run(512)?;
+    eprintln!(
+        "all rows: N {}; sample: N by sample {:?}, est. loss {:.4e} true {:.4e}",
+        all.n_global, r.n_by_sample, r.global_loss_estimate, r.global_loss
+    );
+    assert!(!all.loss_estimated_on_held_out_rows);
+    assert!(r.loss_estimated_on_held_out_rows);
+    let k = r.n_by_sample.len();
+    assert!(k >= 2);
+    let (prev, last) = (
+        r.n_by_sample[k - 2][1] as f64,
+        r.n_by_sample[k - 1][1] as f64,
+    );
+    assert!(
+        prev > 0.0 && (last - prev).abs() <= N_STABLE * last,
+        "N {prev} → {last}"
+    );
+    let ratio = r.n_global as f64 / all.n_global as f64;
+    assert!(
+        (0.9..=1.25).contains(&ratio),
+        "N {} vs {}",
+        r.n_global,
+        all.n_global
+    );
+    let est = r.global_loss_estimate / r.global_loss;
+    assert!((0.7..=1.3).contains(&est), "loss estimate off by {est}");
+    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    Ok(())
+}
