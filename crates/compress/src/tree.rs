@@ -263,7 +263,7 @@ pub(crate) fn quadtree(
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let mut stats = TreeStats::default();
     let rows = rows_in(tile, width, tile.rect);
-    let Some(root) = subtree(tile, width, tile.rect, rows, ctx, &mut stats)? else {
+    let Some(root) = subtree(tile, width, tile.rect, rows, ctx, &mut stats, MERGE_MIN)? else {
         return Ok((Vec::new(), stats));
     };
     let mut leaves = root.leaves;
@@ -285,6 +285,7 @@ fn subtree(
     rows: Vec<usize>,
     ctx: &BlockCtx<'_>,
     stats: &mut TreeStats,
+    merge_min: usize,
 ) -> Result<Option<Sub>, CompressError> {
     if rows.is_empty() {
         return Ok(None);
@@ -305,12 +306,12 @@ fn subtree(
                 r.contains(p % width, p / width)
             })
             .collect();
-        if let Some(ch) = subtree(tile, width, r, child_rows, ctx, stats)? {
+        if let Some(ch) = subtree(tile, width, r, child_rows, ctx, stats, merge_min)? {
             children.push(ch);
         }
     }
     let p = rows.len();
-    let nd = if p > MERGE_MIN && !children.is_empty() {
+    let nd = if p > merge_min && !children.is_empty() {
         let refs: Vec<&Node> = children.iter().map(|c| &c.node).collect();
         merged(rect, rows, x, &refs, ctx)?
     } else {
@@ -398,4 +399,94 @@ pub(crate) fn single_leaf(
     let spec = factor(x, ctx.path)?;
     let k = spec.smallest_n(ctx.tau_keep * pixels.len() as f64);
     Ok(Leaf::new(rect, pixels, x, &spec, k, ctx.gram.as_ref()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A 64 × 64 tile whose rows mix a few smooth patterns, with a sharp edge and noise, so
+    /// that blocks have varied dimensionality.
+    fn tile(n: usize) -> TileData {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        let basis: Vec<Vec<f64>> = (0..12)
+            .map(|_| (0..n).map(|_| rng.random_range(-1.0..1.0)).collect())
+            .collect();
+        let pixels: Vec<u32> = (0..64 * 64).collect();
+        let x = faer::Mat::from_fn(64 * 64, n, |i, j| {
+            let (px, py) = ((i % 64) as f64 / 64.0, (i / 64) as f64 / 64.0);
+            let mut v = 0.0;
+            for (k, b) in basis.iter().enumerate() {
+                let w = ((k as f64 + 1.0) * (px * 3.1 + py * 1.7)).sin() / (k as f64 + 1.0);
+                let edge = if px + 0.3 * py > 0.6 && k % 3 == 0 {
+                    2.0
+                } else {
+                    1.0
+                };
+                v += w * edge * b[j];
+            }
+            v + 1e-3 * (((i * 31 + j * 17) % 101) as f64 / 101.0 - 0.5)
+        });
+        let norm2 = x.squared_norm_l2();
+        TileData {
+            rect: Rect {
+                x0: 0,
+                y0: 0,
+                w: 64,
+                h: 64,
+            },
+            pixels,
+            x,
+            norm2,
+            loss2: 0.0,
+        }
+    }
+
+    /// Factoring parents from their children's components makes the decisions of factoring
+    /// every block from its rows: the same leaves with the same n, and tails within the
+    /// merge's bound.
+    #[test]
+    fn merged_parents_decide_as_direct_ones() -> Result<(), CompressError> {
+        let n = 40;
+        let td = tile(n);
+        let gram = faer::Mat::<f64>::identity(n, n);
+        let tau = 1e-3 * td.norm2 / (64.0 * 64.0);
+        let ctx = BlockCtx {
+            n_global: n,
+            gram: &gram,
+            tau,
+            tau_keep: tau * 0.25,
+            min_block: 2,
+            path: FactorPath::Auto,
+        };
+        let run = |merge_min| -> Result<Vec<(Rect, usize, f64)>, CompressError> {
+            let mut stats = TreeStats::default();
+            let rows: Vec<usize> = (0..td.pixels.len()).collect();
+            let sub = subtree(&td, 64, td.rect, rows, &ctx, &mut stats, merge_min)?
+                .ok_or(CompressError::NoActivePixels)?;
+            let mut out: Vec<(Rect, usize, f64)> = sub
+                .leaves
+                .iter()
+                .map(|l| {
+                    let p = l.pixels.len() as f64;
+                    let k = smallest_n(&l.tails, tau * p);
+                    (l.rect, k, l.tails[k])
+                })
+                .collect();
+            out.sort_by_key(|a| (a.0.y0, a.0.x0));
+            Ok(out)
+        };
+        let direct = run(usize::MAX)?;
+        let merged = run(MERGE_MIN)?;
+        assert!(direct.len() > 4, "the tile was not split: {}", direct.len());
+        assert_eq!(direct.len(), merged.len());
+        for (d, m) in direct.iter().zip(&merged) {
+            assert_eq!(d.0, m.0);
+            assert_eq!(d.1, m.1, "n at {:?}", d.0);
+            let p = (d.0.w * d.0.h) as f64;
+            assert!(m.2 <= d.2 + 6.0 * MERGE_DELTA * ctx.tau_keep * p + 1e-12 * td.norm2);
+        }
+        Ok(())
+    }
 }

@@ -93,3 +93,27 @@ fn splitting_does_not_pay_when_every_quadrant_is_full_rank() -> anyhow::Result<(
     assert!(mf.cost_total() > m.cost_total());
     Ok(())
 }
+
+/// With one μ at every scale, the scale-local p* is eq. (27) exactly (wherever it falls among
+/// the measured areas); with μ falling towards small blocks, it sits where the split stops
+/// paying.
+#[test]
+fn scale_local_p_star_matches_eq_27_for_a_constant_mu() {
+    use compress::params::{p_star, p_star_scale_local};
+    let areas = [16.0, 64.0, 256.0, 1024.0];
+    for mu in [0.3, 0.4, 0.5, 0.6] {
+        let want = p_star(100, mu, 4.0).unwrap_or(f64::NAN);
+        let got = p_star_scale_local(100, &areas, &[mu; 3], 4.0).unwrap_or(f64::NAN);
+        assert!((got / want - 1.0).abs() < 1e-9, "μ {mu}: {got} vs {want}");
+    }
+    // N = 20: splitting 1024 pays (μ = 0.3: p* = 5.7 < 1024), splitting 256 does not
+    // (μ = 0.9: p* = 520 > 256), so the crossing lies between 256 and 1024, and the best
+    // fixed block is 256.
+    let got = p_star_scale_local(20, &areas, &[0.9, 0.9, 0.3], 4.0).unwrap_or(f64::NAN);
+    assert!(got > 256.0 && got < 1024.0, "{got}");
+    // Every split pays: p* from the smallest scale; none pays: from the largest.
+    let all = p_star_scale_local(20, &areas, &[0.3, 0.3, 0.3], 4.0).unwrap_or(f64::NAN);
+    assert!((all - p_star(20, 0.3, 4.0).unwrap_or(f64::NAN)).abs() < 1e-9);
+    let none = p_star_scale_local(20, &areas, &[0.9, 0.9, 0.95], 4.0).unwrap_or(f64::NAN);
+    assert!((none - p_star(20, 0.95, 4.0).unwrap_or(f64::NAN)).abs() < 1e-9);
+}
