@@ -198,13 +198,9 @@ pub(crate) fn estimate_mu(
         est.p_star = p_star(basis.n(), m4, 4.0);
         est.p_star_binary = p_star(basis.n(), m2, 2.0);
     }
-    // Scale-local μ (see [`scale_local`]) replaces the single-slope p* where every side was
-    // measured; `mu` and `slope` stay the single-slope values (`p_star(N, mu, 4)` gives the
-    // single-slope p* back).
-    if let Some((areas, mu4)) = scale_local(&est.points) {
-        est.p_star = p_star_scale_local(basis.n(), &areas, &mu4, 4.0);
-        est.p_star_binary = p_star_scale_local(basis.n(), &areas, &mu4, 2.0);
-    }
+    // The scale-local form ([`scale_local`], [`p_star_scale_local`]) is not used for the
+    // reported p*: on the synthetic bench scene it moved p* further from the best fixed block
+    // (306 against 213 for the single slope at 128², best block 64).
     est.predicted_clusters = est
         .p_star_binary
         .map(|p| ((active_count as f64 / p.max(1.0)).round() as usize).max(1));
