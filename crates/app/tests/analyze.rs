@@ -171,7 +171,8 @@ fn every_compression_meets_its_tolerance() {
             "{} at ε = {tol}: ‖T − T̃‖/‖T‖ = {e}",
             r["method"]
         );
-        assert!(num(r, "image_rel_rms") > 0.0 && num(r, "frame_ms") > 0.0);
+        assert!(num(r, "image_rel_rms") > 0.0);
+        assert!(num(r, "frame_ms") >= num(r, "frame_ms_min") && num(r, "frame_ms_min") > 0.0);
         // Not a theorem, a sanity bound: the truncated directions carry little of a real
         // environment's energy, so the relit error sits well below ε (about ε/20 here).
         assert!(num(r, "image_rel_rms") < tol, "{:?}", r);
@@ -201,7 +202,7 @@ fn check_front(x_key: &str, flag: &str) {
 
 #[test]
 fn pareto_fronts_are_monotone_and_undominated() {
-    check_front("frame_ms", "pareto_time");
+    check_front("frame_ms_min", "pareto_time");
     check_front("cost_per_pixel", "pareto_cost");
 }
 

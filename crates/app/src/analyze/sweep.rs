@@ -318,7 +318,13 @@ pub(crate) fn accuracy(
             });
         }
     }
-    let front_t = pareto(&pts.iter().map(|p| (p.ms, p.rel_rms)).collect::<Vec<_>>());
+    // Time is the fastest of the timed frames: other jobs on the machine only ever add to a
+    // frame, so the minimum is the stable estimate (the median is in the CSV beside it).
+    let front_t = pareto(
+        &pts.iter()
+            .map(|p| (p.ms_min, p.rel_rms))
+            .collect::<Vec<_>>(),
+    );
     let front_c = pareto(&pts.iter().map(|p| (p.cost, p.rel_rms)).collect::<Vec<_>>());
     let header = [
         "method",
@@ -363,12 +369,13 @@ pub(crate) fn accuracy(
     for (stem, xs, front, xl, caption) in [
         (
             "accuracy_time",
-            pts.iter().map(|p| p.ms).collect::<Vec<_>>(),
+            pts.iter().map(|p| p.ms_min).collect::<Vec<_>>(),
             &front_t,
-            format!("frame time, ms ({timer_name})"),
+            format!("fastest frame, ms ({timer_name})"),
             "Headline: relit-image error against a⊙(T L), averaged over the environments and \
-             rotations, versus the median frame time; one line per method through the \
-             tolerances, the black line is the Pareto front.",
+             rotations, versus the frame time (the fastest of the timed frames; the median is \
+             in the CSV); one line per method through the tolerances, the black line is the \
+             Pareto front.",
         ),
         (
             "accuracy_cost",
@@ -423,10 +430,10 @@ pub(crate) fn accuracy(
     let mut headline = json!({ "timer": timer_name, "points": pts.len() });
     if let (Some(a), Some(g)) = (at("adaptive", 0.05), at("global", 0.05)) {
         headline["adaptive_vs_global_at_0.05"] = json!({
-            "adaptive": { "ms": a.ms, "cost": a.cost, "image_rel_rms": a.rel_rms, "psnr": a.psnr },
-            "global": { "ms": g.ms, "cost": g.cost, "image_rel_rms": g.rel_rms, "psnr": g.psnr },
+            "adaptive": { "ms": a.ms, "ms_min": a.ms_min, "cost": a.cost, "image_rel_rms": a.rel_rms, "psnr": a.psnr },
+            "global": { "ms": g.ms, "ms_min": g.ms_min, "cost": g.cost, "image_rel_rms": g.rel_rms, "psnr": g.psnr },
             "cost_ratio": g.cost / a.cost,
-            "time_ratio": g.ms / a.ms,
+            "time_ratio": g.ms_min / a.ms_min,
         });
     }
     headline["pareto_time"] = json!(
