@@ -105,7 +105,7 @@ fn quadrants(r: Rect, min_block: usize) -> Vec<Rect> {
 }
 
 /// Blocks with more pixels than this are factored from their children's leading components
-/// (see [`merged`]) instead of from their rows.
+/// (see `merged` in this module) instead of from their rows.
 pub const MERGE_MIN: usize = 64;
 
 /// A child passes its parent the components it needs for a per-pixel budget this many times
