@@ -6,7 +6,7 @@ pub const LIGHT: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
     include_str!("../../../shaders/light.wgsl")
 );
-/// Pass 2, entry point `block_coeffs`.
+/// Pass 2, entry points `block_coeffs` (L_g in a uniform binding) and `block_coeffs_storage`.
 pub const BLOCKS: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
     include_str!("../../../shaders/blocks.wgsl")
@@ -27,7 +27,11 @@ pub const COPY: &str = include_str!("../../../shaders/copy.wgsl");
 /// Every shader with its name and entry points (for validation and pipeline creation).
 pub const ALL: [(&str, &str, &[&str]); 5] = [
     ("light.wgsl", LIGHT, &["splat", "normalize", "project"]),
-    ("blocks.wgsl", BLOCKS, &["block_coeffs"]),
+    (
+        "blocks.wgsl",
+        BLOCKS,
+        &["block_coeffs", "block_coeffs_storage"],
+    ),
     ("pixels.wgsl", PIXELS, &["surface", "background"]),
     ("tonemap.wgsl", TONEMAP, &["tonemap"]),
     ("copy.wgsl", COPY, &["copy"]),

@@ -319,6 +319,31 @@ fn models_split_across_storage_bindings_render_the_same() {
 }
 
 #[test]
+fn pass_2_without_a_64_kib_uniform_binding_reads_l_g_from_storage() {
+    let Some(_) = common::gpu() else { return };
+    // Below 64 KiB of uniform binding, pass 2 takes its storage entry point: same image.
+    let gpu = Gpu::new_with_limits(AdapterPreference::Software, |l| {
+        l.max_uniform_buffer_binding_size = 16 * 1024
+    })
+    .expect("device with 16 KiB uniform bindings");
+    let model = random_model(&spec(23));
+    let env = sky_environment_with_res(&SkyParams::default(), 16);
+    for params in [
+        FrameParams {
+            yaw_deg: 41.0,
+            ..Default::default()
+        },
+        FrameParams {
+            accuracy: Some(0.05),
+            ..Default::default()
+        },
+    ] {
+        let rel = check(&gpu, &model, &env, &params, "storage L_g");
+        eprintln!("storage L_g: rel error {rel:e}");
+    }
+}
+
+#[test]
 fn bad_models_are_clear_errors() {
     let Some(gpu) = common::gpu() else { return };
     let env = sky_environment_with_res(&SkyParams::default(), 8);

@@ -25,7 +25,8 @@ mod wgpu_util;
 
 use layout::{FrameUniform, GpuBlock, GpuEnvPixel, PackedU, pack_u, pack_w};
 use wgpu_util::{
-    bind, dispatch, module, pipeline, read_mapped, scoped, storage, too_large, wait, zeroed,
+    bind, bind_with, dispatch, module, pipeline, read_mapped, scoped, storage, too_large, wait,
+    zeroed,
 };
 
 /// Pixels per pass-3 workgroup (one tile of `U_i`).
@@ -35,6 +36,9 @@ pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
 /// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
 pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
+/// Bytes of the uniform binding through which pass 2 reads `L_g` (`LG_UNIFORM` vec4s in
+/// `blocks.wgsl`); larger `N` read it from storage.
+const LG_UNIFORM_BYTES: u64 = 4096 * 16;
 /// Env texels per pass-1 `splat` invocation (`SPLAT_RUN` in `light.wgsl`).
 const SPLAT_RUN: u32 = 8;
 /// How long a frame or readback may take before the device counts as lost.
@@ -271,6 +275,9 @@ impl Relighter {
         let lights = model.lights();
         let su = wgpu::BufferUsages::empty();
 
+        // Pass 2 reads L_g through a uniform binding of LG_UNIFORM_BYTES where it fits.
+        let lg_uniform = n_global as u64 * 16 <= LG_UNIFORM_BYTES
+            && limits.max_uniform_buffer_binding_size >= LG_UNIFORM_BYTES;
         let pipelines = {
             let light = module(device, "light.wgsl", shaders::LIGHT);
             let blocks = module(device, "blocks.wgsl", shaders::BLOCKS);
@@ -280,7 +287,11 @@ impl Relighter {
                 splat: pipeline(device, &light, "splat"),
                 normalize: pipeline(device, &light, "normalize"),
                 project: pipeline(device, &light, "project"),
-                coeffs: pipeline(device, &blocks, "block_coeffs"),
+                coeffs: if lg_uniform {
+                    pipeline(device, &blocks, "block_coeffs")
+                } else {
+                    pipeline(device, &blocks, "block_coeffs_storage")
+                },
                 surface: pipeline(device, &pix, "surface"),
                 background: pipeline(device, &pix, "background"),
                 tonemap: pipeline(device, &tm, "tonemap"),
@@ -321,8 +332,16 @@ impl Relighter {
         let lg = zeroed(
             device,
             "lg",
-            (n_global * 16) as u64,
-            wgpu::BufferUsages::STORAGE,
+            if lg_uniform {
+                LG_UNIFORM_BYTES
+            } else {
+                n_global as u64 * 16
+            },
+            if lg_uniform {
+                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::UNIFORM
+            } else {
+                wgpu::BufferUsages::STORAGE
+            },
             bind_limit,
         )?;
         let light_buf = zeroed(
@@ -477,19 +496,25 @@ impl Relighter {
             &[(0, &frame_buf), (4, &basis_buf), (6, &lg), (7, &light_buf)],
         );
         let w_chunks = upload_chunks(device, "w", w_packed, su, bind_limit, |tiles, data| {
-            bind(
+            let common: [(u32, &wgpu::Buffer); 6] = [
+                (0, &frame_buf),
+                (1, &blocks_buf),
+                (2, tiles),
+                (3, data),
+                (5, &coeffs),
+                (6, &row_block_buf),
+            ];
+            let lg_entry = if lg_uniform {
+                (7, lg.as_entire_binding())
+            } else {
+                (4, lg.as_entire_binding())
+            };
+            bind_with(
                 device,
                 "block_coeffs",
                 &pipelines.coeffs,
-                &[
-                    (0, &frame_buf),
-                    (1, &blocks_buf),
-                    (2, tiles),
-                    (3, data),
-                    (4, &lg),
-                    (5, &coeffs),
-                    (6, &row_block_buf),
-                ],
+                &common,
+                vec![lg_entry],
             )
         })?;
         let u_chunks = upload_chunks(device, "u", u_packed, su, bind_limit, |tiles, data| {

@@ -78,17 +78,33 @@ pub(super) fn bind(
     pipeline: &wgpu::ComputePipeline,
     entries: &[(u32, &wgpu::Buffer)],
 ) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
+    bind_with(device, label, pipeline, entries, Vec::new())
+}
+
+/// [`bind`] with further entries given as binding resources (e.g. part of a buffer).
+pub(super) fn bind_with(
+    device: &wgpu::Device,
+    label: &str,
+    pipeline: &wgpu::ComputePipeline,
+    entries: &[(u32, &wgpu::Buffer)],
+    extra: Vec<(u32, wgpu::BindingResource<'_>)>,
+) -> wgpu::BindGroup {
+    let mut all: Vec<wgpu::BindGroupEntry<'_>> = entries
         .iter()
         .map(|(binding, buf)| wgpu::BindGroupEntry {
             binding: *binding,
             resource: buf.as_entire_binding(),
         })
         .collect();
+    all.extend(
+        extra
+            .into_iter()
+            .map(|(binding, resource)| wgpu::BindGroupEntry { binding, resource }),
+    );
     device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some(label),
         layout: &pipeline.get_bind_group_layout(0),
-        entries: &entries,
+        entries: &all,
     })
 }
 
