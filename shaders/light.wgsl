@@ -5,13 +5,13 @@
 // bilinearly, at their rotated directions R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
 // frame). The weights sum to one, so no energy is lost at any rotation.
 // `normalize`: L_j = l_energy_j / Δω_j (radiance on the bake cubemap, plain floats).
-// `project`: one workgroup per global basis vector k, L_g[k] = Σ_j V_g[j, k] L_j, each
+// `project`: one workgroup per 4 global basis vectors k, L_g[k] = Σ_j V_g[j, k] L_j, each
 // invocation summing a strided share of j, then a tree reduction (blocked summation).
 
 @group(0) @binding(1) var<storage, read> env_dir: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> l_energy: array<atomic<u32>>;
-@group(0) @binding(4) var<storage, read> basis_t: array<f32>;
+@group(0) @binding(4) var<storage, read> basis_q: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
 @group(0) @binding(6) var<storage, read_write> lg: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> light: array<vec4<f32>>;
@@ -110,31 +110,51 @@ fn normalize(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 }
 
 const PROJECT_WG: u32 = 64u;
-var<workgroup> partial: array<vec3<f32>, PROJECT_WG>;
+// Red, green and blue partial sums of the workgroup's 4 basis vectors.
+var<workgroup> partial_r: array<vec4<f32>, PROJECT_WG>;
+var<workgroup> partial_g: array<vec4<f32>, PROJECT_WG>;
+var<workgroup> partial_b: array<vec4<f32>, PROJECT_WG>;
 
+// One workgroup per quad of 4 global basis vectors k = 4 kq .. 4 kq + 3 (the basis is stored
+// l × quads vec4s, j-major, N padded to a multiple of 4 with zero columns): each invocation
+// sums a strided share of j with one vec4 load of V_g and one of L per texel, then a tree
+// reduction (blocked summation).
 @compute @workgroup_size(64)
 fn project(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
-    let k = wid.x + wid.y * nwg.x;
-    var acc = vec3<f32>(0.0);
-    if k < frame.n_global {
-        let row = k * frame.lights;
+    let kq = wid.x + wid.y * nwg.x;
+    let quads = (frame.n_global + 3u) / 4u;
+    var r = vec4<f32>(0.0);
+    var g = vec4<f32>(0.0);
+    var b = vec4<f32>(0.0);
+    if kq < quads {
         for (var j = lid.x; j < frame.lights; j += PROJECT_WG) {
-            acc += basis_t[row + j] * light[j].xyz;
+            let v = basis_q[j * quads + kq];
+            let l = light[j];
+            r += v * l.x;
+            g += v * l.y;
+            b += v * l.z;
         }
     }
-    partial[lid.x] = acc;
+    partial_r[lid.x] = r;
+    partial_g[lid.x] = g;
+    partial_b[lid.x] = b;
     workgroupBarrier();
     for (var s = PROJECT_WG / 2u; s > 0u; s >>= 1u) {
         if lid.x < s {
-            partial[lid.x] += partial[lid.x + s];
+            partial_r[lid.x] += partial_r[lid.x + s];
+            partial_g[lid.x] += partial_g[lid.x + s];
+            partial_b[lid.x] += partial_b[lid.x + s];
         }
         workgroupBarrier();
     }
-    if lid.x == 0u && k < frame.n_global {
-        lg[k] = vec4<f32>(partial[0], 0.0);
+    if lid.x < 4u && kq < quads {
+        let k = 4u * kq + lid.x;
+        if k < frame.n_global {
+            lg[k] = vec4<f32>(partial_r[0][lid.x], partial_g[0][lid.x], partial_b[0][lid.x], 0.0);
+        }
     }
 }

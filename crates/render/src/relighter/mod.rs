@@ -298,16 +298,17 @@ impl Relighter {
             }
         };
 
-        // Pass 1 data: V_gᵀ (N × l) and the bake texels' solid angles.
-        let mut basis_t = vec![0.0f32; n_global * lights];
+        // Pass 1 data: V_g as l × ⌈N/4⌉ vec4s (4 consecutive basis vectors per vec4, N padded
+        // with zero columns) and the bake texels' solid angles.
+        let quads = n_global.div_ceil(4);
+        let mut basis_t = vec![0.0f32; lights * quads * 4];
         for j in 0..lights {
-            for k in 0..n_global {
-                basis_t[k * lights + j] = model.basis[j * n_global + k];
-            }
+            basis_t[j * quads * 4..j * quads * 4 + n_global]
+                .copy_from_slice(&model.basis[j * n_global..(j + 1) * n_global]);
         }
         let basis_buf = storage(
             device,
-            "basis_t",
+            "basis (V_g)",
             bytemuck::cast_slice(&basis_t),
             su,
             bind_limit,
@@ -876,7 +877,7 @@ impl Relighter {
                 dispatch(pass, self.lights.div_ceil(64), max);
                 pass.set_pipeline(&self.pipelines.project);
                 pass.set_bind_group(0, &self.project_bind, &[]);
-                dispatch(pass, self.n_global, max);
+                dispatch(pass, self.n_global.div_ceil(4), max);
             }
             1 => {
                 pass.set_pipeline(&self.pipelines.coeffs);
