@@ -266,16 +266,28 @@ pub(crate) fn quadtree(
     let Some(root) = subtree(tile, width, tile.rect, rows, ctx, &mut stats, MERGE_MIN)? else {
         return Ok((Vec::new(), stats));
     };
-    let mut leaves = root.leaves;
+    let mut leaves: Vec<Leaf> = root
+        .chosen
+        .iter()
+        .map(|nd| leaf_of(tile, nd, ctx))
+        .collect();
     leaves.sort_by_key(|l| (l.rect.y0, l.rect.x0));
     Ok((leaves, stats))
 }
 
-/// A node with the cost and leaves of its best subdivision.
+/// A node with the cost and the blocks of its best subdivision. The leaves are made only for
+/// the blocks the root finally keeps (a leaf's exact tails cost `k N²`).
 struct Sub {
-    node: Node,
+    /// The node itself when it is split (else it is `chosen[0]`).
+    own: Option<Node>,
     cost: f64,
-    leaves: Vec<Leaf>,
+    chosen: Vec<Node>,
+}
+
+impl Sub {
+    fn node(&self) -> &Node {
+        self.own.as_ref().unwrap_or(&self.chosen[0])
+    }
 }
 
 fn subtree(
@@ -312,7 +324,7 @@ fn subtree(
     }
     let p = rows.len();
     let nd = if p > merge_min && !children.is_empty() {
-        let refs: Vec<&Node> = children.iter().map(|c| &c.node).collect();
+        let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
         merged(rect, rows, x, &refs, ctx)?
     } else {
         let spec = factor(x.as_ref(), ctx.path)?;
@@ -328,16 +340,18 @@ fn subtree(
     let n = nd.spec.smallest_n(ctx.tau * p as f64);
     let c = cost(n, p, ctx.n_global);
     if children.is_empty() {
-        let leaves = vec![leaf_of(tile, &nd, ctx)];
         return Ok(Some(Sub {
-            node: nd,
+            own: None,
             cost: c,
-            leaves,
+            chosen: vec![nd],
         }));
     }
     let nj: Vec<usize> = children
         .iter()
-        .map(|ch| ch.node.spec.smallest_n(ctx.tau * ch.node.rows.len() as f64))
+        .map(|ch| {
+            let node = ch.node();
+            node.spec.smallest_n(ctx.tau * node.rows.len() as f64)
+        })
         .collect();
     stats.splits_tried += 1;
     if let Some(m) = mu(n, &nj) {
@@ -347,18 +361,17 @@ fn subtree(
     let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
     if c - c_split > 0.0 {
         stats.splits_taken += 1;
-        let leaves = children.into_iter().flat_map(|ch| ch.leaves).collect();
+        let chosen = children.into_iter().flat_map(|ch| ch.chosen).collect();
         Ok(Some(Sub {
-            node: nd,
+            own: Some(nd),
             cost: c_split,
-            leaves,
+            chosen,
         }))
     } else {
-        let leaves = vec![leaf_of(tile, &nd, ctx)];
         Ok(Some(Sub {
-            node: nd,
+            own: None,
             cost: c,
-            leaves,
+            chosen: vec![nd],
         }))
     }
 }
@@ -466,8 +479,9 @@ mod tests {
             let sub = subtree(&td, 64, td.rect, rows, &ctx, &mut stats, merge_min)?
                 .ok_or(CompressError::NoActivePixels)?;
             let mut out: Vec<(Rect, usize, f64)> = sub
-                .leaves
+                .chosen
                 .iter()
+                .map(|nd| leaf_of(&td, nd, &ctx))
                 .map(|l| {
                     let p = l.pixels.len() as f64;
                     let k = smallest_n(&l.tails, tau * p);
