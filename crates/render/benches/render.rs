@@ -4,8 +4,10 @@
 //! plain buffer copy as the bandwidth roofline. GPU time comes from timestamp queries where the
 //! adapter has them, otherwise submit → done.
 //!
-//! `cargo bench -p render` (add `RELIGHT_BENCH_1024=1` for 1024² runs; `RELIGHT_BENCH_HW=1`
-//! prefers a hardware adapter).
+//! `cargo bench -p render` (add `RELIGHT_BENCH_1024=1` for 1024² runs, `RELIGHT_BENCH_SIZES=512`
+//! to pick sizes; `RELIGHT_BENCH_HW=1` prefers a hardware adapter; `-- nothing` skips
+//! criterion's sampling and keeps the summary). On a CPU adapter every stage is also timed by
+//! the process's CPU time, which measures the work whatever else runs on a shared machine.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -636,8 +638,20 @@ fn main() {
                 let measured = b.frame_ms / a.frame_ms;
                 let passes = (b.stage_ms[1] + b.stage_ms[2]) / (a.stage_ms[1] + a.stage_ms[2]);
                 let target = matches!((base, res), ("global_pca", 512) | ("dense_TL", 256));
+                let by_cpu = match (a.stage_cpu_ms, b.stage_cpu_ms) {
+                    (Some(x), Some(y)) => {
+                        let frame = y.iter().sum::<f64>() / x.iter().sum::<f64>();
+                        let passes = (y[1] + y[2]) / (x[1] + x[2]);
+                        format!(
+                            "; by CPU time {frame:6.2}× all stages ({:3.0} %), {passes:6.2}× passes 2 + 3 ({:3.0} %)",
+                            100.0 * frame / predicted,
+                            100.0 * passes / predicted
+                        )
+                    }
+                    _ => String::new(),
+                };
                 println!(
-                    "  over {base:<10} at {res}²: predicted {predicted:6.2}×, measured {measured:6.2}× whole frame ({:3.0} %), {passes:6.2}× passes 2 + 3 ({:3.0} %){}",
+                    "  over {base:<10} at {res}²: predicted {predicted:6.2}×, measured {measured:6.2}× whole frame ({:3.0} %), {passes:6.2}× passes 2 + 3 ({:3.0} %){by_cpu}{}",
                     100.0 * measured / predicted,
                     100.0 * passes / predicted,
                     if target { "  [target ≥ 80 %]" } else { "" }

@@ -3,9 +3,10 @@
 //!
 //! Per frame, three WGSL compute passes (`shaders/`) evaluate `B = a ⊙ U W V_gᵀ L`:
 //! 1. rotate the environment and project it onto the global basis, `L_g = V_gᵀ L` (N × 3);
-//! 2. per block, `c_i = W_i L_g` (n_i × 3), one invocation per row, the rows of consecutive
+//! 2. per block, `c_i = W_i L_g` (n_i × 3), one invocation per 4 rows, the rows of consecutive
 //!    blocks packed into full workgroups;
-//! 3. per pixel: `B_x = a_x ⊙ Σ_k U_i[x, k] c_i[k]`; pixels that see the environment show it;
+//! 3. per pixel: `B_x = a_x ⊙ Σ_k U_i[x, k] c_i[k]`, one invocation per 4 pixels of a block;
+//!    pixels that see the environment show it;
 //!
 //! then exposure, tone map and sRGB into a texture. Every pass has an f64 twin in [`cpu`].
 //! Device setup ([`Gpu`]) is apart from the passes ([`Relighter`]), which take

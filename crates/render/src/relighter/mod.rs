@@ -1,12 +1,17 @@
 //! The GPU relighter: pipelines and buffers of the three passes and the output pass (DESIGN §7).
 //!
-//! The model is uploaded once, in tiles laid out for coalesced reads: the rows of all `W_i`
-//! in tiles of [`W_TILE`] consecutive rows (`N × count`, m-major) and `U_i` in pixel tiles of
-//! [`U_TILE`] pixels (`n × len`, k-major). Tiles are packed into chunks no larger than one storage binding, and
-//! each chunk is dispatched with its own bind group, so a model larger than a binding (a 1024²
-//! global-PCA model) is split rather than clamped; a single tile that cannot fit is an error.
-//! The environment is uploaded once per [`Relighter::set_environment`]; a frame writes only
-//! the 96-byte frame uniform (and the block table when the truncation changes).
+//! The model is uploaded once, in tiles laid out for coalesced vec4 reads: the rows of all
+//! `W_i` in tiles of [`W_TILE`] consecutive rows (`N × ⌈count/4⌉` vec4s, m-major, 4 rows per
+//! vec4) and `U_i` in pixel tiles of at most [`U_TILE`] pixels of one block (`n × ⌈len/4⌉`
+//! vec4s, k-major, 4 pixels per vec4); one invocation evaluates 4 rows or 4 pixels. Tiles are
+//! packed into chunks no larger than one storage binding, and each chunk is dispatched with
+//! its own bind group, so a model larger than a binding (a 1024² global-PCA model) is split
+//! rather than clamped; a single tile that cannot fit is an error. The environment is uploaded
+//! once per [`Relighter::set_environment`]; a frame writes only the 96-byte frame uniform (and
+//! the block table when the truncation changes).
+//!
+//! Every GPU call runs inside error scopes ([`RenderError::OutOfMemory`],
+//! [`RenderError::Gpu`]); once the device is lost, every call is [`RenderError::DeviceLost`].
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -29,9 +34,10 @@ use wgpu_util::{
     zeroed,
 };
 
-/// Pixels per pass-3 workgroup (one tile of `U_i`).
+/// Pixels per pass-3 workgroup (one tile of `U_i`, 16 invocations of 4 pixels).
 pub const U_TILE: usize = 64;
-/// Rows of `W` (consecutive in block order, across blocks) per pass-2 workgroup.
+/// Rows of `W` (consecutive in block order, across blocks) per pass-2 workgroup (16
+/// invocations of 4 rows).
 pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
 /// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
