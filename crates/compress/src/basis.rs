@@ -17,14 +17,16 @@
 //! going through the rows twice (`2 l² b` against `4 s l b`). Above that size (`l²` f64 would
 //! pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
 //!
-//! **N.** Under the default energy, `N` is chosen on held-out rows (every [`HOLD`]-th sampled
-//! row is left out of the fit): the smallest `N` whose estimated global loss
-//! `(P / h) ‖H (I − V_N V_Nᵀ)‖²` is at most `(1 − energy)` of the estimated `‖T‖²`. That is a
-//! consistent, unbiased estimate of the true loss of the fitted basis, so `N` converges as the
-//! sample grows (from above: a larger sample fits a better basis), and the sample is doubled
-//! until `N` changes by at most [`N_STABLE`] between doublings (at most [`GROW_MAX`] times the
-//! asked sample). With an explicit energy, or when the sample is every active row, `N` keeps
-//! that fraction of the fitted rows' energy (in-sample, as before).
+//! **N.** `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1: "the number
+//! of eigenvectors needed to capture most of the total energy"). Under the default energy every
+//! [`HOLD`]-th sampled row is held out of the fit, and the global loss of the basis is estimated
+//! on those rows (unbiased, where the in-sample loss is optimistic); when that estimate leaves
+//! the blocks too little of the budget, `compress` retries with a twice larger sample, which
+//! this cache extends. Choosing `N` on the held-out rows instead (the smallest `N` whose
+//! held-out loss is half the budget) was tried and is not used: at the sample sizes one can
+//! afford it is far too large on real scenes (the default scene at 256², R = 32: N = 2467 from
+//! 8192 rows against 698 in-sample from 16384, and three times the cost per pixel), because a
+//! basis fitted to a few thousand rows generalises slowly.
 
 use std::time::Instant;
 
@@ -87,12 +89,6 @@ pub(crate) const HOLD: usize = 5;
 
 /// Largest light count whose `l × l` Gram matrix is kept (f64: 512 MiB at 8192).
 pub const LIGHT_GRAM_MAX: usize = 8192;
-
-/// `N` is stable when it changes by at most this fraction between two sample doublings.
-pub const N_STABLE: f64 = 0.25;
-
-/// The stability loop grows the sample to at most this many times the asked size.
-pub const GROW_MAX: usize = 2;
 
 /// Rows fetched per source call while sampling.
 const BATCH: usize = 1024;
@@ -338,7 +334,6 @@ impl BasisCache {
         };
         let cap = l.min(rows_in_op).max(1);
         self.mirror();
-        let s = self.sample.len();
         let norm2_all = self.norm2_fit + self.norm2_hold;
         let mut b = match &self.warm {
             Some((_, n)) => (n + n / 4 + 16).max(32),
@@ -359,24 +354,10 @@ impl BasisCache {
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
-            let n = if cv {
-                // Held-out loss of the first k Ritz vectors: ‖H‖² − Σ_{j<k} ‖H v_j‖².
-                let hv = self.hold_times(v.as_ref());
-                let h = self.hold_rows as f64;
-                let target = (1.0 - energy) * norm2_all / s as f64 * h;
-                let mut left = self.norm2_hold;
-                let mut found = None;
-                for k in 0..accept {
-                    left -= hv.col(k).squared_norm_l2();
-                    if left <= target {
-                        found = Some(k + 1);
-                        break;
-                    }
-                }
-                found
-            } else {
-                count_for_energy(&lambda[..accept], norm2_all, energy, exact)
-            };
+            // In-sample: the fraction `energy` of the operator's rows (the fitted ones when
+            // some are held out, whose loss then only estimates the budget).
+            let total = if cv { self.norm2_fit } else { norm2_all };
+            let n = count_for_energy(&lambda[..accept], total, energy, exact);
             self.seconds.choose += t0.elapsed().as_secs_f64();
             match n {
                 Some(n) => {
@@ -489,7 +470,6 @@ pub(crate) fn global_basis(
     let l = source.lights();
     let p = cache.active.len();
     cache.grow_to(source, sample_rows.min(p))?;
-    let limit = sample_rows.saturating_mul(GROW_MAX).min(p);
     let (v, cv) = if energy >= 1.0 - 1e-8 {
         (exact_basis(cache, source, energy)?, false)
     } else if cache.max_abs == 0.0 {
@@ -498,28 +478,19 @@ pub(crate) fn global_basis(
             false,
         )
     } else {
-        loop {
-            let s = cache.sample.len();
-            let cv = held_out && s >= 64 && s < p;
-            let chosen = cache.choose(energy, cv)?;
-            let n = chosen.as_ref().map_or(0, |v| v.ncols());
-            let prev = cache.history.last().map_or(0, |h| h[1]);
-            cache.history.push([s, n]);
-            let stable = n > 0 && prev > 0 && (n as f64 - prev as f64).abs() <= N_STABLE * n as f64;
-            if !cv || stable || s >= limit {
-                let v = match chosen {
-                    Some(v) => v,
-                    // No N met the held-out target within the limit: every Ritz vector, and
-                    // the estimate tells the caller the budget is short.
-                    None => cache.warm.as_ref().map_or_else(
-                        || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
-                        |w| w.0.clone(),
-                    ),
-                };
-                break (v, cv);
-            }
-            cache.grow_to(source, (2 * s).min(p))?;
-        }
+        let s = cache.sample.len();
+        let cv = held_out && s >= 64 && s < p;
+        let chosen = cache.choose(energy, cv)?;
+        cache
+            .history
+            .push([s, chosen.as_ref().map_or(0, |v| v.ncols())]);
+        let v = chosen.unwrap_or_else(|| {
+            cache.warm.as_ref().map_or_else(
+                || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
+                |w| w.0.clone(),
+            )
+        });
+        (v, cv)
     };
 
     // Round to the f32 values the model stores; all error accounting uses these.

@@ -10,10 +10,9 @@
 //! `compress` is pure linear algebra: it knows nothing of scenes or GPUs.
 //!
 //! Pipeline ([`compress`]): a stratified random sample of rows gives the global basis `V_g`
-//! (the smallest `N` whose loss on held-out sample rows is at most `ε²/2` of `‖T‖²`, the sample
-//! doubled until `N` is stable within [`N_STABLE`]; [`CompressSettings::energy`] overrides with
-//! an in-sample energy fraction; see `basis.rs` for the incremental Gram and the randomized
-//! eigensolver); every tile of rows is fetched
+//! (energy `1 − ε²/2` of the fitted rows, the loss estimated on held-out rows;
+//! [`CompressSettings::energy`] overrides; see `basis.rs` for the sample cache, the incremental
+//! Gram and the randomized eigensolver); every tile of rows is fetched
 //! from the [`TransportSource`], projected (`X = T V_g`) and factored by the chosen
 //! [`Method`]; a final truncation makes `‖T − T̃‖_F ≤ ε ‖T‖_F` exact (see `leaf.rs`: each leaf
 //! keeps spare vectors and exact tail energies, so the budget, which needs `‖T‖_F` and the
@@ -40,7 +39,7 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
-pub use basis::{BasisSeconds, GROW_MAX, LIGHT_GRAM_MAX, N_STABLE};
+pub use basis::{BasisSeconds, LIGHT_GRAM_MAX};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
 pub use memory::{memory_estimate, memory_estimate_for};

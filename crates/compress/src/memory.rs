@@ -1,21 +1,21 @@
 //! An upper estimate of the heap a compression needs, before any work starts, so that a
 //! caller can refuse sizes that cannot fit.
 
-use crate::basis::{GROW_MAX, LIGHT_GRAM_MAX};
+use crate::basis::LIGHT_GRAM_MAX;
 use crate::{CompressSettings, Method};
 
 /// Rows per source call while sampling (`basis.rs`) and per projection chunk (`rows.rs`).
 const SAMPLE_BATCH: f64 = 1024.0;
 const PROJECT_CHUNK: f64 = 256.0;
 /// Matrix-product packing buffers and factorisation workspaces a worker touches (measured).
-const WORKSPACE: f64 = 2e6;
+const WORKSPACE: f64 = 3e6;
 
 /// Peak heap bytes of [`crate::compress`] for an image of `width × height` pixels (all of
 /// them taken as active) and `lights` lights with `settings`, not counting the source.
 ///
 /// The global basis count is not known before the sample is fitted, so the estimate takes its
-/// largest possible value `N = min(l, s)` (`s` the largest sample the default energy may grow
-/// to, `GROW_MAX ×` the asked one, at most `P`), and leaves that keep every vector they may:
+/// largest possible value `N = min(l, s)` (`s` the asked sample, at most `P`), and leaves that
+/// keep every vector they may:
 /// it is an upper bound for one attempt (a retry with a twice larger sample, which the report
 /// counts in `sample_retries`, adds the new rows to the same cache). What it counts, in f64
 /// unless said:
@@ -24,8 +24,8 @@ const WORKSPACE: f64 = 2e6;
 ///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), the held-out rows `⅕ s l` and the last Ritz basis
 ///   `l N`; while fitting, five `l × N` blocks of the subspace iteration;
 /// - the adaptive and fixed-block pass, per busy worker thread: one chunk of rows (f32 and
-///   f64), a tile's projected rows with the quadtree's copies and factors, `8 t² N` for tiles
-///   of `t × t` pixels, and 2 MB of product and factorisation workspace; and the leaves of
+///   f64), a tile's projected rows with the quadtree's copies and factors, `10 t² N` for tiles
+///   of `t × t` pixels, and 3 MB of product and factorisation workspace; and the leaves of
 ///   every tile, at most `2 P N` f32;
 /// - global PCA and CPCA: every projected row twice while they are gathered, then the
 ///   clustering's or the factorisation's copies and factors, `12 P N` in all (measured);
@@ -40,15 +40,9 @@ pub fn memory_estimate(
     memory_estimate_for(settings, width, height, lights, lights.min(s))
 }
 
-/// The largest sample the global basis may fit in one attempt.
+/// The largest sample the global basis fits in one attempt.
 fn largest_sample(settings: &CompressSettings, pixels: usize) -> f64 {
-    let p = pixels as f64;
-    let s0 = (settings.sample_rows as f64).min(p);
-    if settings.energy.is_none() {
-        (s0 * GROW_MAX as f64).min(p)
-    } else {
-        s0
-    }
+    (settings.sample_rows as f64).min(pixels as f64)
 }
 
 /// [`memory_estimate`] for a known global basis count `n_global` (for instance the `N` of an
@@ -79,7 +73,7 @@ pub fn memory_estimate_for(
     let workers = threads.min(tiles).max(1.0);
     let pass = match settings.method {
         Method::Adaptive | Method::Blocks(_) => {
-            let per_worker = 12.0 * PROJECT_CHUNK * l + 8.0 * 8.0 * tile * n + WORKSPACE;
+            let per_worker = 12.0 * PROJECT_CHUNK * l + 8.0 * 10.0 * tile * n + WORKSPACE;
             workers * per_worker + 4.0 * 2.0 * p * n
         }
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {

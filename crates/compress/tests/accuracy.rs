@@ -61,32 +61,6 @@ fn every_method_meets_the_tolerance() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// N from nested stratified samples is stable (see also `tests/basis.rs`).
-#[test]
-fn global_basis_count_is_stable_in_the_sample_size() -> anyhow::Result<()> {
-    let src = structured(64, 64, 6, 40.0);
-    let s = CompressSettings {
-        method: Method::Blocks(8),
-        mu_centres: 0,
-        sample_rows: 1024,
-        ..Default::default()
-    };
-    let (_, r) = compress(&src, &s, &|_| {})?;
-    eprintln!("{:?}", r.n_by_sample);
-    let k = r.n_by_sample.len();
-    assert!(k >= 2);
-    let (half, full) = (
-        r.n_by_sample[k - 2][1] as f64,
-        r.n_by_sample[k - 1][1] as f64,
-    );
-    assert!(
-        (full - half).abs() <= 0.1 * full,
-        "N {half} at half the sample vs {full}"
-    );
-    assert!(r.rel_error <= 0.05);
-    Ok(())
-}
-
 /// Pixels outside the mask are never compressed, and the error is measured over active pixels.
 #[test]
 fn masked_pixels_are_left_out() -> anyhow::Result<()> {

@@ -1,9 +1,9 @@
 //! The global basis count N: right where the answer is known (low rank plus noise), stable as
-//! the sample grows, and close to the N that every row would give.
+//! the sample grows, and the held-out estimate of the global loss close to the true loss.
 
 mod common;
 
-use compress::{CompressSettings, DenseSource, Method, N_STABLE, compress};
+use compress::{CompressSettings, DenseSource, Method, compress};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -47,32 +47,26 @@ fn low_rank_plus_noise(
 #[test]
 fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
     let src = low_rank_plus_noise(64, 64, 6, 12, 1e-4, 7);
-    let s = CompressSettings {
-        method: Method::Blocks(8),
-        sample_rows: 128,
-        mu_centres: 0,
-        ..Default::default()
-    };
-    let (m, r) = compress(&src, &s, &|_| {})?;
-    eprintln!(
-        "N by sample {:?}, held out {}",
-        r.n_by_sample, r.loss_estimated_on_held_out_rows
-    );
-    assert!(r.loss_estimated_on_held_out_rows);
-    assert!(r.n_by_sample.len() >= 2, "no stability check");
-    for &[rows, n] in &r.n_by_sample {
-        assert_eq!(n, 12, "N {n} at {rows} sample rows");
+    for sample_rows in [96, 256, 1024, 4096] {
+        let s = CompressSettings {
+            method: Method::Blocks(8),
+            sample_rows,
+            mu_centres: 0,
+            ..Default::default()
+        };
+        let (m, r) = compress(&src, &s, &|_| {})?;
+        eprintln!("sample {sample_rows}: N by sample {:?}", r.n_by_sample);
+        assert_eq!(r.n_global, 12, "N at {sample_rows} sample rows");
+        assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
     }
-    assert_eq!(r.n_global, 12);
-    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
     Ok(())
 }
 
-/// On the structured scene, N from a 512-row sample is stable between the last two
-/// doublings and within 25 % of the N of every row (exact), and the held-out estimate of the
-/// global loss is within 30 % of the true one.
+/// On the structured scene, N from nested samples of 512, 1024 and 2048 rows changes by at
+/// most 10 % per doubling and approaches the N of every row (exact) from below; the held-out
+/// estimate of the global loss is within 30 % of the true one.
 #[test]
-fn n_is_stable_and_near_the_all_rows_n() -> anyhow::Result<()> {
+fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
     let src = common::structured(64, 64, 6, 40.0);
     let run = |sample_rows| {
         let s = CompressSettings {
@@ -84,32 +78,31 @@ fn n_is_stable_and_near_the_all_rows_n() -> anyhow::Result<()> {
         compress(&src, &s, &|_| {})
     };
     let (_, all) = run(4096)?;
-    let (m, r) = run(512)?;
-    eprintln!(
-        "all rows: N {}; sample: N by sample {:?}, est. loss {:.4e} true {:.4e}",
-        all.n_global, r.n_by_sample, r.global_loss_estimate, r.global_loss
-    );
     assert!(!all.loss_estimated_on_held_out_rows);
-    assert!(r.loss_estimated_on_held_out_rows);
-    let k = r.n_by_sample.len();
-    assert!(k >= 2);
-    let (prev, last) = (
-        r.n_by_sample[k - 2][1] as f64,
-        r.n_by_sample[k - 1][1] as f64,
-    );
-    assert!(
-        prev > 0.0 && (last - prev).abs() <= N_STABLE * last,
-        "N {prev} → {last}"
-    );
-    let ratio = r.n_global as f64 / all.n_global as f64;
-    assert!(
-        (0.9..=1.25).contains(&ratio),
-        "N {} vs {}",
-        r.n_global,
-        all.n_global
-    );
-    let est = r.global_loss_estimate / r.global_loss;
-    assert!((0.7..=1.3).contains(&est), "loss estimate off by {est}");
-    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    let mut prev = 0usize;
+    for sample_rows in [512, 1024, 2048] {
+        let (m, r) = run(sample_rows)?;
+        eprintln!(
+            "sample {sample_rows}: N {} (all rows {}), est. loss {:.4e} true {:.4e}, retries {}",
+            r.n_global, all.n_global, r.global_loss_estimate, r.global_loss, r.sample_retries
+        );
+        assert!(r.loss_estimated_on_held_out_rows);
+        let n = r.n_global;
+        assert!(
+            n <= all.n_global + all.n_global / 20,
+            "N {n} above all rows' {}",
+            all.n_global
+        );
+        if prev > 0 {
+            assert!(
+                (n as f64 - prev as f64).abs() <= 0.1 * n as f64,
+                "N {prev} → {n}"
+            );
+        }
+        prev = n;
+        let est = r.global_loss_estimate / r.global_loss;
+        assert!((0.7..=1.3).contains(&est), "loss estimate off by {est}");
+        assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    }
     Ok(())
 }
