@@ -44,6 +44,17 @@ fn kept(g: u32, bi: u32) -> bool {
     return g - b.c_offset < b.keep;
 }
 
+// Tiles per workgroup (pipeline-overridable): 1 on CPU adapters (llvmpipe), 4 on GPUs, for
+// 64-invocation workgroups.
+override TILES_PER_GROUP: u32 = 1u;
+
+// The tile of an invocation: TILES_PER_GROUP tiles of 16 invocations per workgroup (with one,
+// the tile depends on the workgroup alone).
+fn group_tile(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
+    let sub = select(lid.x / 16u, 0u, TILES_PER_GROUP == 1u);
+    return (wid.x + wid.y * nwg.x) * TILES_PER_GROUP + sub;
+}
+
 // A quad of 4 consecutive rows of a tile: where its W starts, its stride, its first row and
 // how many of its rows exist; `live` is false when the quad is outside the tile or none of its
 // rows is kept.
@@ -94,13 +105,13 @@ fn store_quad(qd: Quad, r: vec4<f32>, g: vec4<f32>, bl: vec4<f32>) {
 }
 
 // N ≤ LG_UNIFORM: L_g from the uniform binding.
-@compute @workgroup_size(16)
+@compute @workgroup_size(16u * TILES_PER_GROUP)
 fn block_coeffs(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
-    let qd = quad_of(wid.x + wid.y * nwg.x, lid.x);
+    let qd = quad_of(group_tile(wid, nwg, lid), lid.x % 16u);
     if !qd.live {
         return;
     }
@@ -134,13 +145,13 @@ fn block_coeffs(
 }
 
 // Any N: L_g from the storage binding.
-@compute @workgroup_size(16)
+@compute @workgroup_size(16u * TILES_PER_GROUP)
 fn block_coeffs_storage(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
-    let qd = quad_of(wid.x + wid.y * nwg.x, lid.x);
+    let qd = quad_of(group_tile(wid, nwg, lid), lid.x % 16u);
     if !qd.live {
         return;
     }

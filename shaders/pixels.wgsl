@@ -1,7 +1,7 @@
 // Pass 3 (prepended with cube.wgsl): the image.
 //
-// `surface`: one workgroup per tile of at most 64 pixels of one block (so the block's
-// coefficients are the same for the whole workgroup), one invocation per quad of 4 pixels:
+// `surface`: 16 invocations per tile of at most 64 pixels of one block, TILES_PER_GROUP tiles
+// per workgroup, one invocation per quad of 4 pixels:
 // B_x = a_x ⊙ Σ_{k < k_i} U_i[x, k] c_i[k]. U_i is stored per tile as n × quads vec4 (the
 // tile's pixels padded to a multiple of 4 with zeros), k-major, so each invocation reads one
 // vec4 per basis and the invocations of a workgroup read consecutive addresses. The sum runs in
@@ -50,20 +50,26 @@ const SUM_BLOCK: u32 = 16u;
 // Quads (invocations) per tile: 64 pixels.
 const QUADS: u32 = 16u;
 
-@compute @workgroup_size(16)
+// Tiles per workgroup (pipeline-overridable): 1 on CPU adapters, so that the tile, hence its
+// block's coefficients, is the same for the whole workgroup (llvmpipe then loads them once for
+// all SIMD lanes); 4 on GPUs, for 64-invocation workgroups.
+override TILES_PER_GROUP: u32 = 1u;
+
+@compute @workgroup_size(16u * TILES_PER_GROUP)
 fn surface(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
 ) {
-    let t = wid.x + wid.y * nwg.x;
+    let sub = select(lid.x / QUADS, 0u, TILES_PER_GROUP == 1u);
+    let t = (wid.x + wid.y * nwg.x) * TILES_PER_GROUP + sub;
     if t >= arrayLength(&tiles) {
         return;
     }
     let tile = tiles[t];
     let b = blocks[tile.block];
     let quads = (tile.len + 3u) / 4u;
-    let q = lid.x;
+    let q = lid.x % QUADS;
     if q >= quads {
         return;
     }

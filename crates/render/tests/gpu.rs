@@ -344,6 +344,54 @@ fn pass_2_without_a_64_kib_uniform_binding_reads_l_g_from_storage() {
 }
 
 #[test]
+fn several_tiles_per_workgroup_render_the_same() {
+    let Some(gpu) = common::gpu() else { return };
+    // GPUs run 4 tiles of 16 invocations per workgroup: the same image as the CPU twin, for
+    // any count (3 leaves a partial last workgroup), with truncation and split chunks.
+    let mut s = spec(24);
+    s.cube = 4;
+    s.n_global = 48;
+    let model = random_model(&s);
+    let env = sky_environment_with_res(&SkyParams::default(), 8);
+    let limited = Gpu::new_limited(20 * 1024).expect("limited device");
+    for (g, tiles) in [(&gpu, 4), (&gpu, 3), (&limited, 4)] {
+        for params in [
+            FrameParams {
+                yaw_deg: 12.0,
+                ..Default::default()
+            },
+            FrameParams {
+                accuracy: Some(0.1),
+                ..Default::default()
+            },
+        ] {
+            let mut r =
+                Relighter::with_tiles_per_group(&g.device, &g.queue, &model, &env, tiles).unwrap();
+            r.render(&g.device, &g.queue, &params).unwrap();
+            let img = r.read_linear(&g.device, &g.queue).unwrap();
+            let want = cpu::render(&model, &env, &params).unwrap();
+            let (err, peak) = max_err(&img.rgb, &want);
+            assert!(peak > 1e-3);
+            assert!(
+                err <= 1e-4 * peak,
+                "{tiles} tiles per group, chunks {:?}: {err} of {peak}",
+                r.chunks()
+            );
+            if std::ptr::eq(g, &limited) {
+                let (wc, uc) = r.chunks();
+                assert!(wc > 1 && uc > 1, "not split: {wc} W, {uc} U chunks");
+            }
+        }
+    }
+    for bad in [0, 17] {
+        assert!(matches!(
+            Relighter::with_tiles_per_group(&gpu.device, &gpu.queue, &model, &env, bad),
+            Err(RenderError::BadParameter(_))
+        ));
+    }
+}
+
+#[test]
 fn bad_models_are_clear_errors() {
     let Some(gpu) = common::gpu() else { return };
     let env = sky_environment_with_res(&SkyParams::default(), 8);

@@ -30,8 +30,8 @@ mod wgpu_util;
 
 use layout::{FrameUniform, GpuBlock, GpuEnvPixel, PackedU, pack_u, pack_w};
 use wgpu_util::{
-    bind, bind_with, dispatch, module, pipeline, read_mapped, scoped, storage, too_large, wait,
-    zeroed,
+    bind, bind_with, dispatch, module, pipeline, pipeline_with, read_mapped, scoped, storage,
+    too_large, wait, zeroed,
 };
 
 /// Pixels per pass-3 workgroup (one tile of `U_i`, 16 invocations of 4 pixels).
@@ -42,6 +42,8 @@ pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
 /// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
 pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
+/// Tiles (of 16 invocations) per pass-2 and pass-3 workgroup on a GPU: 64 invocations.
+pub const GPU_TILES_PER_GROUP: u32 = 4;
 /// Bytes of the uniform binding through which pass 2 reads `L_g` (`LG_UNIFORM` vec4s in
 /// `blocks.wgsl`); larger `N` read it from storage.
 const LG_UNIFORM_BYTES: u64 = 4096 * 16;
@@ -149,6 +151,8 @@ pub struct Relighter {
     lights: u32,
     active_pixels: usize,
     max_groups: u32,
+    /// Tiles per pass-2 and pass-3 workgroup.
+    tiles_per_group: u32,
     /// Block table and singular values kept on the host to recompute `k_i` on a new accuracy.
     model_blocks: Vec<compress::Block>,
     sigma: Vec<f32>,
@@ -182,13 +186,37 @@ pub struct Relighter {
 
 impl Relighter {
     /// Validates the model, uploads it (split into chunks that fit the device's storage
-    /// bindings) with the environment, and builds the pipelines.
+    /// bindings) with the environment, and builds the pipelines. Passes 2 and 3 run one tile
+    /// per workgroup (16 invocations) on a CPU adapter and [`GPU_TILES_PER_GROUP`] elsewhere.
     pub fn new(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         model: &Model,
         env: &Environment,
     ) -> Result<Relighter, RenderError> {
+        let tiles = if device.adapter_info().device_type == wgpu::DeviceType::Cpu {
+            1
+        } else {
+            GPU_TILES_PER_GROUP
+        };
+        Self::with_tiles_per_group(device, queue, model, env, tiles)
+    }
+
+    /// [`new`](Self::new) with `tiles_per_group` tiles (of 16 invocations) per pass-2 and
+    /// pass-3 workgroup, 1 to 16: one keeps a tile's block coefficients the same across the
+    /// workgroup (best on llvmpipe), more fill a GPU's warps.
+    pub fn with_tiles_per_group(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        model: &Model,
+        env: &Environment,
+        tiles_per_group: u32,
+    ) -> Result<Relighter, RenderError> {
+        if !(1..=16).contains(&tiles_per_group) {
+            return Err(RenderError::BadParameter(format!(
+                "tiles per workgroup {tiles_per_group} (1 to 16)"
+            )));
+        }
         validate_model(model)?;
         // wgpu keeps one device-lost callback per device: this one records why, and every
         // later call returns that as [`RenderError::DeviceLost`]. On a device that is already
@@ -214,7 +242,7 @@ impl Relighter {
             return Err(RenderError::DeviceLost(why));
         }
         let built = scoped(device, "building the relighter", || {
-            Self::build(device, queue, model, env)
+            Self::build(device, queue, model, env, tiles_per_group)
         });
         let _ = device.poll(wgpu::PollType::Poll);
         if let Some(why) = lost.lock().ok().and_then(|l| l.clone()) {
@@ -260,6 +288,7 @@ impl Relighter {
         _queue: &wgpu::Queue,
         model: &Model,
         env: &Environment,
+        tiles_per_group: u32,
     ) -> Result<Relighter, RenderError> {
         let limits = device.limits();
         let bind_limit = limits
@@ -283,7 +312,9 @@ impl Relighter {
 
         // Pass 2 reads L_g through a uniform binding of LG_UNIFORM_BYTES where it fits.
         let lg_uniform = n_global as u64 * 16 <= LG_UNIFORM_BYTES
-            && limits.max_uniform_buffer_binding_size >= LG_UNIFORM_BYTES;
+            && limits.max_uniform_buffer_binding_size >= LG_UNIFORM_BYTES
+            && bind_limit >= LG_UNIFORM_BYTES;
+        let tiles_constant = [("TILES_PER_GROUP", tiles_per_group as f64)];
         let pipelines = {
             let light = module(device, "light.wgsl", shaders::LIGHT);
             let blocks = module(device, "blocks.wgsl", shaders::BLOCKS);
@@ -293,12 +324,17 @@ impl Relighter {
                 splat: pipeline(device, &light, "splat"),
                 normalize: pipeline(device, &light, "normalize"),
                 project: pipeline(device, &light, "project"),
-                coeffs: if lg_uniform {
-                    pipeline(device, &blocks, "block_coeffs")
-                } else {
-                    pipeline(device, &blocks, "block_coeffs_storage")
-                },
-                surface: pipeline(device, &pix, "surface"),
+                coeffs: pipeline_with(
+                    device,
+                    &blocks,
+                    if lg_uniform {
+                        "block_coeffs"
+                    } else {
+                        "block_coeffs_storage"
+                    },
+                    &tiles_constant,
+                ),
+                surface: pipeline_with(device, &pix, "surface", &tiles_constant),
                 background: pipeline(device, &pix, "background"),
                 tonemap: pipeline(device, &tm, "tonemap"),
             }
@@ -585,6 +621,7 @@ impl Relighter {
             lights: lights as u32,
             active_pixels: model.active_pixels(),
             max_groups: limits.max_compute_workgroups_per_dimension,
+            tiles_per_group,
             model_blocks: model.blocks.clone(),
             sigma: model.sigma.clone(),
             gpu_blocks,
@@ -889,14 +926,14 @@ impl Relighter {
                 pass.set_pipeline(&self.pipelines.coeffs);
                 for c in &self.w_chunks {
                     pass.set_bind_group(0, &c.bind, &[]);
-                    dispatch(pass, c.tiles, max);
+                    dispatch(pass, c.tiles.div_ceil(self.tiles_per_group), max);
                 }
             }
             2 => {
                 pass.set_pipeline(&self.pipelines.surface);
                 for c in &self.u_chunks {
                     pass.set_bind_group(0, &c.bind, &[]);
-                    dispatch(pass, c.tiles, max);
+                    dispatch(pass, c.tiles.div_ceil(self.tiles_per_group), max);
                 }
             }
             3 => {
