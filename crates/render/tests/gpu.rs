@@ -472,6 +472,17 @@ fn buffers_larger_than_the_device_allows_are_clear_errors() {
     let gpu = Gpu::new_with_limits(AdapterPreference::Software, |l| l.max_buffer_size = cap)
         .expect("device with a small max_buffer_size");
     assert_eq!(gpu.device.limits().max_buffer_size, cap);
+    // Limits beyond the adapter's: the device is refused with a clear error.
+    match Gpu::new_with_limits(AdapterPreference::Software, |l| {
+        l.max_buffer_size = u64::MAX
+    }) {
+        Err(RenderError::RequestDevice { adapter, reason }) => {
+            eprintln!("{adapter}: {reason}");
+            assert!(!reason.is_empty());
+        }
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a device with u64::MAX buffers was created"),
+    }
     let small_env = sky_environment_with_res(&SkyParams::default(), 8);
     // A basis V_gᵀ of 48 × 1536 floats (288 KiB) cannot be one buffer.
     let mut s = spec(21);
