@@ -94,8 +94,8 @@ pub const LIGHT_GRAM_MAX: usize = 8192;
 const BATCH: usize = 1024;
 
 /// Power steps of a cold / warm-started subspace iteration.
-const ITERS_COLD: usize = 3;
-const ITERS_WARM: usize = 2;
+const ITERS_COLD: usize = 2;
+const ITERS_WARM: usize = 1;
 
 /// The fitted rows, as their light Gram or as the rows themselves.
 enum Fit {
@@ -337,7 +337,7 @@ impl BasisCache {
         let norm2_all = self.norm2_fit + self.norm2_hold;
         let mut b = match &self.warm {
             Some((_, n)) => (n + n / 4 + 16).max(32),
-            None => (rows_in_op / 3).max(64),
+            None => (rows_in_op / 4).max(64),
         }
         .min(cap);
         loop {
