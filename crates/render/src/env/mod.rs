@@ -658,8 +658,8 @@ mod tests {
 
     #[test]
     fn exr_with_a_huge_data_window_is_refused_before_allocating() {
-        // Found by `cargo fuzz run env_exr` (fuzz/README.md): a data window of 2³⁰ × 8 pixels
-        // in a 1 KB file made the loader allocate 103 GB and abort.
+        // Found with the `env_exr` fuzz target on a damaged seed (fuzz/README.md): a data
+        // window of 2³⁰ × 8 pixels in a 600-byte file made the loader allocate 103 GB and abort.
         let mut bytes = exr_bytes("huge.exr");
         let tag = b"dataWindow\0box2i\0";
         let at = bytes
