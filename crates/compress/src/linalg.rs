@@ -150,17 +150,35 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let scale = x.norm_max();
     let xs = Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)] / scale);
-    let svd = xs
-        .thin_svd()
-        .map_err(|_| CompressError::Factorization { what: "thin SVD" })?;
-    let s = svd.S().column_vector();
+    let (u, s) = match xs.thin_svd() {
+        Ok(svd) => (svd.U().to_owned(), svd.S().column_vector().to_owned()),
+        // faer's thin SVD can fail to converge on tall, numerically low-rank blocks (a real
+        // 224 × 147 block of rank 3 does; `tests/hard_svd.rs` keeps it). Then factor
+        // `X = Q R` first and take the SVD of the small square `R`: `X = (Q U_R) Σ V_Rᵀ`, the
+        // same singular values, and `Q U_R` orthonormal. Both steps are backward stable.
+        Err(_) => svd_via_qr(xs.as_ref())?,
+    };
     let sigma: Vec<f64> = (0..s.nrows()).map(|k| s[k].max(0.0) * scale).collect();
     let tails = tails_of(&sigma);
-    Ok(Spectrum {
-        u: svd.U().to_owned(),
-        sigma,
-        tails,
-    })
+    Ok(Spectrum { u, sigma, tails })
+}
+
+/// The thin SVD of `x` (p × N, p > N) through a Householder QR and the SVD of its `R`; the
+/// column-pivoted QR when the plain one's `R` does not converge either.
+fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), CompressError> {
+    let fail = CompressError::Factorization {
+        what: "thin SVD (also through QR)",
+    };
+    let qr = x.qr();
+    if let Ok(svd) = qr.thin_R().thin_svd() {
+        let u = matmul(qr.compute_thin_Q().as_ref(), svd.U());
+        return Ok((u, svd.S().column_vector().to_owned()));
+    }
+    // X P = Q R: the left singular vectors of X are those of R, moved by Q.
+    let cp = x.col_piv_qr();
+    let svd = cp.thin_R().thin_svd().map_err(|_| fail)?;
+    let u = matmul(cp.compute_thin_Q().as_ref(), svd.U());
+    Ok((u, svd.S().column_vector().to_owned()))
 }
 
 /// Copies rows `rows` of `x` into a new matrix.
