@@ -164,7 +164,9 @@ pub struct Baker {
 /// Largest texel or camera sample count accepted.
 pub const MAX_SAMPLES: u32 = 256;
 
-fn available_memory() -> u128 {
+/// Bytes of memory available to this process: `MemAvailable` of `/proc/meminfo`, or 16 GiB
+/// where that cannot be read. Used to refuse bakes that cannot fit before any work starts.
+pub fn available_memory() -> u128 {
     std::fs::read_to_string("/proc/meminfo")
         .ok()
         .and_then(|s| {

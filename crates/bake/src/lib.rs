@@ -34,7 +34,7 @@ pub mod scene;
 pub mod settings;
 mod trace;
 
-pub use baker::{Baker, EffectReport, memory_estimate};
+pub use baker::{Baker, EffectReport, available_memory, memory_estimate};
 pub use camera::CameraSpec;
 pub use cubemap::Cubemap;
 pub use default_scene::default_scene;
