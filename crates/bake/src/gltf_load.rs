@@ -11,6 +11,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use glam::{Mat4, Vec2, Vec3};
+use gltf::Semantic;
+use gltf::accessor::{DataType, Dimensions};
 use gltf::image::Format;
 
 use crate::camera::CameraSpec;
@@ -114,7 +116,7 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
             }
         }
         if let Some(mesh) = node.mesh() {
-            add_mesh(&mut scene, &mesh, &buffers, world, default_material)?;
+            add_mesh(&mut scene, path, &mesh, &buffers, world, default_material)?;
         }
         if depth < 256 {
             for child in node.children().collect::<Vec<_>>().into_iter().rev() {
@@ -280,8 +282,60 @@ fn convert_material(
     }
 }
 
+/// Checks an accessor before the `gltf` reader touches it: the reader asserts (or hits
+/// `unreachable!`) on a type it does not expect, on a stride shorter than an element and on an
+/// empty accessor, and silently misreads a wrong element size in release builds. Sparse
+/// accessors are refused (not supported).
+fn check_accessor(
+    path: &Path,
+    mesh: &str,
+    what: &str,
+    acc: &gltf::Accessor<'_>,
+    dims: &[Dimensions],
+    types: &[DataType],
+) -> Result<(), BakeError> {
+    let bad = |m: String| {
+        Err(BakeError::Gltf {
+            path: path.to_path_buf(),
+            message: format!("{mesh}: {what} (accessor {}) {m}", acc.index()),
+        })
+    };
+    if !dims.contains(&acc.dimensions()) || !types.contains(&acc.data_type()) {
+        return bad(format!(
+            "is {:?} of {:?}, expected {dims:?} of {types:?}",
+            acc.dimensions(),
+            acc.data_type()
+        ));
+    }
+    if acc.sparse().is_some() {
+        return bad("is a sparse accessor, which is not supported".into());
+    }
+    if acc.count() == 0 {
+        return bad("has no elements".into());
+    }
+    let Some(view) = acc.view() else {
+        return bad("has no buffer view".into());
+    };
+    let size = acc.size();
+    let stride = view.stride().unwrap_or(size);
+    if stride < size {
+        return bad(format!(
+            "has a byte stride of {stride}, less than its {size}-byte elements"
+        ));
+    }
+    let end = acc.offset() as u128 + stride as u128 * (acc.count() as u128 - 1) + size as u128;
+    if end > view.length() as u128 {
+        return bad(format!(
+            "ends at byte {end} of a {}-byte buffer view",
+            view.length()
+        ));
+    }
+    Ok(())
+}
+
 fn add_mesh(
     scene: &mut Scene,
+    path: &Path,
     mesh: &gltf::Mesh<'_>,
     buffers: &[gltf::buffer::Data],
     world: Mat4,
@@ -292,10 +346,29 @@ fn add_mesh(
         .map(str::to_string)
         .unwrap_or_else(|| format!("mesh {}", mesh.index()));
     for prim in mesh.primitives() {
-        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
-        let Some(positions) = reader.read_positions() else {
+        let Some(pos_acc) = prim.get(&Semantic::Positions) else {
             scene.warn(format!("{name}: primitive without positions skipped"));
             continue;
+        };
+        let float3 = (&[Dimensions::Vec3][..], &[DataType::F32][..]);
+        check_accessor(path, &name, "POSITION", &pos_acc, float3.0, float3.1)?;
+        if let Some(a) = prim.get(&Semantic::Normals) {
+            check_accessor(path, &name, "NORMAL", &a, float3.0, float3.1)?;
+        }
+        if let Some(a) = prim.get(&Semantic::TexCoords(0)) {
+            let types = [DataType::F32, DataType::U8, DataType::U16];
+            check_accessor(path, &name, "TEXCOORD_0", &a, &[Dimensions::Vec2], &types)?;
+        }
+        if let Some(a) = prim.indices() {
+            let types = [DataType::U8, DataType::U16, DataType::U32];
+            check_accessor(path, &name, "indices", &a, &[Dimensions::Scalar], &types)?;
+        }
+        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
+        let Some(positions) = reader.read_positions() else {
+            return Err(BakeError::Gltf {
+                path: path.to_path_buf(),
+                message: format!("{name}: the POSITION data cannot be read from its buffer"),
+            });
         };
         let positions: Vec<Vec3> = positions.map(Vec3::from_array).collect();
         let normals: Option<Vec<Vec3>> = reader

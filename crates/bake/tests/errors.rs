@@ -216,3 +216,74 @@ fn rows_check_their_arguments() -> anyhow::Result<()> {
     ));
     Ok(())
 }
+
+/// Accessors the `gltf` reader would assert on, hit `unreachable!` with, or misread in release
+/// builds are refused with an error naming the accessor (the first was found by `cargo fuzz`:
+/// `fuzz/regressions/gltf_scene/gltf_position_vec4.gltf`).
+#[test]
+fn malformed_accessors_are_errors_not_panics() -> anyhow::Result<()> {
+    let ok = triangle_gltf([[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+    let cases: [(&str, String, &str); 7] = [
+        (
+            "vec4_positions",
+            ok.replace(r#""type":"VEC3""#, r#""type":"VEC4""#),
+            "POSITION",
+        ),
+        (
+            "u16_positions",
+            ok.replace(r#""componentType":5126"#, r#""componentType":5123"#),
+            "POSITION",
+        ),
+        (
+            "short_stride",
+            ok.replace(r#""byteLength":36}]"#, r#""byteLength":36,"byteStride":8}]"#),
+            "stride",
+        ),
+        (
+            "past_the_view",
+            ok.replace(r#""count":3"#, r#""count":4"#),
+            "ends at byte",
+        ),
+        (
+            "sparse",
+            ok.replace(
+                r#""count":3,"#,
+                r#""count":3,"sparse":{"count":1,"indices":{"bufferView":0,"componentType":5121},"values":{"bufferView":0}},"#,
+            ),
+            "sparse",
+        ),
+        (
+            "float_indices",
+            ok.replace(
+                r#""attributes":{"POSITION":0}"#,
+                r#""attributes":{"POSITION":0},"indices":1"#,
+            )
+            .replace(
+                r#""max":[1,1,0]}]"#,
+                r#""max":[1,1,0]},{"bufferView":0,"componentType":5126,"count":3,"type":"SCALAR"}]"#,
+            ),
+            "indices",
+        ),
+        (
+            "empty",
+            ok.replace(r#""count":3"#, r#""count":0"#),
+            "",
+        ),
+    ];
+    for (name, json, fragment) in cases {
+        assert_ne!(json, ok, "{name}: the replacement did not apply");
+        let p = temp_file(&format!("{name}.gltf"), json.as_bytes())?;
+        match load_scene(&p) {
+            Err(e @ BakeError::Gltf { .. }) => {
+                let msg = e.to_string();
+                eprintln!("{name}: {msg}");
+                assert!(msg.contains(fragment), "{name}: {msg}");
+            }
+            other => panic!("{name}: expected a glTF error, got {other:?}"),
+        }
+    }
+    let fuzzed = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/regressions/gltf_scene/gltf_position_vec4.gltf");
+    assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
+    Ok(())
+}
