@@ -47,12 +47,6 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         bake::load_scene(std::path::Path::new(&args.scene))
             .with_context(|| format!("loading scene {}", args.scene))?
     };
-    let baker = bake::Baker::new(&scene, &settings).context("preparing the bake")?;
-    let t_setup = t_start.elapsed().as_secs_f64();
-    if !args.quiet {
-        eprintln!("{}", baker.plan());
-    }
-
     let cs = compress::CompressSettings {
         tolerance: args.tolerance,
         energy: args.energy,
@@ -61,6 +55,12 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         tile: args.tile,
         ..Default::default()
     };
+    check_memory(&settings, &cs, scene.triangle_count(), args.quiet)?;
+    let baker = bake::Baker::new(&scene, &settings).context("preparing the bake")?;
+    let t_setup = t_start.elapsed().as_secs_f64();
+    if !args.quiet {
+        eprintln!("{}", baker.plan());
+    }
 
     let g = baker.gbuffer();
     let (pixels, lights) = (
@@ -278,4 +278,80 @@ fn compress_checkpointed(
         b.finish();
     }
     Ok(result?)
+}
+
+const GIB: f64 = (1u64 << 30) as f64;
+
+/// Memory this process may use: `MemAvailable`, or less when `RELIGHT_MEMORY_LIMIT` says so
+/// (bytes, or with a `K`/`M`/`G` suffix).
+fn memory_limit() -> anyhow::Result<u64> {
+    let available = u64::try_from(bake::available_memory()).unwrap_or(u64::MAX);
+    let Ok(v) = std::env::var("RELIGHT_MEMORY_LIMIT") else {
+        return Ok(available);
+    };
+    let t = v.trim();
+    let (digits, unit) = match t.char_indices().last() {
+        Some((i, c)) if c.is_ascii_alphabetic() => (&t[..i], c.to_ascii_uppercase()),
+        _ => (t, 'B'),
+    };
+    let shift = match unit {
+        'B' => 0,
+        'K' => 10,
+        'M' => 20,
+        'G' => 30,
+        _ => bail!("RELIGHT_MEMORY_LIMIT={v}: the unit must be K, M or G"),
+    };
+    let n: f64 = digits
+        .trim()
+        .parse()
+        .ok()
+        .filter(|n: &f64| n.is_finite() && *n > 0.0)
+        .with_context(|| format!("RELIGHT_MEMORY_LIMIT={v} is not a positive size"))?;
+    Ok(((n * (1u64 << shift) as f64) as u64).min(available))
+}
+
+/// Refuses, before any work starts, a bake whose tracing and compression cannot fit in memory:
+/// the bake's own estimate plus the compression's with a single global basis vector (the least
+/// any N needs) must fit. When the compression's bound for the largest possible N does not fit,
+/// the bake goes on with a warning: N is only known once the basis is fitted, and is usually far
+/// below that bound.
+fn check_memory(
+    settings: &bake::BakeSettings,
+    cs: &compress::CompressSettings,
+    triangles: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let (w, h) = (settings.width as usize, settings.height as usize);
+    let lights = 6usize
+        .saturating_mul(settings.cube)
+        .saturating_mul(settings.cube);
+    let trace = u64::try_from(bake::memory_estimate(settings, triangles)).unwrap_or(u64::MAX);
+    let least = compress::memory_estimate_for(cs, w, h, lights, 1);
+    let most = compress::memory_estimate(cs, w, h, lights);
+    let limit = memory_limit()?;
+    let gib = |b: u64| b as f64 / GIB;
+    if trace.saturating_add(least) > limit {
+        bail!(
+            "a {w}x{h} bake with cube R={} ({lights} lights) needs at least {:.2} GiB \
+             (tracing {:.2} GiB + compression {:.2} GiB with a single basis vector; up to {:.2} GiB \
+             for the largest N) but only {:.2} GiB of memory is available; use a smaller --res \
+             or --cube",
+            settings.cube,
+            gib(trace.saturating_add(least)),
+            gib(trace),
+            gib(least),
+            gib(most),
+            gib(limit),
+        );
+    }
+    if trace.saturating_add(most) > limit && !quiet {
+        eprintln!(
+            "warning: this bake may need up to {:.2} GiB if the global basis is large, and {:.2} GiB \
+             is available (it needs at least {:.2} GiB)",
+            gib(trace.saturating_add(most)),
+            gib(limit),
+            gib(trace.saturating_add(least)),
+        );
+    }
+    Ok(())
 }

@@ -37,7 +37,10 @@ written to a temporary file and renamed) and its OUTPUT.partial/ behind; the sam
 --resume continues from it and writes a model identical, bit for bit, to an uninterrupted \
 bake (only the timings in its metadata differ). --resume refuses saved work made from another \
 scene file, other bake or compression settings, or another relight version. Without --resume \
-an old OUTPUT.partial/ is deleted and the bake starts over. A successful bake deletes it.")]
+an old OUTPUT.partial/ is deleted and the bake starts over. A successful bake deletes it.
+
+Memory: a bake whose tracing and compression cannot fit in the available memory is refused \
+before any work starts, with the estimate; RELIGHT_MEMORY_LIMIT (e.g. 8G) lowers the limit.")]
 pub(crate) struct BakeArgs {
     /// A .gltf / .glb file, or `default` for the built-in scene.
     pub(crate) scene: String,

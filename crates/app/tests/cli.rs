@@ -173,6 +173,25 @@ fn bad_input_gets_a_clear_error() {
         "{err}"
     );
 
+    // A compression that cannot fit is refused before any work starts, with the estimate.
+    let out = Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args(["bake", "default", "--res", "256", "--cube", "32", "-o"])
+        .arg(tmp("z.relight"))
+        .env("RELIGHT_MEMORY_LIMIT", "64M")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("needs at least") && err.contains("0.06 GiB") && err.contains("GiB"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("effect plan"),
+        "work started before the refusal: {err}"
+    );
+    assert!(!tmp("z.relight").exists() && !tmp("z.relight.partial").exists());
+
     let truncated = tmp("truncated.relight");
     std::fs::write(&truncated, b"RELIGHT\0 not really a model").unwrap();
     let err = failure(&["info", truncated.to_str().unwrap()]);
