@@ -29,6 +29,23 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
         path: path.to_path_buf(),
         source,
     })?;
+    // gltf 1.4 subtracts the 12-byte header from the GLB's declared length unchecked (a panic
+    // in builds with overflow checks, found by `cargo fuzz`): check the header first.
+    if bytes.starts_with(b"glTF") {
+        let declared = bytes
+            .get(8..12)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+        if declared.is_none_or(|n| n < 12 || n > bytes.len()) {
+            return Err(BakeError::Gltf {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the GLB header declares {} bytes but the file has {}",
+                    declared.map_or("no length".to_string(), |n| n.to_string()),
+                    bytes.len()
+                ),
+            });
+        }
+    }
     let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| BakeError::Gltf {
         path: path.to_path_buf(),
         message: e.to_string(),

@@ -265,7 +265,7 @@ fn malformed_accessors_are_errors_not_panics() -> anyhow::Result<()> {
             "indices",
         ),
         (
-            "empty",
+            "no_elements",
             ok.replace(r#""count":3"#, r#""count":0"#),
             "",
         ),
@@ -282,8 +282,25 @@ fn malformed_accessors_are_errors_not_panics() -> anyhow::Result<()> {
             other => panic!("{name}: expected a glTF error, got {other:?}"),
         }
     }
+    // A GLB header whose declared length is shorter than the header itself, or longer than
+    // the file.
+    for (name, declared) in [("short", 4u32), ("long", 4096)] {
+        let mut glb = b"glTF".to_vec();
+        glb.extend(2u32.to_le_bytes());
+        glb.extend(declared.to_le_bytes());
+        glb.extend(b"0000JSON{}");
+        let p = temp_file(&format!("{name}.glb"), &glb)?;
+        match load_scene(&p) {
+            Err(e @ BakeError::Gltf { .. }) => {
+                assert!(e.to_string().contains("GLB header declares"), "{e}")
+            }
+            other => panic!("{name}: expected a glTF error, got {other:?}"),
+        }
+    }
     let fuzzed = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../fuzz/regressions/gltf_scene/gltf_position_vec4.gltf");
+    assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
+    let fuzzed = fuzzed.with_file_name("glb_length_below_header.glb");
     assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
     Ok(())
 }
