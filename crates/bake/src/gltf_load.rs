@@ -46,12 +46,31 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
             });
         }
     }
-    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| BakeError::Gltf {
+    let invalid = |message: String| BakeError::Gltf {
         path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+        message,
+    };
+    let gltf::Gltf { document, blob } =
+        gltf::Gltf::from_slice_without_validation(&bytes).map_err(|e| invalid(e.to_string()))?;
+    // gltf-json 1.4's validation indexes a primitive's POSITION accessor unchecked (a panic on a
+    // dangling index, found by `cargo fuzz`): check every attribute's index before validating.
+    let root = document.as_json();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for prim in &mesh.primitives {
+            for (semantic, index) in &prim.attributes {
+                if index.value() >= root.accessors.len() {
+                    return Err(invalid(format!(
+                        "mesh {m}: attribute {semantic:?} refers to accessor {} but the file has {}",
+                        index.value(),
+                        root.accessors.len()
+                    )));
+                }
+            }
+        }
+    }
+    let document =
+        gltf::Document::from_json(document.into_json()).map_err(|e| invalid(e.to_string()))?;
     let base = path.parent().unwrap_or_else(|| Path::new("."));
-    let gltf::Gltf { document, blob } = gltf;
     let mut blob = blob;
     let mut buffers = Vec::new();
     for buffer in document.buffers() {

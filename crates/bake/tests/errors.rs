@@ -302,5 +302,14 @@ fn malformed_accessors_are_errors_not_panics() -> anyhow::Result<()> {
     assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
     let fuzzed = fuzzed.with_file_name("glb_length_below_header.glb");
     assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
+    // POSITION pointing at an accessor that does not exist (gltf-json's validation panicked).
+    let dangling = ok.replace(r#"{"POSITION":0}"#, r#"{"POSITION":7}"#);
+    let p = temp_file("dangling.gltf", dangling.as_bytes())?;
+    match load_scene(&p) {
+        Err(e @ BakeError::Gltf { .. }) => assert!(e.to_string().contains("accessor 7"), "{e}"),
+        other => panic!("dangling accessor: expected a glTF error, got {other:?}"),
+    }
+    let fuzzed = fuzzed.with_file_name("position_accessor_missing.glb");
+    assert!(matches!(load_scene(&fuzzed), Err(BakeError::Gltf { .. })));
     Ok(())
 }
