@@ -1,12 +1,10 @@
 //! `relight bake`: scene → effect plan → transport rows → compressed model.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use compress::{Checkpoint, CompressSettings, Fingerprint};
-use indicatif::ProgressBar;
 use serde_json::json;
 
 use crate::cli::{BakeArgs, parse_res};
@@ -104,14 +102,20 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
 
     let mut checkpoint = None;
     let (mut model, report) = match &dense {
-        Some(d) => crate::pipeline::compress_with_progress(d, &baker, &cs, args.quiet)?,
+        Some(d) => crate::pipeline::compress_with_progress(d, &baker, &cs, None, args.quiet)?,
         None => {
             let source = BakeSource { baker: &baker };
             if !args.no_checkpoint {
                 let fp = crate::source::fingerprint(&args.scene, &settings, &baker)?;
                 checkpoint = Some(open_checkpoint(args, &source, &cs, &fp)?);
             }
-            compress_checkpointed(&source, &baker, &cs, checkpoint.as_ref(), args.quiet)?
+            crate::pipeline::compress_with_progress(
+                &source,
+                &baker,
+                &cs,
+                checkpoint.as_ref(),
+                args.quiet,
+            )?
         }
     };
     let t_bake_compress = t_start.elapsed().as_secs_f64() - t_setup;
@@ -241,43 +245,6 @@ fn finish_checkpoint(ck: Checkpoint, quiet: bool) {
     if let Err(e) = ck.remove() {
         eprintln!("warning: could not delete {}: {e}", dir.display());
     }
-}
-
-/// `crate::pipeline::compress_with_progress` with a checkpoint: the same progress bars.
-fn compress_checkpointed(
-    source: &dyn compress::TransportSource,
-    baker: &bake::Baker,
-    cs: &CompressSettings,
-    checkpoint: Option<&Checkpoint>,
-    quiet: bool,
-) -> anyhow::Result<(compress::Model, compress::CompressReport)> {
-    let bar = Mutex::new(None::<(ProgressBar, &'static str)>);
-    let rays_at_start = baker.rays_traced();
-    let t0 = Instant::now();
-    let progress = |p: compress::Progress| {
-        if quiet {
-            return;
-        }
-        let mut guard = bar.lock().unwrap_or_else(|e| e.into_inner());
-        if guard.as_ref().is_none_or(|(_, stage)| *stage != p.stage) {
-            if let Some((old, _)) = guard.take() {
-                old.finish();
-            }
-            guard.replace((progress_bar(false, p.stage, p.total as u64), p.stage));
-        }
-        if let Some((b, _)) = guard.as_ref() {
-            b.set_length(p.total as u64);
-            b.set_position(p.done as u64);
-            let secs = t0.elapsed().as_secs_f64().max(1e-9);
-            let rays = baker.rays_traced() - rays_at_start;
-            b.set_message(format!("{:.1} Mrays/s", rays as f64 / secs / 1e6));
-        }
-    };
-    let result = compress::compress_with_checkpoint(source, cs, &progress, checkpoint);
-    if let Some((b, _)) = bar.lock().unwrap_or_else(|e| e.into_inner()).take() {
-        b.finish();
-    }
-    Ok(result?)
 }
 
 const GIB: f64 = (1u64 << 30) as f64;

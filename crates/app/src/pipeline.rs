@@ -5,12 +5,14 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-/// Compresses `source` (rows from `baker`, or a dense copy of them), reporting progress with a
-/// terminal progress bar per stage that shows rays per second and an ETA.
+/// Compresses `source` (rows from `baker`, or a dense copy of them), saving finished work in
+/// `checkpoint` when given, and reporting progress with a terminal progress bar per stage that
+/// shows rays per second and an ETA.
 pub(crate) fn compress_with_progress(
     source: &dyn compress::TransportSource,
     baker: &bake::Baker,
     cs: &compress::CompressSettings,
+    checkpoint: Option<&compress::Checkpoint>,
     quiet: bool,
 ) -> anyhow::Result<(compress::Model, compress::CompressReport)> {
     let bar = Mutex::new(None::<(ProgressBar, &'static str)>);
@@ -35,7 +37,7 @@ pub(crate) fn compress_with_progress(
             b.set_message(format!("{:.1} Mrays/s", rays as f64 / secs / 1e6));
         }
     };
-    let result = compress::compress(source, cs, &progress);
+    let result = compress::compress_with_checkpoint(source, cs, &progress, checkpoint);
     if let Some((b, _)) = bar.lock().unwrap_or_else(|e| e.into_inner()).take() {
         b.finish();
     }
