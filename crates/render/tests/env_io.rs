@@ -300,3 +300,18 @@ fn background_pixels_see_the_lat_long_where_documented() {
     assert!(img1[2][0] > 10.0, "−X after yaw 90 sees {:?}", img1[2]);
     assert!(img1[0][1] > 10.0, "−Z after yaw 90 sees {:?}", img1[0]);
 }
+
+/// A DWA-compressed EXR whose section header declares an absurd size (found by `cargo fuzz
+/// env_exr`: the exr decoder asked for 2⁵⁶ bytes) is refused before decoding, naming DWA.
+#[test]
+fn dwa_compressed_exr_is_refused_before_decoding() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/regressions/env_exr/env_exr_dwa_section_size.exr");
+    let bytes = std::fs::read(&path).expect("the regression input is in the repository");
+    match render::env::decode_env_image(&bytes, &path) {
+        Err(e @ RenderError::Read { .. }) => {
+            assert!(e.to_string().contains("DWA"), "{e}")
+        }
+        other => panic!("expected a read error naming DWA, got {:?}", other.err()),
+    }
+}

@@ -218,6 +218,20 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                     size.height()
                 )));
             }
+            // exr 1.74's DWA decoder allocates whatever size a section header declares (an
+            // abort on a damaged file, found by `cargo fuzz`): refuse DWAA/DWAB before decoding.
+            if let Some(h) = meta.headers.iter().find(|h| {
+                matches!(
+                    h.compression,
+                    exr::compression::Compression::DWAA(_) | exr::compression::Compression::DWAB(_)
+                )
+            }) {
+                return Err(read_err(format!(
+                    "{:?}-compressed EXR files are not supported (the decoder trusts sizes in \
+                     the file); re-save it with ZIP or PIZ compression",
+                    h.compression
+                )));
+            }
             let image = exr::prelude::read()
                 .no_deep_data()
                 .largest_resolution_level()
