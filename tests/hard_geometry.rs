@@ -145,6 +145,26 @@ fn a_near_mirror_lobe_stays_finite_and_bounded() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Adds flat-shaded, untextured triangles in world space.
+fn add_flat(
+    scene: &mut bake::Scene,
+    name: &str,
+    positions: &[Vec3],
+    indices: Option<&[u32]>,
+    material: u32,
+) -> anyhow::Result<()> {
+    let mesh = bake::MeshData {
+        name,
+        positions,
+        normals: None,
+        uvs: None,
+        indices,
+        material,
+    };
+    scene.add_mesh(&mesh, Mat4::IDENTITY)?;
+    Ok(())
+}
+
 /// A grey ground quad with a smaller occluder quad floating above it: shadows, a lit top and
 /// sky around, at 16², R = 8. `extra` adds more meshes before the bake.
 fn ground_and_occluder(
@@ -162,17 +182,7 @@ fn ground_and_occluder(
     };
     let indices = [0u32, 2, 1, 0, 3, 2];
     for (name, positions) in [("ground", quad(0.0, 2.0)), ("occluder", quad(0.6, 0.5))] {
-        scene.add_mesh(
-            &bake::MeshData {
-                name,
-                positions: &positions,
-                normals: None,
-                uvs: None,
-                indices: Some(&indices),
-                material: grey,
-            },
-            Mat4::IDENTITY,
-        )?;
+        add_flat(&mut scene, name, &positions, Some(&indices), grey)?;
     }
     extra(&mut scene, grey)?;
     let mut settings = small(16, 8);
@@ -252,17 +262,7 @@ fn coincident_surfaces_and_vertices_do_not_self_shadow() -> anyhow::Result<()> {
             corners[0], corners[1], corners[2], corners[0], corners[2], corners[3],
         ];
         for (name, positions) in [("same winding", same), ("reversed", reversed)] {
-            scene.add_mesh(
-                &bake::MeshData {
-                    name,
-                    positions: &positions,
-                    normals: None,
-                    uvs: None,
-                    indices: None,
-                    material: grey,
-                },
-                Mat4::IDENTITY,
-            )?;
+            add_flat(scene, name, &positions, None, grey)?;
         }
         Ok(())
     })?;
@@ -301,17 +301,7 @@ fn sliver_triangles_shade_like_the_quad() -> anyhow::Result<()> {
         positions.extend(&boundary);
         let m = boundary.len() as u32;
         let indices: Vec<u32> = (0..m).flat_map(|i| [0, 1 + i, 1 + (i + 1) % m]).collect();
-        scene.add_mesh(
-            &bake::MeshData {
-                name: "fan",
-                positions: &positions,
-                normals: None,
-                uvs: None,
-                indices: Some(&indices),
-                material: grey,
-            },
-            Mat4::IDENTITY,
-        )?;
+        add_flat(scene, "fan", &positions, Some(&indices), grey)?;
         Ok(())
     })?;
     assert_eq!(scene.skipped_degenerate(), 0);
