@@ -4,8 +4,9 @@
 //! global basis sample, the μ estimate and every tile. A [`Checkpoint`] keeps, beside the
 //! output, each of these results once it is complete, with exact f64/f32 bits, so a resumed run
 //! ([`crate::compress_with_checkpoint`]) skips them and produces the same model bit for bit
-//! (every result is a deterministic function of the inputs: tile results do not depend on
-//! thread scheduling, and sums are reduced in tile order).
+//! (every result is a deterministic function of the inputs, on any number of threads: tile
+//! results do not depend on thread scheduling, sums are reduced in tile order, and faer splits
+//! its work into a fixed number of tasks, [`crate::linalg::FAER_TASKS`]).
 //!
 //! Layout of the directory:
 //!

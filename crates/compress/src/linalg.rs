@@ -85,8 +85,24 @@ pub fn tails_of(sigma: &[f64]) -> Vec<f64> {
     tails
 }
 
+/// Tasks that faer splits each parallel product and factorisation into: a constant, not the
+/// core count. faer's QR and SVD round differently when the same matrix is split into 1, 2 or
+/// 7 tasks (its matmul and eigensolver do not), so with the core count the model would depend
+/// on the machine, and a bake resumed with another `RAYON_NUM_THREADS` would not finish the
+/// model the interrupted run was writing. With a fixed split the bits are the same on any
+/// rayon pool (`tests/threads.rs`); 16 tasks keep 16 cores busy and cost nothing measurable on
+/// 2.
+pub const FAER_TASKS: usize = 16;
+
 pub(crate) fn par() -> Par {
-    faer::get_global_parallelism()
+    Par::rayon(FAER_TASKS)
+}
+
+/// Points faer's global setting, which its high-level factorisations (`qr`, `thin_svd`,
+/// `self_adjoint_eigen`) read, at [`par`]. Called on entry to every public function that
+/// factorises.
+pub(crate) fn fix_parallelism() {
+    faer::set_global_parallelism(par());
 }
 
 /// `A · B` in f64.
@@ -98,6 +114,7 @@ pub(crate) fn matmul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
 
 /// The spectrum of `x` (p × N) by the route `path` picks for its shape.
 pub fn factor(x: MatRef<'_, f64>, path: FactorPath) -> Result<Spectrum, CompressError> {
+    fix_parallelism();
     let (p, n) = (x.nrows(), x.ncols());
     if p == 0 || n == 0 {
         return Ok(Spectrum {

@@ -150,6 +150,7 @@ pub fn compress_with_checkpoint(
     progress: &(dyn Fn(Progress) + Sync),
     checkpoint: Option<&Checkpoint>,
 ) -> Result<(Model, CompressReport), CompressError> {
+    crate::linalg::fix_parallelism();
     if checkpoint.is_some_and(|c| !c.matches(source, settings)) {
         return Err(CompressError::Settings(
             "the checkpoint was opened for other settings or another source".into(),
