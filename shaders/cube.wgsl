@@ -46,23 +46,21 @@ struct FaceCoord {
     t: f32,
 }
 
-// Twin of bake::cubemap::direction_to_face.
+// Twin of bake::cubemap::direction_to_face, without branches (SIMD lanes on different faces
+// take no divergent paths): the same comparisons pick the major axis, and s and t are the same
+// quotients, so the results are bit for bit those of the branching form.
 fn direction_to_face(d: vec3<f32>) -> FaceCoord {
     let a = abs(d);
-    if a.x >= a.y && a.x >= a.z {
-        if d.x > 0.0 {
-            return FaceCoord(0u, -d.z / a.x, -d.y / a.x);
-        }
-        return FaceCoord(1u, d.z / a.x, -d.y / a.x);
-    } else if a.y >= a.z {
-        if d.y > 0.0 {
-            return FaceCoord(2u, d.x / a.y, d.z / a.y);
-        }
-        return FaceCoord(3u, d.x / a.y, -d.z / a.y);
-    } else if d.z > 0.0 {
-        return FaceCoord(4u, d.x / a.z, -d.y / a.z);
-    }
-    return FaceCoord(5u, -d.x / a.z, -d.y / a.z);
+    let xm = a.x >= a.y && a.x >= a.z;
+    let ym = !xm && a.y >= a.z;
+    let pos = select(select(d.z > 0.0, d.y > 0.0, ym), d.x > 0.0, xm);
+    let axis = select(select(2u, 1u, ym), 0u, xm);
+    let face = 2u * axis + select(1u, 0u, pos);
+    let ma = select(select(a.z, a.y, ym), a.x, xm);
+    // s numerator: −z, z | x, x | x, −x; t numerator: −y, −y | z, −z | −y, −y.
+    let sn = select(select(select(-d.x, d.x, pos), d.x, ym), select(d.z, -d.z, pos), xm);
+    let tn = select(-d.y, select(-d.z, d.z, pos), ym);
+    return FaceCoord(face, sn / ma, tn / ma);
 }
 
 // Twin of bake::cubemap::face_direction (unnormalised).

@@ -1,88 +1,112 @@
 // Pass 1: rotate the environment and project it, L_g = V_gᵀ L (N × 3).
-// Prepended with cube.wgsl.
+// Prepended with cube.wgsl and light_atomic_cas.wgsl or light_atomic_f32.wgsl (the
+// `l_energy` accumulator, `energy_add`, `energy_load`).
 //
 // `splat`: one invocation per run of SPLAT_RUN env texels e adds their energies L_e Δω_e,
-// bilinearly, at their rotated directions R d_e into the bake cubemap (`l_energy`, f32 bits in u32 atomics, cleared each
-// frame). The weights sum to one, so no energy is lost at any rotation.
+// bilinearly, at their rotated directions R d_e into the bake cubemap (`l_energy`, atomics,
+// cleared each frame). The weights sum to one, so no energy is lost at any rotation.
 // `normalize`: L_j = l_energy_j / Δω_j (radiance on the bake cubemap, plain floats).
 // `project`: one workgroup per 4 global basis vectors k, L_g[k] = Σ_j V_g[j, k] L_j, each
-// invocation summing a strided share of j, then a tree reduction (blocked summation).
+// invocation summing a strided share of j, then a tree reduction (blocked summation);
+// `project_serial` (CPU adapters): the same sums without barriers, one invocation per 4 k.
 
 @group(0) @binding(1) var<storage, read> env_dir: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> l_energy: array<atomic<u32>>;
 @group(0) @binding(4) var<storage, read> basis_q: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
 @group(0) @binding(6) var<storage, read_write> lg: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> light: array<vec4<f32>>;
 
-fn atomic_add_f32(i: u32, v: f32) {
-    var old = atomicLoad(&l_energy[i]);
-    loop {
-        let r = atomicCompareExchangeWeak(&l_energy[i], old, bitcast<u32>(bitcast<f32>(old) + v));
-        if r.exchanged {
-            break;
-        }
-        old = r.old_value;
-    }
-}
-
-// Env texels per `splat` invocation: consecutive texels (neighbours along u) that land in the
-// same bilinear cell of the bake cubemap are summed before one set of atomics.
-const SPLAT_RUN: u32 = 8u;
-
-// Adds the energies `a0..a3` at the bilinear corners `idx` (r, g, b atomics each).
-fn flush_corners(idx: vec4<u32>, a0: vec3<f32>, a1: vec3<f32>, a2: vec3<f32>, a3: vec3<f32>) {
-    let z = vec3<f32>(0.0);
-    if any(a0 != z) {
-        add_rgb(idx.x, a0);
-    }
-    if any(a1 != z) {
-        add_rgb(idx.y, a1);
-    }
-    if any(a2 != z) {
-        add_rgb(idx.z, a2);
-    }
-    if any(a3 != z) {
-        add_rgb(idx.w, a3);
-    }
-}
+// Env texels per `splat` invocation: a run along u of one env-cube row (the whole row when
+// env_r ≤ SPLAT_RUN). Consecutive texels of a run that land in the same bilinear cell of the
+// bake cubemap are summed in registers; when the cell changes, the corners the new cell shares
+// with the old one carry their sums over, and only the others are added to `l_energy`.
+const SPLAT_RUN: u32 = 64u;
+// Invocations k and k + 1 (neighbouring SIMD lanes) take runs SPLAT_RUNS / SPLAT_LANES apart,
+// far apart on the sphere, so the lanes of one SIMD group never add to the same bake texel at
+// once (a compare-exchange loop would retry for each such conflict).
+const SPLAT_LANES: u32 = 8u;
 
 fn add_rgb(texel: u32, v: vec3<f32>) {
     let j = 3u * texel;
-    atomic_add_f32(j, v.x);
-    atomic_add_f32(j + 1u, v.y);
-    atomic_add_f32(j + 2u, v.z);
+    energy_add(j, v.x);
+    energy_add(j + 1u, v.y);
+    energy_add(j + 2u, v.z);
+}
+
+// Adds `v` at `texel` unless it is zero or `carried` (moved into the next cell's sums).
+fn flush_unless(texel: u32, v: vec3<f32>, carried: bool) {
+    if !carried && any(v != vec3<f32>(0.0)) {
+        add_rgb(texel, v);
+    }
+}
+
+// The first corner of `idx` that is `t`, or 4 when none is.
+fn first_match(t: u32, idx: vec4<u32>) -> u32 {
+    return select(select(select(select(4u, 3u, t == idx.w), 2u, t == idx.z), 1u, t == idx.y), 0u, t == idx.x);
+}
+
+// The sum of the old corners' values `a0..a3` whose first match `m` in the new cell is `c`.
+fn carried(c: u32, m: vec4<u32>, a0: vec3<f32>, a1: vec3<f32>, a2: vec3<f32>, a3: vec3<f32>) -> vec3<f32> {
+    let z = vec3<f32>(0.0);
+    return select(z, a0, m.x == c) + select(z, a1, m.y == c) + select(z, a2, m.z == c)
+        + select(z, a3, m.w == c);
 }
 
 @compute @workgroup_size(64)
 fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let e0 = (gid.x + gid.y * nwg.x * 64u) * SPLAT_RUN;
-    if e0 >= frame.env_texels {
+    let i = gid.x + gid.y * nwg.x * 64u;
+    let er = frame.env_r;
+    let runs_per_row = (er + SPLAT_RUN - 1u) / SPLAT_RUN;
+    let runs = 6u * er * runs_per_row;
+    let stride = (runs + SPLAT_LANES - 1u) / SPLAT_LANES;
+    let run = (i % SPLAT_LANES) * stride + i / SPLAT_LANES;
+    if i >= SPLAT_LANES * stride || run >= runs {
         return;
     }
-    let e1 = min(e0 + SPLAT_RUN, frame.env_texels);
+    let row = run / runs_per_row;
+    let u0 = (run % runs_per_row) * SPLAT_RUN;
+    let e0 = row * er + u0;
+    let e1 = row * er + min(u0 + SPLAT_RUN, er);
+    let z = vec3<f32>(0.0);
     var idx = vec4<u32>(0u);
-    var a0 = vec3<f32>(0.0);
-    var a1 = vec3<f32>(0.0);
-    var a2 = vec3<f32>(0.0);
-    var a3 = vec3<f32>(0.0);
+    var a0 = z;
+    var a1 = z;
+    var a2 = z;
+    var a3 = z;
     var pending = false;
     for (var e = e0; e < e1; e++) {
         let en = env_energy[e].xyz;
-        if all(en == vec3<f32>(0.0)) {
+        if all(en == z) {
             continue;
         }
         let b = cube_bilinear(rotate(env_dir[e].xyz), frame.cube_r);
         if !(pending && all(b.idx == idx)) {
+            var n0 = z;
+            var n1 = z;
+            var n2 = z;
+            var n3 = z;
             if pending {
-                flush_corners(idx, a0, a1, a2, a3);
+                let m = vec4<u32>(
+                    first_match(idx.x, b.idx),
+                    first_match(idx.y, b.idx),
+                    first_match(idx.z, b.idx),
+                    first_match(idx.w, b.idx),
+                );
+                n0 = carried(0u, m, a0, a1, a2, a3);
+                n1 = carried(1u, m, a0, a1, a2, a3);
+                n2 = carried(2u, m, a0, a1, a2, a3);
+                n3 = carried(3u, m, a0, a1, a2, a3);
+                flush_unless(idx.x, a0, m.x < 4u);
+                flush_unless(idx.y, a1, m.y < 4u);
+                flush_unless(idx.z, a2, m.z < 4u);
+                flush_unless(idx.w, a3, m.w < 4u);
             }
             idx = b.idx;
-            a0 = vec3<f32>(0.0);
-            a1 = vec3<f32>(0.0);
-            a2 = vec3<f32>(0.0);
-            a3 = vec3<f32>(0.0);
+            a0 = n0;
+            a1 = n1;
+            a2 = n2;
+            a3 = n3;
             pending = true;
         }
         a0 += b.w.x * en;
@@ -91,7 +115,10 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
         a3 += b.w.w * en;
     }
     if pending {
-        flush_corners(idx, a0, a1, a2, a3);
+        flush_unless(idx.x, a0, false);
+        flush_unless(idx.y, a1, false);
+        flush_unless(idx.z, a2, false);
+        flush_unless(idx.w, a3, false);
     }
 }
 
@@ -102,9 +129,9 @@ fn normalize(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         return;
     }
     let e = vec3<f32>(
-        bitcast<f32>(atomicLoad(&l_energy[3u * j])),
-        bitcast<f32>(atomicLoad(&l_energy[3u * j + 1u])),
-        bitcast<f32>(atomicLoad(&l_energy[3u * j + 2u])),
+        energy_load(3u * j),
+        energy_load(3u * j + 1u),
+        energy_load(3u * j + 2u),
     );
     light[j] = vec4<f32>(e / solid_angle[j], 0.0);
 }
@@ -155,6 +182,50 @@ fn project(
         let k = 4u * kq + lid.x;
         if k < frame.n_global {
             lg[k] = vec4<f32>(partial_r[0][lid.x], partial_g[0][lid.x], partial_b[0][lid.x], 0.0);
+        }
+    }
+}
+
+// Blocked summation of `project_serial`: terms per partial sum.
+const PROJECT_BLOCK: u32 = 64u;
+
+// `project` without workgroup barriers, for CPU adapters (llvmpipe runs a barrier by switching
+// every SIMD group of the workgroup): one invocation per quad kq of 4 basis vectors sums all j
+// itself, in blocks of PROJECT_BLOCK terms. One SIMD group (8 invocations) per workgroup.
+@compute @workgroup_size(8)
+fn project_serial(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let kq = gid.x + gid.y * nwg.x * 8u;
+    let quads = (frame.n_global + 3u) / 4u;
+    if kq >= quads {
+        return;
+    }
+    var r = vec4<f32>(0.0);
+    var g = vec4<f32>(0.0);
+    var b = vec4<f32>(0.0);
+    var j = 0u;
+    loop {
+        if j >= frame.lights {
+            break;
+        }
+        let end = min(j + PROJECT_BLOCK, frame.lights);
+        var pr = vec4<f32>(0.0);
+        var pg = vec4<f32>(0.0);
+        var pb = vec4<f32>(0.0);
+        for (; j < end; j++) {
+            let v = basis_q[j * quads + kq];
+            let l = light[j];
+            pr += v * l.x;
+            pg += v * l.y;
+            pb += v * l.z;
+        }
+        r += pr;
+        g += pg;
+        b += pb;
+    }
+    for (var q = 0u; q < 4u; q++) {
+        let k = 4u * kq + q;
+        if k < frame.n_global {
+            lg[k] = vec4<f32>(r[q], g[q], b[q], 0.0);
         }
     }
 }

@@ -62,9 +62,16 @@ impl Gpu {
 
     /// A headless device. Backends follow `WGPU_BACKEND`; `WGPU_ADAPTER_NAME` keeps only
     /// adapters whose name contains it (case-insensitive). The device gets the adapter's real
-    /// limits and, where offered, `TIMESTAMP_QUERY`. No adapter is an error.
+    /// limits and, where offered, `TIMESTAMP_QUERY` and `SHADER_FLOAT32_ATOMIC` (pass 1 then
+    /// adds with float atomics rather than compare-exchange loops). No adapter is an error.
     pub fn new(pref: AdapterPreference) -> Result<Gpu, RenderError> {
-        Self::with_limits(pref, |_| {})
+        Self::with_limits(pref, wgpu::Features::all(), |_| {})
+    }
+
+    /// A software-first device without optional features (no timestamps, no float atomics):
+    /// the paths a device shared with another renderer that asked for none of them takes.
+    pub fn new_without_features() -> Result<Gpu, RenderError> {
+        Self::with_limits(AdapterPreference::Software, wgpu::Features::empty(), |_| {})
     }
 
     /// A software-first device whose storage bindings are capped at `max_binding` bytes, to
@@ -83,11 +90,13 @@ impl Gpu {
         pref: AdapterPreference,
         adjust: impl FnOnce(&mut wgpu::Limits),
     ) -> Result<Gpu, RenderError> {
-        Self::with_limits(pref, adjust)
+        Self::with_limits(pref, wgpu::Features::all(), adjust)
     }
 
+    /// `optional` masks the optional features asked for.
     fn with_limits(
         pref: AdapterPreference,
+        optional: wgpu::Features,
         adjust: impl FnOnce(&mut wgpu::Limits),
     ) -> Result<Gpu, RenderError> {
         let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
@@ -115,7 +124,9 @@ impl Gpu {
             return Err(RenderError::NoAdapter(why));
         };
         let adapter_info = adapter.get_info();
-        let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+        let features = adapter.features()
+            & optional
+            & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_FLOAT32_ATOMIC);
         let mut limits = adapter.limits();
         adjust(&mut limits);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {

@@ -1,9 +1,18 @@
 //! WGSL sources of the passes, embedded with `include_str!`. `cube.wgsl` (the frame uniform
 //! and cube-map geometry) is prepended to the passes that use it; no other preprocessing.
 
-/// Pass 1, entry points `splat`, `normalize` and `project`.
+/// Pass 1, entry points `splat`, `normalize` and `project`, accumulating by compare-exchange
+/// loops on `u32` atomics (any adapter).
 pub const LIGHT: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
+    include_str!("../../../shaders/light_atomic_cas.wgsl"),
+    include_str!("../../../shaders/light.wgsl")
+);
+/// [`LIGHT`] with `f32` atomics, for devices with `wgpu::Features::SHADER_FLOAT32_ATOMIC`
+/// (naga capability `SHADER_FLOAT32_ATOMIC`).
+pub const LIGHT_F32_ATOMIC: &str = concat!(
+    include_str!("../../../shaders/cube.wgsl"),
+    include_str!("../../../shaders/light_atomic_f32.wgsl"),
     include_str!("../../../shaders/light.wgsl")
 );
 /// Pass 2, entry points `block_coeffs` (L_g in a uniform binding) and `block_coeffs_storage`.
@@ -26,7 +35,11 @@ pub const COPY: &str = include_str!("../../../shaders/copy.wgsl");
 
 /// Every shader with its name and entry points (for validation and pipeline creation).
 pub const ALL: [(&str, &str, &[&str]); 5] = [
-    ("light.wgsl", LIGHT, &["splat", "normalize", "project"]),
+    (
+        "light.wgsl",
+        LIGHT,
+        &["splat", "normalize", "project", "project_serial"],
+    ),
     (
         "blocks.wgsl",
         BLOCKS,

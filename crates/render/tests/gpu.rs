@@ -235,6 +235,36 @@ fn turning_the_light_uploads_only_the_frame_uniform() {
 }
 
 #[test]
+fn pass_one_matches_the_twin_with_and_without_float_atomics_and_partial_runs() {
+    let Some(gpu) = common::gpu() else { return };
+    // Without float atomics, pass 1 adds by compare-exchange loops (the path of a device that
+    // did not ask for SHADER_FLOAT32_ATOMIC); the default device uses atomicAdd where offered.
+    let plain = Gpu::new_without_features().expect("a device without optional features");
+    assert!(
+        !plain
+            .device
+            .features()
+            .contains(wgpu::Features::SHADER_FLOAT32_ATOMIC)
+    );
+    let model = random_model(&spec(21));
+    // Env cubes of 8 texels a row (one short run per row), 64 (one full run) and 72 (a full
+    // run and a run of 8).
+    for res in [8, 64, 72] {
+        let env = sky_environment_with_res(&SkyParams::default(), res);
+        let params = FrameParams {
+            yaw_deg: 71.0,
+            pitch_deg: 23.0,
+            roll_deg: -9.0,
+            ..Default::default()
+        };
+        for (g, what) in [(&gpu, "default device"), (&plain, "no float atomics")] {
+            let rel = check(g, &model, &env, &params, &format!("env {res}, {what}"));
+            eprintln!("env {res}, {what}: rel error {rel:e}");
+        }
+    }
+}
+
+#[test]
 fn display_output_matches_the_cpu_tone_map() {
     let Some(gpu) = common::gpu() else { return };
     let model = random_model(&spec(9));

@@ -47,8 +47,19 @@ pub const GPU_TILES_PER_GROUP: u32 = 4;
 /// Bytes of the uniform binding through which pass 2 reads `L_g` (`LG_UNIFORM` vec4s in
 /// `blocks.wgsl`); larger `N` read it from storage.
 const LG_UNIFORM_BYTES: u64 = 4096 * 16;
-/// Env texels per pass-1 `splat` invocation (`SPLAT_RUN` in `light.wgsl`).
-const SPLAT_RUN: u32 = 8;
+/// Env texels per pass-1 `splat` invocation (`SPLAT_RUN` in `light.wgsl`): a run along one
+/// env-cube row.
+const SPLAT_RUN: u32 = 64;
+/// Lanes over which `splat` interleaves its runs (`SPLAT_LANES` in `light.wgsl`).
+const SPLAT_LANES: u32 = 8;
+
+/// Invocations of pass 1's `splat` on an env cube of resolution `env_r`: one per run of
+/// [`SPLAT_RUN`] texels of a row, rounded up to a multiple of [`SPLAT_LANES`] (the shader
+/// interleaves the runs over the lanes and skips the padding).
+fn splat_invocations(env_r: u32) -> u32 {
+    let runs = 6 * env_r * env_r.div_ceil(SPLAT_RUN);
+    runs.div_ceil(SPLAT_LANES) * SPLAT_LANES
+}
 /// How long a frame or readback may take before the device counts as lost.
 const GPU_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -153,6 +164,8 @@ pub struct Relighter {
     max_groups: u32,
     /// Tiles per pass-2 and pass-3 workgroup.
     tiles_per_group: u32,
+    /// Pass 1 projects with `project_serial` (CPU adapters) rather than `project`.
+    project_serial: bool,
     /// Block table and singular values kept on the host to recompute `k_i` on a new accuracy.
     model_blocks: Vec<compress::Block>,
     sigma: Vec<f32>,
@@ -315,15 +328,33 @@ impl Relighter {
             && limits.max_uniform_buffer_binding_size >= LG_UNIFORM_BYTES
             && bind_limit >= LG_UNIFORM_BYTES;
         let tiles_constant = [("TILES_PER_GROUP", tiles_per_group as f64)];
+        // Pass 1's projection without barriers on a CPU adapter (`project_serial`).
+        let project_serial = device.adapter_info().device_type == wgpu::DeviceType::Cpu;
         let pipelines = {
-            let light = module(device, "light.wgsl", shaders::LIGHT);
+            let f32_atomic = device
+                .features()
+                .contains(wgpu::Features::SHADER_FLOAT32_ATOMIC);
+            let light_src = if f32_atomic {
+                shaders::LIGHT_F32_ATOMIC
+            } else {
+                shaders::LIGHT
+            };
+            let light = module(device, "light.wgsl", light_src);
             let blocks = module(device, "blocks.wgsl", shaders::BLOCKS);
             let pix = module(device, "pixels.wgsl", shaders::PIXELS);
             let tm = module(device, "tonemap.wgsl", shaders::TONEMAP);
             Pipelines {
                 splat: pipeline(device, &light, "splat"),
                 normalize: pipeline(device, &light, "normalize"),
-                project: pipeline(device, &light, "project"),
+                project: pipeline(
+                    device,
+                    &light,
+                    if project_serial {
+                        "project_serial"
+                    } else {
+                        "project"
+                    },
+                ),
                 coeffs: pipeline_with(
                     device,
                     &blocks,
@@ -622,6 +653,7 @@ impl Relighter {
             active_pixels: model.active_pixels(),
             max_groups: limits.max_compute_workgroups_per_dimension,
             tiles_per_group,
+            project_serial,
             model_blocks: model.blocks.clone(),
             sigma: model.sigma.clone(),
             gpu_blocks,
@@ -914,13 +946,18 @@ impl Relighter {
             0 => {
                 pass.set_pipeline(&self.pipelines.splat);
                 pass.set_bind_group(0, &self.env.splat_bind, &[]);
-                dispatch(pass, self.env.texels.div_ceil(64 * SPLAT_RUN), max);
+                dispatch(pass, splat_invocations(self.env.r).div_ceil(64), max);
                 pass.set_pipeline(&self.pipelines.normalize);
                 pass.set_bind_group(0, &self.normalize_bind, &[]);
                 dispatch(pass, self.lights.div_ceil(64), max);
                 pass.set_pipeline(&self.pipelines.project);
                 pass.set_bind_group(0, &self.project_bind, &[]);
-                dispatch(pass, self.n_global.div_ceil(4), max);
+                let groups = if self.project_serial {
+                    self.n_global.div_ceil(4).div_ceil(8)
+                } else {
+                    self.n_global.div_ceil(4)
+                };
+                dispatch(pass, groups, max);
             }
             1 => {
                 pass.set_pipeline(&self.pipelines.coeffs);
