@@ -93,9 +93,20 @@ pub const LIGHT_GRAM_MAX: usize = 8192;
 /// Rows fetched per source call while sampling.
 const BATCH: usize = 1024;
 
-/// Power steps of a cold / warm-started subspace iteration.
+/// Power steps of a cold / warm-started subspace iteration. Two warm steps with `b ≈ 1.25 N`
+/// columns find as good a basis as one step with twice the columns (the same N on the default
+/// scene) for two thirds of the products. The steps stay f64: in f32 the directions whose
+/// eigenvalues are below ~1e-7 of the largest are lost in rounding after one product, and the
+/// basis then needs more vectors (tried: the 4096-row attempt no longer met the energy with
+/// 819 columns).
 const ITERS_COLD: usize = 2;
-const ITERS_WARM: usize = 1;
+const ITERS_WARM: usize = 2;
+
+/// Expected growth of N per doubling of the sample before two attempts have measured it (the
+/// default scene at 256², R = 32: N = 455 → 606 → 696 from 4096 to 16384 rows), and the
+/// least growth assumed after.
+const WARM_GROWTH: f64 = 1.35;
+const WARM_GROWTH_MIN: f64 = 1.1;
 
 /// The fitted rows, as their light Gram or as the rows themselves.
 enum Fit {
@@ -335,8 +346,13 @@ impl BasisCache {
         let cap = l.min(rows_in_op).max(1);
         self.mirror();
         let norm2_all = self.norm2_fit + self.norm2_hold;
+        // Warm start: room for N to grow with the sample (by the growth of the last doubling),
+        // since a block too small to hold the new N is thrown away and redone larger.
         let mut b = match &self.warm {
-            Some((_, n)) => (n + n / 4 + 16).max(32),
+            Some((_, n)) => {
+                let n = *n as f64 * self.n_growth();
+                ((n * 1.25) as usize + 16).max(32)
+            }
             None => (rows_in_op / 4).max(64),
         }
         .min(cap);
@@ -366,7 +382,7 @@ impl BasisCache {
                     return Ok(Some(basis));
                 }
                 None if !exact => {
-                    b = (2 * b).min(cap);
+                    b = (b + b / 2).min(cap);
                     self.warm = Some((v, accept));
                 }
                 None => {
@@ -374,6 +390,24 @@ impl BasisCache {
                     return Ok(None);
                 }
             }
+        }
+    }
+}
+
+impl BasisCache {
+    /// The factor by which N is expected to grow with the next doubling of the sample: the
+    /// growth of the last doubling, clamped to `[WARM_GROWTH_MIN, 2]`, or [`WARM_GROWTH`]
+    /// before there is one.
+    fn n_growth(&self) -> f64 {
+        let ns: Vec<usize> = self
+            .history
+            .iter()
+            .map(|h| h[1])
+            .filter(|&n| n > 0)
+            .collect();
+        match ns.as_slice() {
+            [.., a, b] => (*b as f64 / *a as f64).clamp(WARM_GROWTH_MIN, 2.0),
+            _ => WARM_GROWTH,
         }
     }
 }
