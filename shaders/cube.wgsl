@@ -25,7 +25,8 @@ struct Frame {
     exposure: f32,
     // 0 = ACES, 1 = Reinhard, 2 = none.
     tonemap: u32,
-    pad0: u32,
+    // Row pitch of the display buffer in pixels (display.wgsl).
+    display_pitch: u32,
     pad1: u32,
     pad2: u32,
 }

@@ -1,4 +1,4 @@
-// Pass 3 (prepended with cube.wgsl): the image.
+// Pass 3 (prepended with cube.wgsl and display.wgsl): the image, linear and for display.
 //
 // `surface`: 16 invocations per tile of at most 64 pixels of one block, TILES_PER_GROUP tiles
 // per workgroup, one invocation per quad of 4 pixels:
@@ -115,7 +115,9 @@ fn surface(
 
 fn store_pixel(s: u32, v: vec3<f32>) {
     let slot = slots[s];
-    out[slot.pixel] = vec4<f32>(slot.albedo * v, 1.0);
+    let c = slot.albedo * v;
+    out[slot.pixel] = vec4<f32>(c, 1.0);
+    store_display(slot.pixel, c);
 }
 
 @compute @workgroup_size(64)
@@ -131,4 +133,5 @@ fn background(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         rad += b.w[q] * env_radiance[b.idx[q]].xyz;
     }
     out[px.pixel] = vec4<f32>(rad, 1.0);
+    store_display(px.pixel, rad);
 }

@@ -1,5 +1,7 @@
 //! WGSL sources of the passes, embedded with `include_str!`. `cube.wgsl` (the frame uniform
-//! and cube-map geometry) is prepended to the passes that use it; no other preprocessing.
+//! and cube-map geometry) is prepended to the passes that use it, `display.wgsl` (tone map and
+//! sRGB) to pass 3 and the output pass, one of `light_atomic_*.wgsl` to pass 1; no other
+//! preprocessing.
 
 /// Pass 1, entry points `splat`, `normalize` and `project`, accumulating by compare-exchange
 /// loops on `u32` atomics (any adapter).
@@ -20,14 +22,16 @@ pub const BLOCKS: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
     include_str!("../../../shaders/blocks.wgsl")
 );
-/// Pass 3, entry points `surface` and `background`.
+/// Pass 3, entry points `surface` and `background` (linear and display values).
 pub const PIXELS: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
+    include_str!("../../../shaders/display.wgsl"),
     include_str!("../../../shaders/pixels.wgsl")
 );
-/// Output pass, entry point `tonemap`.
+/// Output pass, entry point `tonemap`: display values from the linear image.
 pub const TONEMAP: &str = concat!(
     include_str!("../../../shaders/cube.wgsl"),
+    include_str!("../../../shaders/display.wgsl"),
     include_str!("../../../shaders/tonemap.wgsl")
 );
 /// Bandwidth roofline, entry point `copy`.

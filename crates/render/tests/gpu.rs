@@ -304,6 +304,139 @@ fn display_output_matches_the_cpu_tone_map() {
     drop(view);
 }
 
+/// Largest difference between two RGBA8 images.
+fn worst_u8(a: &[u8], b: &[u8]) -> i32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (*x as i32 - *y as i32).abs())
+        .max()
+        .unwrap_or(0)
+}
+
+#[test]
+fn frames_reuse_what_did_not_change_and_stay_exact() {
+    let Some(gpu) = common::gpu() else { return };
+    let (dev, q) = (&gpu.device, &gpu.queue);
+    let model = random_model(&spec(17));
+    let sky = sky_environment_with_res(&SkyParams::default(), 16);
+    let mut r = Relighter::new(dev, q, &model, &sky).unwrap();
+    let p1 = FrameParams {
+        yaw_deg: 40.0,
+        pitch_deg: 8.0,
+        ..Default::default()
+    };
+    let twin = |p: &FrameParams, env: &Environment| cpu::render(&model, env, p).unwrap();
+    let linear_ok = |r: &Relighter, p: &FrameParams, env: &Environment, what: &str| {
+        let img = r.read_linear(dev, q).unwrap();
+        let (err, peak) = max_err(&img.rgb, &twin(p, env));
+        assert!(peak > 1e-3 && err <= 1e-4 * peak, "{what}: {err} of {peak}");
+        img
+    };
+    let display_ok = |r: &Relighter, img: &render::Image, p: &FrameParams, what: &str| {
+        let want = render::tonemap_to_srgb8(&img.rgb, p.exposure_ev, p.tonemap);
+        let worst = worst_u8(&r.read_display(dev, q).unwrap(), &want);
+        assert!(worst <= 1, "{what}: display off by {worst}");
+    };
+    let s = r.render(dev, q, &p1).unwrap();
+    assert_eq!(s.stages_run, [true; 5]);
+    let img1 = linear_ok(&r, &p1, &sky, "first frame");
+    display_ok(&r, &img1, &p1, "first frame");
+
+    // Exposure and tone map only: the tone map of the kept linear image.
+    let p2 = FrameParams {
+        exposure_ev: 1.5,
+        tonemap: Tonemap::Reinhard,
+        ..p1
+    };
+    let s = r.render(dev, q, &p2).unwrap();
+    assert_eq!(s.stages_run, [false, false, false, false, true]);
+    let img2 = r.read_linear(dev, q).unwrap();
+    assert_eq!(img2, img1);
+    display_ok(&r, &img2, &p2, "exposure only");
+    let before = r.read_display(dev, q).unwrap();
+    assert!(
+        worst_u8(
+            &before,
+            &render::tonemap_to_srgb8(&img1.rgb, 0.0, Tonemap::Aces)
+        ) > 1
+    );
+
+    // Truncation only: L_g is reused, passes 2 and 3 run with the new k_i.
+    let p3 = FrameParams {
+        accuracy: Some(0.05),
+        ..p2
+    };
+    let s = r.render(dev, q, &p3).unwrap();
+    assert_eq!(s.stages_run, [false, true, true, true, true]);
+    let img3 = linear_ok(&r, &p3, &sky, "truncation only");
+    assert_ne!(img3, img1);
+    display_ok(&r, &img3, &p3, "truncation only");
+
+    // A new rotation runs everything.
+    let p4 = FrameParams {
+        yaw_deg: 41.0,
+        ..p3
+    };
+    let s = r.render(dev, q, &p4).unwrap();
+    assert_eq!(s.stages_run, [true; 5]);
+    linear_ok(&r, &p4, &sky, "new rotation");
+
+    // A new environment with the same parameters runs everything, with the new light.
+    let sun = sky_environment_with_res(
+        &SkyParams {
+            sun_elevation_deg: 10.0,
+            ..SkyParams::default()
+        },
+        16,
+    );
+    r.set_environment(dev, q, &sun).unwrap();
+    let s = r.render(dev, q, &p4).unwrap();
+    assert_eq!(s.stages_run, [true; 5]);
+    let img5 = linear_ok(&r, &p4, &sun, "new environment");
+    display_ok(&r, &img5, &p4, "new environment");
+}
+
+#[test]
+fn pixels_no_pass_writes_stay_opaque_black() {
+    let Some(gpu) = common::gpu() else { return };
+    let (dev, q) = (&gpu.device, &gpu.queue);
+    let mut model = random_model(&spec(23));
+    // Drop the last blocks: their surface pixels belong to no block and no pass writes them.
+    let dropped: Vec<compress::Block> = model.blocks.split_off(model.blocks.len() - 3);
+    let mut orphan = vec![false; (model.width * model.height) as usize];
+    for b in &dropped {
+        for &px in &model.pixels[b.pixel_offset as usize..][..b.p as usize] {
+            orphan[px as usize] = model.mask[px as usize] == 1;
+        }
+    }
+    assert!(orphan.iter().any(|&o| o));
+    let sky = sky_environment_with_res(&SkyParams::default(), 16);
+    let mut r = Relighter::new(dev, q, &model, &sky).unwrap();
+    for (yaw, ev) in [(10.0, 3.0), (200.0, 0.0), (200.0, 6.0)] {
+        let p = FrameParams {
+            yaw_deg: yaw,
+            exposure_ev: ev,
+            ..Default::default()
+        };
+        r.render(dev, q, &p).unwrap();
+        let lin = r.read_linear(dev, q).unwrap();
+        let disp = r.read_display(dev, q).unwrap();
+        let mut lit = 0;
+        for (i, &o) in orphan.iter().enumerate() {
+            let px = &disp[4 * i..4 * i + 4];
+            if o {
+                assert_eq!(px, [0, 0, 0, 255], "pixel {i} at yaw {yaw}, ev {ev}");
+                assert_eq!(lin.rgb[i], [0.0; 3]);
+            } else {
+                lit += usize::from(px[..3].iter().any(|&c| c > 0));
+                assert_eq!(px[3], 255);
+            }
+        }
+        assert!(lit > 100, "only {lit} lit pixels");
+    }
+}
+
 #[test]
 fn models_split_across_storage_bindings_render_the_same() {
     let Some(_) = common::gpu() else { return };

@@ -32,8 +32,10 @@ pub(super) struct FrameUniform {
     pub(super) exposure: f32,
     /// Tone map code ([`crate::Tonemap::code`]).
     pub(super) tonemap: u32,
+    /// Row pitch of the display buffer in pixels ([`super::display_pitch`]).
+    pub(super) display_pitch: u32,
     /// Padding to 16 bytes.
-    pub(super) pad: [u32; 3],
+    pub(super) pad: [u32; 2],
 }
 const _: () = assert!(std::mem::size_of::<FrameUniform>() == 96);
 

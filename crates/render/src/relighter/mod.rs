@@ -40,8 +40,10 @@ pub const U_TILE: usize = 64;
 /// invocations of 4 rows).
 pub const W_TILE: usize = 64;
 /// The stages of a frame, each its own compute pass (and timestamp pair): pass 1 (splat and
-/// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels, tone map.
-pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "tonemap"];
+/// project), pass 2, pass 3 for surface pixels, pass 3 for background pixels (both write the
+/// linear and the tone-mapped display values), and the output: the copy of the display values
+/// into the display texture.
+pub const STAGES: [&str; 5] = ["light", "block_coeffs", "surface", "background", "output"];
 /// Tiles (of 16 invocations) per pass-2 and pass-3 workgroup on a GPU: 64 invocations.
 pub const GPU_TILES_PER_GROUP: u32 = 4;
 /// Bytes of the uniform binding through which pass 2 reads `L_g` (`LG_UNIFORM` vec4s in
@@ -60,6 +62,12 @@ fn splat_invocations(env_r: u32) -> u32 {
     let runs = 6 * env_r * env_r.div_ceil(SPLAT_RUN);
     runs.div_ceil(SPLAT_LANES) * SPLAT_LANES
 }
+/// Row pitch, in pixels, of the display buffer of an image `width` wide: a multiple of 64, so
+/// that its rows (4 bytes a pixel) meet the 256-byte alignment of a buffer-to-texture copy.
+pub(super) fn display_pitch(width: u32) -> u32 {
+    width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT / 4)
+}
+
 /// How long a frame or readback may take before the device counts as lost.
 const GPU_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -81,6 +89,11 @@ pub struct FrameStats {
     pub cost_total: u64,
     /// Local bases used this frame, `Σ k_i`.
     pub bases_used: u64,
+    /// The stages of [`STAGES`] this frame ran. A frame whose rotation and environment are
+    /// those of the last frame reuses its `L_g` (no pass 1); one whose rotation, environment
+    /// and truncation are the last frame's reuses its linear image and runs only the tone map
+    /// (in the output stage, before the copy).
+    pub stages_run: [bool; 5],
 }
 
 /// One chunk on the GPU: its tile table, its floats and the bind group using them.
@@ -187,8 +200,17 @@ pub struct Relighter {
     u_chunks: Vec<Chunk>,
     env: EnvBuffers,
     tonemap_bind: wgpu::BindGroup,
+    /// Display values (RGBA8 sRGB per pixel, rows [`display_pitch`] apart), written by pass 3
+    /// and the tone-map pass and copied into `texture`.
+    display: wgpu::Buffer,
     texture: wgpu::Texture,
     clear_out: bool,
+    /// The rotation (yaw, pitch, roll bits) whose `L_g` pass 1 last computed with the current
+    /// environment; `None` after [`Relighter::set_environment`].
+    light_key: Option<[u32; 3]>,
+    /// The rotation and truncation of the linear image now in `out` (with the current
+    /// environment).
+    image_key: Option<([u32; 3], Option<u32>)>,
     timestamps: Option<Timestamps>,
     writes: u64,
     bytes_written: u64,
@@ -516,6 +538,18 @@ impl Relighter {
             bind_limit,
         )?;
 
+        // Opaque black everywhere: pixels no pass writes show that, as the tone map of a
+        // linear 0 would.
+        let pitch = display_pitch(width);
+        let black = vec![0xff00_0000u32; pitch as usize * height as usize];
+        let display = storage(
+            device,
+            "display values",
+            bytemuck::cast_slice(&black),
+            wgpu::BufferUsages::COPY_SRC,
+            bind_limit,
+        )?;
+        drop(black);
         let texture = device.create_texture(&wgpu::TextureDescriptor {
             label: Some("display"),
             size: wgpu::Extent3d {
@@ -527,30 +561,17 @@ impl Relighter {
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
             format: wgpu::TextureFormat::Rgba8Unorm,
-            usage: wgpu::TextureUsages::STORAGE_BINDING
+            usage: wgpu::TextureUsages::COPY_DST
                 | wgpu::TextureUsages::TEXTURE_BINDING
                 | wgpu::TextureUsages::COPY_SRC,
             view_formats: &[wgpu::TextureFormat::Rgba8UnormSrgb],
         });
-        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-        let tonemap_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("tonemap"),
-            layout: &pipelines.tonemap.get_bind_group_layout(0),
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: frame_buf.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: out.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: wgpu::BindingResource::TextureView(&view),
-                },
-            ],
-        });
+        let tonemap_bind = bind(
+            device,
+            "tonemap",
+            &pipelines.tonemap,
+            &[(0, &frame_buf), (1, &out), (9, &display)],
+        );
 
         let normalize_bind = bind(
             device,
@@ -597,12 +618,14 @@ impl Relighter {
                 "surface",
                 &pipelines.surface,
                 &[
+                    (0, &frame_buf),
                     (1, &blocks_buf),
                     (2, tiles),
                     (3, data),
                     (4, &coeffs),
                     (5, &slots_buf),
                     (6, &out),
+                    (9, &display),
                 ],
             )
         })?;
@@ -636,7 +659,7 @@ impl Relighter {
             &pipelines,
             &frame_buf,
             &l_energy,
-            &out,
+            [&out, &display],
             &env_pixels,
             env_px.len() as u32,
             env,
@@ -674,8 +697,11 @@ impl Relighter {
             u_chunks,
             env: env_bufs,
             tonemap_bind,
+            display,
             texture,
             clear_out,
+            light_key: None,
+            image_key: None,
             timestamps,
             writes: 0,
             bytes_written: 0,
@@ -693,7 +719,7 @@ impl Relighter {
         pipelines: &Pipelines,
         frame_buf: &wgpu::Buffer,
         l_energy: &wgpu::Buffer,
-        out: &wgpu::Buffer,
+        [out, display]: [&wgpu::Buffer; 2],
         env_pixels: &wgpu::Buffer,
         n_env_pixels: u32,
         env: &Environment,
@@ -748,7 +774,13 @@ impl Relighter {
                 device,
                 "background",
                 &pipelines.background,
-                &[(0, frame_buf), (6, out), (7, env_pixels), (8, &rad_buf)],
+                &[
+                    (0, frame_buf),
+                    (6, out),
+                    (7, env_pixels),
+                    (8, &rad_buf),
+                    (9, display),
+                ],
             )
         });
         Ok(EnvBuffers {
@@ -787,7 +819,7 @@ impl Relighter {
                 &self.pipelines,
                 &self.frame_buf,
                 &self.l_energy,
-                &self.out,
+                [&self.out, &self.display],
                 &self.env_pixels,
                 self.n_env_pixels,
                 env,
@@ -797,6 +829,8 @@ impl Relighter {
         self.writes += 3;
         self.bytes_written += bufs._buffers.iter().map(|b| b.size()).sum::<u64>();
         self.env = bufs;
+        self.light_key = None;
+        self.image_key = None;
         Ok(())
     }
 
@@ -874,36 +908,50 @@ impl Relighter {
             height: self.height,
             exposure: crate::tonemap::exposure_scale(params.exposure_ev),
             tonemap: params.tonemap.code(),
-            pad: [0; 3],
+            display_pitch: display_pitch(self.width),
+            pad: [0; 2],
         };
         scoped(device, "uploading the frame uniform", || {
             self.write(queue, false, bytemuck::bytes_of(&uniform));
             Ok(())
         })?;
 
+        // What this frame can reuse of the last one: the first stage to run.
+        let rot_key = [
+            params.yaw_deg.to_bits(),
+            params.pitch_deg.to_bits(),
+            params.roll_deg.to_bits(),
+        ];
+        let image_key = (rot_key, params.accuracy.map(f32::to_bits));
+        let first = if self.image_key == Some(image_key) {
+            4
+        } else if self.light_key == Some(rot_key) {
+            1
+        } else {
+            0
+        };
         let (index, started) = scoped(device, "rendering a frame", || {
             let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("frame"),
             });
-            enc.clear_buffer(&self.l_energy, 0, None);
-            if self.clear_out {
+            if first == 0 {
+                enc.clear_buffer(&self.l_energy, 0, None);
+            }
+            if self.clear_out && first < 4 {
                 enc.clear_buffer(&self.out, 0, None);
             }
             let ts = self.timestamps.as_ref();
-            for (stage, label) in STAGES.iter().enumerate() {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some(label),
-                    timestamp_writes: ts.map(|t| wgpu::ComputePassTimestampWrites {
-                        query_set: &t.set,
-                        beginning_of_pass_write_index: Some(2 * stage as u32),
-                        end_of_pass_write_index: Some(2 * stage as u32 + 1),
-                    }),
-                });
-                self.encode_stage(&mut pass, stage);
+            for stage in first..STAGES.len() {
+                self.encode_stage(&mut enc, stage, ts.map(|t| &t.set), first == 4);
             }
             if let Some(t) = ts {
-                let n = 2 * STAGES.len() as u32;
-                enc.resolve_query_set(&t.set, 0..n, &t.resolve, 0);
+                let n = 2 * (STAGES.len() - first) as u32;
+                enc.resolve_query_set(
+                    &t.set,
+                    2 * first as u32..2 * STAGES.len() as u32,
+                    &t.resolve,
+                    0,
+                );
                 enc.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, n as u64 * 8);
             }
             let started = Instant::now();
@@ -917,18 +965,25 @@ impl Relighter {
                     t.period_ns = queue.get_timestamp_period() as f64;
                 }
                 let ms = t.period_ns * 1e-6;
+                // The stamps of stages first.. (the others did not run this frame).
                 let stamps: Vec<u64> =
                     read_mapped(device, &t.readback, |b| bytemuck::cast_slice(b).to_vec())?;
                 let mut out = [0.0; 5];
-                for (i, o) in out.iter_mut().enumerate() {
-                    *o = stamps[2 * i + 1].saturating_sub(stamps[2 * i]) as f64 * ms;
+                for (i, o) in out.iter_mut().enumerate().skip(first) {
+                    let k = 2 * (i - first);
+                    *o = stamps[k + 1].saturating_sub(stamps[k]) as f64 * ms;
                 }
-                let total = stamps[2 * STAGES.len() - 1].saturating_sub(stamps[0]) as f64 * ms;
+                let last = 2 * (STAGES.len() - first) - 1;
+                let total = stamps[last].saturating_sub(stamps[0]) as f64 * ms;
                 Some((total, out))
             }
             None => None,
         };
+        self.light_key = Some(rot_key);
+        self.image_key = Some(image_key);
         let cost_total = self.cost_total;
+        let mut stages_run = [false; 5];
+        stages_run[first..].fill(true);
         Ok(FrameStats {
             gpu_ms: pass_ms.map(|p| p.0),
             pass_ms: pass_ms.map(|p| p.1),
@@ -936,11 +991,75 @@ impl Relighter {
             cost_per_pixel: cost_total as f64 / self.active_pixels.max(1) as f64,
             cost_total,
             bases_used: self.keep.iter().map(|&k| k as u64).sum(),
+            stages_run,
         })
     }
 
-    /// Records stage `stage` of [`STAGES`] into `pass`.
-    fn encode_stage(&self, pass: &mut wgpu::ComputePass<'_>, stage: usize) {
+    /// Records stage `stage` of [`STAGES`] into `enc`, with its timestamp pair in `ts` where
+    /// given: a compute pass, or for the output the copy of the display values into the
+    /// texture between two passes that hold the timestamps, the first of which runs the tone
+    /// map of the whole linear image when `retone` (pass 3 did not run this frame).
+    fn encode_stage(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        stage: usize,
+        ts: Option<&wgpu::QuerySet>,
+        retone: bool,
+    ) {
+        let stamp = |begin: bool, end: bool| wgpu::ComputePassDescriptor {
+            label: Some(STAGES[stage]),
+            timestamp_writes: ts.map(|set| wgpu::ComputePassTimestampWrites {
+                query_set: set,
+                beginning_of_pass_write_index: begin.then_some(2 * stage as u32),
+                end_of_pass_write_index: end.then_some(2 * stage as u32 + 1),
+            }),
+        };
+        if stage == 4 {
+            if ts.is_some() || retone {
+                let mut pass = enc.begin_compute_pass(&stamp(true, false));
+                if retone {
+                    pass.set_pipeline(&self.pipelines.tonemap);
+                    pass.set_bind_group(0, &self.tonemap_bind, &[]);
+                    pass.dispatch_workgroups(self.width.div_ceil(8), self.height.div_ceil(8), 1);
+                }
+            }
+            self.encode_output_copy(enc);
+            if ts.is_some() {
+                enc.begin_compute_pass(&stamp(false, true));
+            }
+            return;
+        }
+        let mut pass = enc.begin_compute_pass(&stamp(true, true));
+        self.encode_pass(&mut pass, stage);
+    }
+
+    /// Copies the display values into the display texture.
+    fn encode_output_copy(&self, enc: &mut wgpu::CommandEncoder) {
+        enc.copy_buffer_to_texture(
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.display,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(display_pitch(self.width) * 4),
+                    rows_per_image: Some(self.height),
+                },
+            },
+            wgpu::TexelCopyTextureInfo {
+                texture: &self.texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::Extent3d {
+                width: self.width,
+                height: self.height,
+                depth_or_array_layers: 1,
+            },
+        );
+    }
+
+    /// Records compute stage `stage` (0 to 3) of [`STAGES`] into `pass`.
+    fn encode_pass(&self, pass: &mut wgpu::ComputePass<'_>, stage: usize) {
         let max = self.max_groups;
         match stage {
             0 => {
@@ -980,11 +1099,7 @@ impl Relighter {
                     dispatch(pass, self.n_env_pixels.div_ceil(64), max);
                 }
             }
-            _ => {
-                pass.set_pipeline(&self.pipelines.tonemap);
-                pass.set_bind_group(0, &self.tonemap_bind, &[]);
-                pass.dispatch_workgroups(self.width.div_ceil(8), self.height.div_ceil(8), 1);
-            }
+            _ => {}
         }
     }
 
@@ -1041,13 +1156,7 @@ impl Relighter {
                     if stage == 0 {
                         enc.clear_buffer(&self.l_energy, 0, None);
                     }
-                    {
-                        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                            label: Some(STAGES[stage]),
-                            timestamp_writes: None,
-                        });
-                        self.encode_stage(&mut pass, stage);
-                    }
+                    self.encode_stage(&mut enc, stage, None, false);
                     let cmd = enc.finish();
                     let started = clock();
                     Ok((queue.submit([cmd]), started))
@@ -1168,8 +1277,8 @@ impl Relighter {
         })
     }
 
-    /// The display texture: `Rgba8Unorm` holding sRGB-encoded values (the tone map writes it
-    /// as a storage texture), usable as `TEXTURE_BINDING` and `COPY_SRC`. Its default view is
+    /// The display texture: `Rgba8Unorm` holding sRGB-encoded values (each frame copies them
+    /// in from the buffer pass 3 writes), usable as `TEXTURE_BINDING` and `COPY_SRC`. Its default view is
     /// what egui-wgpu 0.37 expects of a native texture (gamma-encoded, not sRGB-aware).
     pub fn output_texture(&self) -> &wgpu::Texture {
         &self.texture
