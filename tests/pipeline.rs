@@ -47,8 +47,11 @@ fn real_scene_meets_every_tolerance() -> anyhow::Result<()> {
 /// Sweeps fixed block sizes and CPCA cluster counts (paper Fig. 9a, b) and checks that each
 /// adaptive method lands at or below the bottom of the curve it generalises: the quadtree (r = 4)
 /// below every fixed block size, adaptive binary CPCA (r = 2, the paper's §5.2 algorithm) at or
-/// within 5 % of the best CPCA cluster count, both well below global PCA (N); and that the predicted p*
-/// (eq. 27, μ from the §5.1 slope estimate) is within a factor 2 of the best fixed block size.
+/// within 5 % of the best CPCA cluster count, both well below global PCA (N); and that the
+/// predicted best block area (the minimum of the constant-μ cost model, `p_opt`, μ from the §5.1
+/// slope estimate) costs within 5 % of the best fixed block of a sweep in steps of about √2
+/// (the curve is flat near its minimum, so the size itself is loosely determined; the sizes
+/// are printed), with eq. 27's p* (where a block and its four children cost the same) above it.
 fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow::Result<()> {
     let (_baker, dense) = bake_dense(scene, &small(width, cube))?;
     let cost = |method: Method| -> anyhow::Result<(f64, compress::CompressReport)> {
@@ -64,9 +67,11 @@ fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow
     let (binary, _) = cost(Method::CpcaAdaptive)?;
     let n_global = report.n_global as f64;
     let mut best_fixed = (f64::INFINITY, 0);
-    for b in [2, 4, 8, 16, 32] {
+    let mut curve = Vec::new();
+    for b in [2, 3, 4, 6, 8, 11, 16, 23, 32] {
         let (c, _) = cost(Method::Blocks(b))?;
         eprintln!("blocks:{b:<3} cost/pixel {c:.2}");
+        curve.push(((b * b) as f64, c));
         if c < best_fixed.0 {
             best_fixed = (c, b);
         }
@@ -97,10 +102,34 @@ fn adaptive_beats_sweeps(scene: &bake::Scene, width: u32, cube: usize) -> anyhow
         );
     }
     let p_best = (best_fixed.1 * best_fixed.1) as f64;
+    let p_opt = report.estimate.p_opt.unwrap_or(f64::NAN);
     let p_star = report.estimate.p_star.unwrap_or(f64::NAN);
+    // The sweep's cost at a block area, piecewise linear in ln p.
+    let cost_at = |p: f64| -> f64 {
+        let k = curve
+            .windows(2)
+            .position(|w| w[1].0 >= p)
+            .unwrap_or(curve.len() - 2);
+        let ((p0, c0), (p1, c1)) = (curve[k], curve[k + 1]);
+        let t = ((p.ln() - p0.ln()) / (p1.ln() - p0.ln())).clamp(0.0, 1.0);
+        c0 + t * (c1 - c0)
+    };
+    eprintln!(
+        "best fixed block {p_best} px ({:.2}); p_opt {p_opt:.1} px ({:.2}), p* {p_star:.1} px ({:.2})",
+        best_fixed.0,
+        cost_at(p_opt),
+        cost_at(p_star)
+    );
     assert!(
-        p_star.is_finite() && p_star / p_best <= 2.0 && p_best / p_star <= 2.0,
-        "predicted p* = {p_star} vs best fixed block of {p_best} pixels"
+        p_opt.is_finite() && cost_at(p_opt) <= 1.05 * best_fixed.0,
+        "blocks of the predicted best area p_opt = {p_opt} cost {} per pixel, over 5 % above \
+         the best fixed block ({p_best} px, {})",
+        cost_at(p_opt),
+        best_fixed.0
+    );
+    assert!(
+        p_star >= p_opt,
+        "eq. 27's p* = {p_star} below the cost minimum p_opt = {p_opt}"
     );
     Ok(())
 }

@@ -74,6 +74,7 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
         "scene": meta["scene"],
         "mu": report["estimate"]["mu"],
         "p_star": report["estimate"]["p_star"],
+        "p_opt": report["estimate"]["p_opt"],
         "sample_rows": report["sample_rows"],
         "sample_retries": report["sample_retries"],
         "second_pass": report["second_pass"],
@@ -113,6 +114,23 @@ pub(crate) fn describe(model: &compress::Model) -> String {
         model.lights() as f64 / model.cost_per_pixel().max(1e-12),
         model.error.rel_error,
     );
+    let est = &meta["report"]["estimate"];
+    if let (Some(mu), Some(slope)) = (est["mu"].as_f64(), est["slope"].as_f64()) {
+        let px = |v: &Value| {
+            v.as_f64().map_or("—".to_string(), |p| {
+                format!("{p:.0} px (≈ {:.0}²)", p.sqrt())
+            })
+        };
+        s.push_str(&format!(
+            "\n§5.1 estimate: slope {slope:.3}, μ = {mu:.3}; best fixed block {} (cost model \
+             minimum), eq. 27 p* = {} (a split stops paying); CPCA clusters ≈ {}",
+            px(&est["p_opt"]),
+            px(&est["p_star"]),
+            est["predicted_clusters"]
+                .as_u64()
+                .map_or("—".to_string(), |k| k.to_string()),
+        ));
+    }
     s.push_str("\neffect plan (what the scene calls for, and what it cost to bake):");
     if let Some(list) = meta["effects"].as_array() {
         for e in list {

@@ -204,9 +204,10 @@ fn main() -> anyhow::Result<()> {
                 b.rows, b.gram, b.eigen, b.choose, r.sample_rows
             );
             println!(
-                "  estimate: slope {:?} μ {:?} p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
+                "  estimate: slope {:?} μ {:?} p_opt {:?}, p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
                 r.estimate.slope,
                 r.estimate.mu,
+                r.estimate.p_opt,
                 r.estimate.p_star,
                 r.estimate.p_star_binary,
                 r.estimate.predicted_clusters,

@@ -663,6 +663,7 @@ impl<'a> Attempt<'a> {
             let p_star_binary = d.opt_f64()?;
             let has = d.u32()? != 0;
             let c = d.usize()?;
+            let p_opt = d.opt_f64()?;
             Ok(MuEstimate {
                 centres,
                 points,
@@ -672,6 +673,7 @@ impl<'a> Attempt<'a> {
                 p_star,
                 p_star_binary,
                 predicted_clusters: has.then_some(c),
+                p_opt,
             })
         })?;
         self.ck.lock().mu_reused += 1;
@@ -688,6 +690,7 @@ impl<'a> Attempt<'a> {
             p_star,
             p_star_binary,
             predicted_clusters,
+            p_opt,
         } = m;
         let mut e = Enc::default();
         e.u32s(centres);
@@ -704,6 +707,7 @@ impl<'a> Attempt<'a> {
         }
         e.u32(u32::from(predicted_clusters.is_some()));
         e.usize(predicted_clusters.unwrap_or(0));
+        e.opt_f64(*p_opt);
         self.ck.save(&self.dir.join("mu.bin"), KIND_MU, e);
     }
 

@@ -44,6 +44,22 @@ pub fn p_star(n_global: usize, mu: f64, r: f64) -> Option<f64> {
     Some((n_global as f64 * (r * mu - 1.0) / (1.0 - mu)).max(0.0))
 }
 
+/// The patch area where the constant-μ cost model is cheapest: with `n ∝ p^s` (`μ = r^(−s)`,
+/// the slope `s` of §5.1), the cost per pixel of blocks of `p` pixels is `n (1 + N/p)`, whose
+/// minimum over `p` is at `p_opt = N (1 − s)/s`. `None` for `s ≤ 0` (no minimum: one block);
+/// 0 for `s ≥ 1` (single pixels).
+///
+/// Eq. (27)'s `p*` is a different point of the same model: the area where a block and its `r`
+/// children cost the same (`d = 0`). On a unimodal cost curve the cheapest block lies between
+/// the children and that parent, `p*/r ≤ p_opt ≤ p*`, so `p*` overestimates the best fixed
+/// block size by up to `r`. Unlike `p*`, `p_opt` does not depend on `r` (only on the slope).
+pub fn p_opt(n_global: usize, slope: f64) -> Option<f64> {
+    if !slope.is_finite() || slope <= 0.0 {
+        return None;
+    }
+    Some((n_global as f64 * (1.0 - slope) / slope).max(0.0))
+}
+
 /// The §5.1 estimate, as reported.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MuEstimate {
@@ -64,6 +80,9 @@ pub struct MuEstimate {
     pub p_star_binary: Option<f64>,
     /// Predicted CPCA cluster count `P / p*` (r = 2).
     pub predicted_clusters: Option<usize>,
+    /// The minimum of the constant-μ cost model, [`p_opt`]: the predicted best fixed block
+    /// area.
+    pub p_opt: Option<f64>,
 }
 
 /// Mean patch areas and the scale-local `μ_k = Σ n(p_k) / Σ n(p_{k+1})` between consecutive
@@ -197,6 +216,7 @@ pub(crate) fn estimate_mu(
         est.mu_binary = Some(m2);
         est.p_star = p_star(basis.n(), m4, 4.0);
         est.p_star_binary = p_star(basis.n(), m2, 2.0);
+        est.p_opt = p_opt(basis.n(), s);
     }
     // The scale-local form ([`scale_local`], [`p_star_scale_local`]) is not used for the
     // reported p*: on the synthetic bench scene it moved p* further from the best fixed block

@@ -117,3 +117,36 @@ fn scale_local_p_star_matches_eq_27_for_a_constant_mu() {
     let none = p_star_scale_local(20, &areas, &[0.9, 0.9, 0.95], 4.0).unwrap_or(f64::NAN);
     assert!((none - p_star(20, 0.95, 4.0).unwrap_or(f64::NAN)).abs() < 1e-9);
 }
+
+/// `p_opt` is the minimum of the constant-μ cost per pixel `p^s (1 + N/p)` (found here by a
+/// fine scan, an independent reference), and lies between eq. (27)'s `p*/r` and `p*`.
+#[test]
+fn p_opt_is_the_minimum_of_the_constant_mu_cost_model() {
+    use compress::params::{mu_from_slope, p_opt, p_star};
+    let n_global = 150;
+    for s in [0.3, 0.5, 0.6, 0.75, 0.9] {
+        let cost = |p: f64| p.powf(s) * (1.0 + n_global as f64 / p);
+        let (mut best, mut arg) = (f64::INFINITY, 0.0);
+        for k in 0..200_000 {
+            let p = 0.01 * (1.0 + k as f64 * 1e-4).powi(5);
+            if cost(p) < best {
+                (best, arg) = (cost(p), p);
+            }
+        }
+        let got = p_opt(n_global, s).unwrap_or(f64::NAN);
+        assert!(
+            (got - arg).abs() <= 1e-3 * arg,
+            "s = {s}: p_opt {got} vs scanned minimum {arg}"
+        );
+        for r in [2.0, 4.0] {
+            let ps = p_star(n_global, mu_from_slope(s, r), r).unwrap_or(f64::NAN);
+            assert!(
+                ps / r <= got && got <= ps,
+                "s = {s}, r = {r}: p_opt {got} outside [p*/r, p*] = [{}, {ps}]",
+                ps / r
+            );
+        }
+    }
+    assert_eq!(p_opt(150, 1.2), Some(0.0));
+    assert_eq!(p_opt(150, 0.0), None);
+}

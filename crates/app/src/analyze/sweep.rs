@@ -467,7 +467,7 @@ pub(crate) fn cost_vs_patch(
     let est = &rep.estimate;
     summary["estimate"] = json!({
         "slope": est.slope, "mu": est.mu, "mu_binary": est.mu_binary,
-        "p_star": est.p_star, "p_star_binary": est.p_star_binary,
+        "p_star": est.p_star, "p_star_binary": est.p_star_binary, "p_opt": est.p_opt,
         "N": rep.n_global, "adaptive_cost_per_pixel": rep.cost_per_pixel,
         "adaptive_blocks": rep.blocks,
         "adaptive_mean_patch": rep.active_pixels as f64 / rep.blocks.max(1) as f64,
@@ -477,7 +477,9 @@ pub(crate) fn cost_vs_patch(
         ..Default::default()
     };
     let side_max = d.width.min(d.height);
-    let sides: Vec<usize> = [2usize, 4, 8, 16, 32]
+    // Sides in steps of about √2 (areas ×2): with powers of two alone the areas are 4× apart,
+    // and the minimum of a flat curve cannot be located to better than that.
+    let sides: Vec<usize> = [2usize, 3, 4, 6, 8, 11, 16, 23, 32]
         .into_iter()
         .filter(|&s| s <= side_max && (!args.quick || s <= 16))
         .collect();
@@ -500,9 +502,11 @@ pub(crate) fn cost_vs_patch(
             &blocks,
             est.p_star,
             "fixed blocks",
-            "Fig. 9a: cost per pixel of fixed B×B blocks versus patch area, the global-to-local \
-             term n·N (blue) and the local-to-pixel term n·p (red) apart, the predicted p* \
-             (green, quadtree μ).",
+            "Fig. 9a: cost per pixel of fixed B×B blocks (B in steps of about √2) versus mean \
+             patch area, the global-to-local term n·N (blue) and the local-to-pixel term n·p \
+             (red) apart; eq. 27's p* (green, quadtree μ: where a block and its four children \
+             cost the same) and p_opt = N(1 − s)/s (orange: the minimum of the same constant-μ \
+             cost model, between p*/4 and p*).",
         ),
         (
             "cost_cpca",
@@ -510,7 +514,7 @@ pub(crate) fn cost_vs_patch(
             est.p_star_binary,
             "CPCA",
             "Fig. 9b: the same for CPCA with K clusters (mean cluster size P/K), p* from the \
-             binary μ.",
+             binary μ, and p_opt (the same for any r).",
         ),
     ] {
         let area = |c: &analysis::CostPoint| active as f64 / c.blocks.max(1) as f64;
@@ -525,6 +529,11 @@ pub(crate) fn cost_vs_patch(
         if let Some(ps) = p_star {
             series
                 .push(Series::new(format!("p* = {ps:.0}"), vec![(ps, 0.0)], Kind::VLine).colour(2));
+        }
+        if let Some(po) = est.p_opt {
+            series.push(
+                Series::new(format!("p_opt = {po:.0}"), vec![(po, 0.0)], Kind::VLine).colour(3),
+            );
         }
         let plot = Plot {
             title: format!("cost versus patch size, {name} (ε = 0.05)"),
@@ -548,6 +557,7 @@ pub(crate) fn cost_vs_patch(
                     f(c.cost_per_pixel),
                     f(c.rel_error),
                     p_star.map_or("nan".into(), f),
+                    est.p_opt.map_or("nan".into(), f),
                 ]
             })
             .collect();
@@ -561,13 +571,14 @@ pub(crate) fn cost_vs_patch(
             "cost_per_pixel",
             "rel_error",
             "p_star",
+            "p_opt",
         ];
         save(out, stem, caption, &plot, &header, &rows, figures)?;
         if let Some(m) = pts
             .iter()
             .min_by(|a, b| a.cost_per_pixel.total_cmp(&b.cost_per_pixel))
         {
-            best[stem] = json!({ "param": m.param, "mean_patch": area(m), "cost_per_pixel": m.cost_per_pixel, "p_star": p_star });
+            best[stem] = json!({ "param": m.param, "mean_patch": area(m), "cost_per_pixel": m.cost_per_pixel, "p_star": p_star, "p_opt": est.p_opt });
         }
     }
     summary["cost_vs_patch"] = best;
@@ -1090,7 +1101,9 @@ pub(crate) fn dimensionality(
 ) -> anyhow::Result<()> {
     let d = &sc.dense;
     let side_max = d.width.min(d.height) / 2;
-    let sides: Vec<usize> = [2usize, 4, 8, 16, 32]
+    // Sides in steps of about √2 (areas ×2): with powers of two alone the areas are 4× apart,
+    // and the minimum of a flat curve cannot be located to better than that.
+    let sides: Vec<usize> = [2usize, 3, 4, 6, 8, 11, 16, 23, 32]
         .into_iter()
         .filter(|&s| s <= side_max.max(2))
         .collect();
