@@ -16,15 +16,41 @@
 @group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
 @group(0) @binding(6) var<storage, read_write> lg: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> light: array<vec4<f32>>;
+// render::env::seam_table of the bake cubemap: the texel at (face, u, v), u, v ∈ [−1, R], at
+// (face · (R + 2) + v + 1) · (R + 2) + u + 1, continued across face edges as texel_at does.
+@group(0) @binding(8) var<storage, read> seam: array<u32>;
+
+// cube_bilinear on the bake cubemap with its corners from `seam` (no branches).
+fn bake_bilinear(d: vec3<f32>) -> Bilinear {
+    let fc = direction_to_face(d);
+    let r = frame.cube_r;
+    let rf = f32(r);
+    let x = (fc.s + 1.0) * 0.5 * rf - 0.5;
+    let y = (fc.t + 1.0) * 0.5 * rf - 0.5;
+    let xf = floor(x);
+    let yf = floor(y);
+    let fx = x - xf;
+    let fy = y - yf;
+    // x0 + 1 and y0 + 1 in [0, R], so no index leaves the table.
+    let w = r + 2u;
+    let row0 = (fc.face * w + u32(i32(yf) + 1)) * w + u32(i32(xf) + 1);
+    return Bilinear(
+        vec4<u32>(seam[row0], seam[row0 + 1u], seam[row0 + w], seam[row0 + w + 1u]),
+        vec4<f32>((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy),
+    );
+}
 
 // Env texels per `splat` invocation: a run along u of one env-cube row (the whole row when
 // env_r ≤ SPLAT_RUN). Consecutive texels of a run that land in the same bilinear cell of the
 // bake cubemap are summed in registers; when the cell changes, the corners the new cell shares
 // with the old one carry their sums over, and only the others are added to `l_energy`.
 const SPLAT_RUN: u32 = 64u;
-// Invocations k and k + 1 (neighbouring SIMD lanes) take runs SPLAT_RUNS / SPLAT_LANES apart,
-// far apart on the sphere, so the lanes of one SIMD group never add to the same bake texel at
-// once (a compare-exchange loop would retry for each such conflict).
+// Runs are numbered rows fastest, so neighbouring invocations (SIMD lanes) take neighbouring
+// rows: they change cells at about the same texels, and a SIMD group flushes about as often as
+// one lane. With SPLAT_SPREAD (the compare-exchange accumulator) invocations k and k + 1 take
+// runs 1/SPLAT_LANES of all runs apart instead, far apart on the sphere, so the lanes of one
+// SIMD group never add to the same bake texel at once (each such conflict costs a retry of
+// the loop; a float atomicAdd has none).
 const SPLAT_LANES: u32 = 8u;
 
 fn add_rgb(texel: u32, v: vec3<f32>) {
@@ -60,12 +86,16 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     let runs_per_row = (er + SPLAT_RUN - 1u) / SPLAT_RUN;
     let runs = 6u * er * runs_per_row;
     let stride = (runs + SPLAT_LANES - 1u) / SPLAT_LANES;
-    let run = (i % SPLAT_LANES) * stride + i / SPLAT_LANES;
+    var run = i;
+    if SPLAT_SPREAD {
+        run = (i % SPLAT_LANES) * stride + i / SPLAT_LANES;
+    }
     if i >= SPLAT_LANES * stride || run >= runs {
         return;
     }
-    let row = run / runs_per_row;
-    let u0 = (run % runs_per_row) * SPLAT_RUN;
+    // Rows fastest: without the spread, neighbouring lanes take neighbouring rows.
+    let row = run % (6u * er);
+    let u0 = (run / (6u * er)) * SPLAT_RUN;
     let e0 = row * er + u0;
     let e1 = row * er + min(u0 + SPLAT_RUN, er);
     let z = vec3<f32>(0.0);
@@ -80,7 +110,7 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
         if all(en == z) {
             continue;
         }
-        let b = cube_bilinear(rotate(env_dir[e].xyz), frame.cube_r);
+        let b = bake_bilinear(rotate(env_dir[e].xyz));
         if !(pending && all(b.idx == idx)) {
             var n0 = z;
             var n1 = z;

@@ -11,3 +11,6 @@ fn energy_add(i: u32, v: f32) {
 fn energy_load(i: u32) -> f32 {
     return atomicLoad(&l_energy[i]);
 }
+
+// Whether `splat` spreads the runs of neighbouring lanes far apart (light.wgsl).
+const SPLAT_SPREAD: bool = false;

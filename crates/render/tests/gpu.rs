@@ -398,6 +398,36 @@ fn frames_reuse_what_did_not_change_and_stay_exact() {
 }
 
 #[test]
+fn stage_profile_times_every_stage_with_work_and_leaves_the_frame_intact() {
+    let Some(gpu) = common::gpu() else { return };
+    let (dev, q) = (&gpu.device, &gpu.queue);
+    let sky = sky_environment_with_res(&SkyParams::default(), 16);
+    let p = FrameParams {
+        yaw_deg: 12.0,
+        ..Default::default()
+    };
+    for env_fraction in [0.1, 0.0] {
+        let mut s = spec(29);
+        s.env_fraction = env_fraction;
+        let model = random_model(&s);
+        let mut r = Relighter::new(dev, q, &model, &sky).unwrap();
+        let ms = r.profile_stages(dev, q, &p, 2).unwrap();
+        for (i, t) in ms.iter().enumerate() {
+            let empty = i == 3 && env_fraction == 0.0;
+            assert!(
+                t.is_finite() && if empty { *t == 0.0 } else { *t > 0.0 },
+                "stage {} with env fraction {env_fraction}: {t} ms",
+                render::STAGES[i]
+            );
+        }
+        // The stages ran alone after a frame with `p`: the image is still that frame's.
+        let img = r.read_linear(dev, q).unwrap();
+        let (err, peak) = max_err(&img.rgb, &cpu::render(&model, &sky, &p).unwrap());
+        assert!(peak > 1e-3 && err <= 1e-4 * peak, "{err} of {peak}");
+    }
+}
+
+#[test]
 fn pixels_no_pass_writes_stay_opaque_black() {
     let Some(gpu) = common::gpu() else { return };
     let (dev, q) = (&gpu.device, &gpu.queue);

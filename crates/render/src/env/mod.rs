@@ -74,27 +74,49 @@ pub fn lat_long_direction(x: f64, y: f64) -> DVec3 {
 pub fn seamless_bilinear(cube: &Cubemap, d: DVec3) -> [(usize, f64); 4] {
     let (face, s, t) = direction_to_face(d);
     let r = cube.r() as f64;
-    let ri = cube.r() as i64;
     let x = (s + 1.0) * 0.5 * r - 0.5;
     let y = (t + 1.0) * 0.5 * r - 0.5;
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
     let (x0, y0) = (x0 as i64, y0 as i64);
-    let texel = |u: i64, v: i64| -> usize {
-        if (0..ri).contains(&u) && (0..ri).contains(&v) {
-            cube.index(face, v as usize, u as usize)
-        } else {
-            let s = 2.0 * (u as f64 + 0.5) / r - 1.0;
-            let t = 2.0 * (v as f64 + 0.5) / r - 1.0;
-            cube.texel_of(face_direction(face, s, t))
-        }
-    };
+    let texel = |u: i64, v: i64| seam_texel(cube, face, u, v);
     [
         (texel(x0, y0), (1.0 - fx) * (1.0 - fy)),
         (texel(x0 + 1, y0), fx * (1.0 - fy)),
         (texel(x0, y0 + 1), (1.0 - fx) * fy),
         (texel(x0 + 1, y0 + 1), fx * fy),
     ]
+}
+
+/// Texel `(u, v)` of `face`, or, for `u` or `v` one beyond the face (−1 or r), the texel of
+/// the adjacent face that holds that virtual texel's centre: the corners of
+/// [`seamless_bilinear`].
+pub fn seam_texel(cube: &Cubemap, face: usize, u: i64, v: i64) -> usize {
+    let ri = cube.r() as i64;
+    if (0..ri).contains(&u) && (0..ri).contains(&v) {
+        cube.index(face, v as usize, u as usize)
+    } else {
+        let r = cube.r() as f64;
+        let s = 2.0 * (u as f64 + 0.5) / r - 1.0;
+        let t = 2.0 * (v as f64 + 0.5) / r - 1.0;
+        cube.texel_of(face_direction(face, s, t))
+    }
+}
+
+/// [`seam_texel`] of every `(face, u, v)`, `u, v ∈ [−1, r]`, at
+/// `(face · (r + 2) + v + 1) · (r + 2) + u + 1`: the table pass 1 reads its bilinear corners
+/// from (`seam` in `shaders/light.wgsl`).
+pub fn seam_table(cube: &Cubemap) -> Vec<u32> {
+    let r = cube.r() as i64;
+    let mut t = Vec::with_capacity(6 * (cube.r() + 2) * (cube.r() + 2));
+    for face in 0..6 {
+        for v in -1..=r {
+            for u in -1..=r {
+                t.push(seam_texel(cube, face, u, v) as u32);
+            }
+        }
+    }
+    t
 }
 
 /// A decoded, validated environment image: linear RGB, row 0 at the top.
@@ -550,6 +572,49 @@ mod tests {
             .max_by(|&a, &b| l[a][0].total_cmp(&l[b][0]))
             .unwrap();
         assert!(cube.direction(j).dot(DVec3::NEG_X) > 0.95);
+    }
+
+    #[test]
+    fn seam_table_gives_the_corners_of_seamless_bilinear() {
+        // Pass 1 reads its corners from the table at (face, ⌊x⌋, ⌊y⌋) and the three
+        // neighbours; every direction, near seams and cube corners too, must get the twin's.
+        for r in [1usize, 3, 8, 16] {
+            let cube = Cubemap::new(r);
+            let table = seam_table(&cube);
+            let w = r + 2;
+            assert_eq!(table.len(), 6 * w * w);
+            let mut n = 0u64;
+            let mut check = |d: DVec3| {
+                let (face, s, t) = direction_to_face(d);
+                let x = ((s + 1.0) * 0.5 * r as f64 - 0.5).floor() as i64;
+                let y = ((t + 1.0) * 0.5 * r as f64 - 0.5).floor() as i64;
+                let at = |u: i64, v: i64| {
+                    table[(face * w + (v + 1) as usize) * w + (u + 1) as usize] as usize
+                };
+                let got = [at(x, y), at(x + 1, y), at(x, y + 1), at(x + 1, y + 1)];
+                let want = seamless_bilinear(&cube, d).map(|c| c.0);
+                assert_eq!(got, want, "r {r}, d {d:?}");
+                n += 1;
+            };
+            let k = 40;
+            for i in 0..=k {
+                for j in 0..=k {
+                    let a = 2.0 * i as f64 / k as f64 - 1.0;
+                    let b = 2.0 * j as f64 / k as f64 - 1.0;
+                    for d in [
+                        DVec3::new(1.0, a, b),
+                        DVec3::new(-1.0, a, b),
+                        DVec3::new(a, 1.0, b),
+                        DVec3::new(a, -1.0, b),
+                        DVec3::new(a, b, 1.0),
+                        DVec3::new(a, b, -1.0),
+                    ] {
+                        check(d);
+                    }
+                }
+            }
+            assert!(n > 6 * 40 * 40);
+        }
     }
 
     #[test]

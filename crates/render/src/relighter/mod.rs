@@ -62,6 +62,7 @@ fn splat_invocations(env_r: u32) -> u32 {
     let runs = 6 * env_r * env_r.div_ceil(SPLAT_RUN);
     runs.div_ceil(SPLAT_LANES) * SPLAT_LANES
 }
+
 /// Row pitch, in pixels, of the display buffer of an image `width` wide: a multiple of 64, so
 /// that its rows (4 bytes a pixel) meet the 256-byte alignment of a buffer-to-texture copy.
 pub(super) fn display_pitch(width: u32) -> u32 {
@@ -190,6 +191,8 @@ pub struct Relighter {
     frame_buf: wgpu::Buffer,
     blocks_buf: wgpu::Buffer,
     l_energy: wgpu::Buffer,
+    /// [`crate::env::seam_table`] of the bake cubemap (pass 1's bilinear corners).
+    seam: wgpu::Buffer,
     out: wgpu::Buffer,
     slots_buf: wgpu::Buffer,
     env_pixels: wgpu::Buffer,
@@ -415,6 +418,13 @@ impl Relighter {
             device,
             "solid_angle",
             bytemuck::cast_slice(&solid),
+            su,
+            bind_limit,
+        )?;
+        let seam = storage(
+            device,
+            "seam table",
+            bytemuck::cast_slice(&crate::env::seam_table(&cube)),
             su,
             bind_limit,
         )?;
@@ -658,7 +668,7 @@ impl Relighter {
             device,
             &pipelines,
             &frame_buf,
-            &l_energy,
+            [&l_energy, &seam],
             [&out, &display],
             &env_pixels,
             env_px.len() as u32,
@@ -687,6 +697,7 @@ impl Relighter {
             frame_buf,
             blocks_buf,
             l_energy,
+            seam,
             out,
             slots_buf,
             env_pixels,
@@ -718,7 +729,7 @@ impl Relighter {
         device: &wgpu::Device,
         pipelines: &Pipelines,
         frame_buf: &wgpu::Buffer,
-        l_energy: &wgpu::Buffer,
+        [l_energy, seam]: [&wgpu::Buffer; 2],
         [out, display]: [&wgpu::Buffer; 2],
         env_pixels: &wgpu::Buffer,
         n_env_pixels: u32,
@@ -767,6 +778,7 @@ impl Relighter {
                 (1, &dir_buf),
                 (2, &energy_buf),
                 (3, l_energy),
+                (8, seam),
             ],
         );
         let background_bind = (n_env_pixels > 0).then(|| {
@@ -818,7 +830,7 @@ impl Relighter {
                 device,
                 &self.pipelines,
                 &self.frame_buf,
-                &self.l_energy,
+                [&self.l_energy, &self.seam],
                 [&self.out, &self.display],
                 &self.env_pixels,
                 self.n_env_pixels,
@@ -1029,8 +1041,17 @@ impl Relighter {
             }
             return;
         }
+        if ts.is_none() && self.stage_is_empty(stage) {
+            return;
+        }
         let mut pass = enc.begin_compute_pass(&stamp(true, true));
         self.encode_pass(&mut pass, stage);
+    }
+
+    /// Whether stage `stage` records no work: the background stage of a model with no pixel
+    /// that sees the environment.
+    fn stage_is_empty(&self, stage: usize) -> bool {
+        stage == 3 && self.env.background_bind.is_none()
     }
 
     /// Copies the display values into the display texture.
@@ -1106,7 +1127,9 @@ impl Relighter {
     /// Wall time (submit → done, milliseconds, the minimum over `reps`) of each stage of
     /// [`STAGES`] submitted on its own, after one full frame with `params`. Unlike per-pass
     /// timestamps, this is meaningful on every adapter (lavapipe's timestamps do not bracket
-    /// the work of a pass); on a hardware GPU it includes the submission overhead.
+    /// the work of a pass); on a hardware GPU it includes the submission overhead. A stage
+    /// that records no work (the background of a model without background pixels) is not
+    /// submitted and reads 0.
     pub fn profile_stages(
         &mut self,
         device: &wgpu::Device,
@@ -1148,6 +1171,11 @@ impl Relighter {
         self.render(device, queue, params)?;
         let mut best = [f64::MAX; 5];
         for (stage, b) in best.iter_mut().enumerate() {
+            if self.stage_is_empty(stage) {
+                // Nothing to submit: the stage costs nothing in a frame.
+                *b = 0.0;
+                continue;
+            }
             for _ in 0..reps.max(1) {
                 let (index, started) = scoped(device, "profiling a stage", || {
                     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
