@@ -51,6 +51,7 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         method,
         seed: args.seed,
         tile: args.tile,
+        sample_rows: args.sample_rows,
         ..Default::default()
     };
     check_memory(&settings, &cs, scene.triangle_count(), args.quiet)?;

@@ -59,6 +59,11 @@ pub(crate) struct BakeArgs {
     /// Energy fraction kept by the global basis (default 1 − ε²/2).
     #[arg(long)]
     pub(crate) energy: Option<f64>,
+    /// Rows in the first stratified sample the global basis is fitted to (doubled while the
+    /// held-out rows say the basis leaves the blocks too little of the budget; all rows when
+    /// larger than the image)
+    #[arg(long, default_value_t = compress::CompressSettings::default().sample_rows)]
+    pub(crate) sample_rows: usize,
     /// adaptive | global | blocks:B | cpca:K | cpca-adaptive
     #[arg(long, default_value = "adaptive")]
     pub(crate) method: String,

@@ -77,6 +77,8 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
         "p_opt": report["estimate"]["p_opt"],
         "sample_rows": report["sample_rows"],
         "sample_retries": report["sample_retries"],
+        "n_by_sample": report["n_by_sample"],
+        "flops": report["flops"],
         "second_pass": report["second_pass"],
     })
 }

@@ -117,6 +117,31 @@ impl TransportSource for Plane {
     }
 }
 
+/// GFLOP/s of one 2048 × 2048 × 2048 f64 faer matmul on the global thread pool (best of 3):
+/// what the dense products of the compression could reach at best on this machine.
+fn matmul_roofline() -> f64 {
+    use faer::{Accum, Mat, Par};
+    let n = 2048;
+    let a = Mat::<f64>::from_fn(n, n, |i, j| ((i * 7 + j * 13) % 17) as f64 - 8.0);
+    let b = Mat::<f64>::from_fn(n, n, |i, j| ((i * 5 + j * 3) % 11) as f64 - 5.0);
+    let mut c = Mat::<f64>::zeros(n, n);
+    let par = Par::rayon(rayon::current_num_threads());
+    (0..3)
+        .map(|_| {
+            let t0 = Instant::now();
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                Accum::Replace,
+                a.as_ref(),
+                b.as_ref(),
+                1.0,
+                par,
+            );
+            2.0 * (n as f64).powi(3) / t0.elapsed().as_secs_f64() * 1e-9
+        })
+        .fold(0.0, f64::max)
+}
+
 fn env(name: &str, default: &str) -> String {
     std::env::var(name).unwrap_or_else(|_| default.to_string())
 }
@@ -151,6 +176,10 @@ fn main() -> anyhow::Result<()> {
         "row generation for all {} active pixels: {:.2} s",
         all.len(),
         t0.elapsed().as_secs_f64()
+    );
+    let roof = matmul_roofline();
+    println!(
+        "f64 roofline: a 2048³ faer matmul on every thread runs at {roof:.1} GFLOP/s (best of 3)"
     );
 
     println!(
@@ -202,6 +231,27 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "  global basis: rows {:.2} s, Gram {:.2} s, Ritz {:.2} s, choosing N {:.2} s; sample {} rows",
                 b.rows, b.gram, b.eigen, b.choose, r.sample_rows
+            );
+            let f = &r.flops;
+            let rate = |flops: f64, secs: f64| flops / secs.max(1e-9) * 1e-9;
+            let (g, e, pr) = (
+                rate(f.global_basis.gram, b.gram),
+                rate(f.global_basis.eigen, b.eigen),
+                // Thread-summed seconds: the rate per thread, times the threads.
+                rate(f.projection, r.seconds.projection) * rayon::current_num_threads() as f64,
+            );
+            println!(
+                "  achieved f64 rate against the {roof:.1} GFLOP/s of one large faer matmul: \
+                 Gram {:.0} GFLOP in {:.2} s = {g:.1} GFLOP/s ({:.0} %), Ritz {:.0} GFLOP = \
+                 {e:.1} GFLOP/s ({:.0} %), projection {:.0} GFLOP = {pr:.1} GFLOP/s ({:.0} %, \
+                 if every thread projected all the time)",
+                f.global_basis.gram * 1e-9,
+                b.gram,
+                100.0 * g / roof,
+                f.global_basis.eigen * 1e-9,
+                100.0 * e / roof,
+                f.projection * 1e-9,
+                100.0 * pr / roof,
             );
             println!(
                 "  estimate: slope {:?} μ {:?} p_opt {:?}, p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",

@@ -84,6 +84,17 @@ pub struct BasisSeconds {
     pub choose: f64,
 }
 
+/// Floating-point operations counted inside the global basis (a multiply-add is two), summed
+/// over the calls of one compression: with [`BasisSeconds`], the achieved rate.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BasisFlops {
+    /// Adding rows to the light Gram matrix (`l²` per row: its lower triangle).
+    pub gram: f64,
+    /// Subspace iterations and Rayleigh–Ritz steps: the operator products, the QR
+    /// factorisations and the small projections.
+    pub eigen: f64,
+}
+
 /// One sampled row in `HOLD` is held out of the fit to estimate the global loss.
 pub(crate) const HOLD: usize = 5;
 
@@ -145,6 +156,8 @@ pub(crate) struct BasisCache {
     history: Vec<[usize; 2]>,
     /// Time split.
     pub seconds: BasisSeconds,
+    /// Work split.
+    pub flops: BasisFlops,
 }
 
 impl BasisCache {
@@ -172,6 +185,7 @@ impl BasisCache {
             warm: None,
             history: Vec::new(),
             seconds: BasisSeconds::default(),
+            flops: BasisFlops::default(),
         }
     }
 
@@ -284,6 +298,9 @@ impl BasisCache {
             Fit::Rows(batches) => batches.push(f),
         }
         self.seconds.gram += t0.elapsed().as_secs_f64();
+        if matches!(self.fit, Fit::Gram(_)) {
+            self.flops.gram += (fit_idx.len() * l * l) as f64;
+        }
         Ok(())
     }
 
@@ -367,6 +384,7 @@ impl BasisCache {
             let warm = self.warm.as_ref().map(|w| w.0.as_ref());
             let (v, lambda) = ritz(|q| self.apply(q, !cv), l, b, warm, iters, &mut rng)?;
             self.seconds.eigen += t0.elapsed().as_secs_f64();
+            self.flops.eigen += self.ritz_flops(b, iters, cv);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -395,6 +413,32 @@ impl BasisCache {
 }
 
 impl BasisCache {
+    /// Flops of one [`ritz`] call with `b` columns and `iters` power steps: `iters + 1`
+    /// operator products (`2 l² b` through the Gram, `4 s l b` through the rows), as many thin
+    /// QRs plus one (`≈ 4 l b²` each, Householder with the explicit Q), and the Rayleigh–Ritz
+    /// products `Qᵀ Z` and `Q U` (`2 l b²` each).
+    fn ritz_flops(&self, b: usize, iters: usize, cv: bool) -> f64 {
+        let (l, b) = (self.lights as f64, b as f64);
+        let rows = if cv {
+            self.fit_rows
+        } else {
+            self.fit_rows + self.hold_rows
+        } as f64;
+        let product = match self.fit {
+            Fit::Gram(_) => {
+                2.0 * l * l * b
+                    + if cv {
+                        0.0
+                    } else {
+                        4.0 * self.hold_rows as f64 * l * b
+                    }
+            }
+            Fit::Rows(_) => 4.0 * rows * l * b,
+        };
+        let k = iters as f64 + 1.0;
+        k * product + (k + 1.0) * 4.0 * l * b * b + 4.0 * l * b * b
+    }
+
     /// The factor by which N is expected to grow with the next doubling of the sample: the
     /// growth of the last doubling, clamped to `[WARM_GROWTH_MIN, 2]`, or [`WARM_GROWTH`]
     /// before there is one.

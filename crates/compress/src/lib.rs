@@ -39,12 +39,12 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
-pub use basis::{BasisSeconds, LIGHT_GRAM_MAX};
+pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
 pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
-pub use pipeline::{CompressReport, Seconds, compress, compress_with_checkpoint};
+pub use pipeline::{CompressReport, Flops, Seconds, compress, compress_with_checkpoint};
 pub use settings::{CompressSettings, Method, Progress};
 pub use source::{DenseSource, SourceError, TransportSource};
 

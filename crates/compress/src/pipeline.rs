@@ -44,6 +44,16 @@ pub struct Seconds {
     pub total: f64,
 }
 
+/// Counted floating-point operations (a multiply-add is two).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Flops {
+    /// The global basis, summed over every attempt.
+    pub global_basis: crate::BasisFlops,
+    /// `X = T V_g` and the exact global loss of every pass over the rows (summed over
+    /// threads, as [`Seconds::projection`]).
+    pub projection: f64,
+}
+
 /// What a compression did and achieved; serialised into `relight bake --json`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct CompressReport {
@@ -73,6 +83,10 @@ pub struct CompressReport {
     pub n_by_sample: Vec<[usize; 2]>,
     /// Timings.
     pub seconds: Seconds,
+    /// Floating-point operations of the global basis (every attempt) and of `X = T V_g` with
+    /// its loss `Σ x G xᵀ` (`2 p l N + 2 p N²` per pass over `p` rows): with [`Seconds`], the
+    /// achieved rates.
+    pub flops: Flops,
     /// The §5.1 parameter estimate (μ, p*, predicted clusters).
     pub estimate: MuEstimate,
     /// Mean μ over the splits the quadtree / binary CPCA evaluated.
@@ -261,6 +275,7 @@ fn compress_once(
     report.seconds.global_basis = t0.elapsed().as_secs_f64();
     if let Some(c) = cache.as_ref() {
         report.seconds.global_basis_split = c.seconds.clone();
+        report.flops.global_basis = c.flops.clone();
     }
     progress(Progress {
         stage: "global basis",
@@ -478,6 +493,9 @@ fn compress_once(
 
     report.seconds.rows = Timers::secs(&timers.rows);
     report.seconds.projection = Timers::secs(&timers.projection);
+    report.flops.projection = timers
+        .projection_flops
+        .load(std::sync::atomic::Ordering::Relaxed) as f64;
     report.seconds.blocks = Timers::secs(&timers.blocks);
     report.mu_measured = (stats.mu_count > 0).then(|| stats.mu_sum / stats.mu_count as f64);
     report.splits_tried = stats.splits_tried;

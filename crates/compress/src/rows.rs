@@ -60,6 +60,8 @@ pub(crate) struct Timers {
     pub rows: AtomicU64,
     pub projection: AtomicU64,
     pub blocks: AtomicU64,
+    /// Flops of the projections (not a time).
+    pub projection_flops: AtomicU64,
 }
 
 impl Timers {
@@ -141,7 +143,14 @@ pub(crate) fn project(
             .copy_from(xc.as_ref());
         Timers::add(&timers.projection, t1);
     }
+    let t1 = Instant::now();
     let loss2 = global_loss2(norm2, x.as_ref(), basis.gram.as_ref());
+    Timers::add(&timers.projection, t1);
+    let p = pixels.len() as u64;
+    let flops = 2 * p * (l * n) as u64 + 2 * p * (n * n) as u64;
+    timers
+        .projection_flops
+        .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
     Ok((x, norm2, loss2))
 }
 
