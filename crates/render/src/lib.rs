@@ -6,9 +6,11 @@
 //! 2. per block, `c_i = W_i L_g` (n_i × 3), one invocation per 4 rows, the rows of consecutive
 //!    blocks packed into full workgroups;
 //! 3. per pixel: `B_x = a_x ⊙ Σ_k U_i[x, k] c_i[k]`, one invocation per 4 pixels of a block;
-//!    pixels that see the environment show it;
+//!    pixels that see the environment show it; both write the exposed, tone-mapped sRGB display
+//!    value beside the linear one;
 //!
-//! then exposure, tone map and sRGB into a texture. Every pass has an f64 twin in [`cpu`].
+//! then the display values are copied into a texture. A frame runs only the passes whose inputs
+//! changed ([`FrameStats::stages_run`]). Every pass has an f64 twin in [`cpu`].
 //! Device setup ([`Gpu`]) is apart from the passes ([`Relighter`]), which take
 //! `&Device, &Queue`.
 
