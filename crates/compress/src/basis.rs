@@ -113,6 +113,9 @@ const BATCH: usize = 1024;
 const ITERS_COLD: usize = 2;
 const ITERS_WARM: usize = 2;
 
+/// The largest sample a subspace iteration starts cold on (see [`global_basis`]).
+const COLD_SAMPLE: usize = 4096;
+
 /// Expected growth of N per doubling of the sample before two attempts have measured it (the
 /// default scene at 256², R = 32: N = 455 → 606 → 696 from 4096 to 16384 rows), and the
 /// least growth assumed after.
@@ -547,7 +550,23 @@ pub(crate) fn global_basis(
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
     let p = cache.active.len();
-    cache.grow_to(source, sample_rows.min(p))?;
+    let target = sample_rows.min(p);
+    // A large first sample is reached by doublings from COLD_SAMPLE rows, each subspace
+    // iteration warm-started from the last: a cold start needs b ≈ s/4 columns (all l of them
+    // at 32768 rows of the default scene: 132 s), the chain only ≈ 1.25 N at each step.
+    if cache.warm.is_none() && cache.sample.is_empty() && energy < 1.0 - 1e-8 {
+        let mut s = COLD_SAMPLE;
+        while s < target {
+            cache.grow_to(source, s)?;
+            if cache.max_abs > 0.0 {
+                let n = cache.sample.len();
+                let chosen = cache.choose(energy, held_out && n >= 64 && n < p)?;
+                cache.history.push([n, chosen.map_or(0, |v| v.ncols())]);
+            }
+            s *= 2;
+        }
+    }
+    cache.grow_to(source, target)?;
     let (v, cv) = if energy >= 1.0 - 1e-8 {
         (exact_basis(cache, source, energy)?, false)
     } else if cache.max_abs == 0.0 {

@@ -106,3 +106,25 @@ fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// A first sample above 4096 rows is reached through nested doublings from 4096, each
+/// warm-started from the last (`n_by_sample` lists them); the model still meets the tolerance,
+/// and N from the 8192-row chain equals the signal rank as at every other size.
+#[test]
+fn a_large_first_sample_is_reached_by_warm_doublings() -> anyhow::Result<()> {
+    let src = low_rank_plus_noise(96, 96, 4, 12, 1e-4, 11);
+    let s = CompressSettings {
+        method: Method::Blocks(8),
+        sample_rows: 8192,
+        mu_centres: 0,
+        ..Default::default()
+    };
+    let (m, r) = compress(&src, &s, &|_| {})?;
+    eprintln!("N by sample {:?}", r.n_by_sample);
+    let sizes: Vec<usize> = r.n_by_sample.iter().map(|h| h[0]).collect();
+    assert_eq!(sizes, vec![4096, 8192], "the sample sizes fitted");
+    assert_eq!(r.n_global, 12);
+    assert_eq!(r.sample_rows, 8192);
+    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    Ok(())
+}
