@@ -10,7 +10,6 @@
 // invocation summing a strided share of j, then a tree reduction (blocked summation);
 // `project_serial` (CPU adapters): the same sums without barriers, one invocation per 4 k.
 
-@group(0) @binding(1) var<storage, read> env_dir: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> basis_q: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> solid_angle: array<f32>;
@@ -105,12 +104,20 @@ fn splat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     var a2 = z;
     var a3 = z;
     var pending = false;
+    // The env texel (face, u, v) lies along face_direction(face, s_u, t_v), affine in s_u: its
+    // turned direction is p0 + s_u ps (not normalised; direction_to_face needs no length).
+    let face = row / er;
+    let erf = f32(er);
+    let t = 2.0 * (f32(row - face * er) + 0.5) / erf - 1.0;
+    let p0 = rotate(face_direction(face, 0.0, t));
+    let ps = rotate(face_direction(face, 1.0, t) - face_direction(face, 0.0, t));
     for (var e = e0; e < e1; e++) {
         let en = env_energy[e].xyz;
         if all(en == z) {
             continue;
         }
-        let b = bake_bilinear(rotate(env_dir[e].xyz));
+        let su = 2.0 * (f32(e - row * er) + 0.5) / erf - 1.0;
+        let b = bake_bilinear(p0 + su * ps);
         if !(pending && all(b.idx == idx)) {
             var n0 = z;
             var n1 = z;

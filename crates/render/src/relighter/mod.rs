@@ -154,7 +154,7 @@ struct EnvBuffers {
     texels: u32,
     splat_bind: wgpu::BindGroup,
     background_bind: Option<wgpu::BindGroup>,
-    _buffers: [wgpu::Buffer; 3],
+    _buffers: [wgpu::Buffer; 2],
 }
 
 struct Pipelines {
@@ -743,18 +743,6 @@ impl Relighter {
                 .map(|x| [x[0] as f32, x[1] as f32, x[2] as f32, 0.0])
                 .collect()
         };
-        let dirs: Vec<[f32; 4]> = cube
-            .directions()
-            .iter()
-            .map(|d| [d.x as f32, d.y as f32, d.z as f32, 0.0])
-            .collect();
-        let dir_buf = storage(
-            device,
-            "env directions",
-            bytemuck::cast_slice(&dirs),
-            su,
-            limit,
-        )?;
         let energy_buf = storage(
             device,
             "env energy",
@@ -773,13 +761,7 @@ impl Relighter {
             device,
             "splat",
             &pipelines.splat,
-            &[
-                (0, frame_buf),
-                (1, &dir_buf),
-                (2, &energy_buf),
-                (3, l_energy),
-                (8, seam),
-            ],
+            &[(0, frame_buf), (2, &energy_buf), (3, l_energy), (8, seam)],
         );
         let background_bind = (n_env_pixels > 0).then(|| {
             bind(
@@ -800,11 +782,11 @@ impl Relighter {
             texels: cube.lights() as u32,
             splat_bind,
             background_bind,
-            _buffers: [dir_buf, energy_buf, rad_buf],
+            _buffers: [energy_buf, rad_buf],
         })
     }
 
-    /// Uploads a new environment (three buffers; counted by [`buffer_writes`](Self::buffer_writes)).
+    /// Uploads a new environment (two buffers, energies and radiances; counted by [`buffer_writes`](Self::buffer_writes)).
     pub fn set_environment(
         &mut self,
         device: &wgpu::Device,
@@ -838,7 +820,7 @@ impl Relighter {
                 limit,
             )
         })?;
-        self.writes += 3;
+        self.writes += 2;
         self.bytes_written += bufs._buffers.iter().map(|b| b.size()).sum::<u64>();
         self.env = bufs;
         self.light_key = None;
@@ -1324,7 +1306,7 @@ impl Relighter {
     }
 
     /// Host → GPU uploads since [`new`](Self::new): every `queue.write_buffer` (one per frame
-    /// for the uniform, one more when the truncation changes) and the three environment
+    /// for the uniform, one more when the truncation changes) and the two environment
     /// buffers of each [`set_environment`](Self::set_environment).
     pub fn buffer_writes(&self) -> u64 {
         self.writes
