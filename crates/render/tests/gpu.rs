@@ -351,6 +351,13 @@ fn frames_reuse_what_did_not_change_and_stay_exact() {
     };
     let s = r.render(dev, q, &p2).unwrap();
     assert_eq!(s.stages_run, [false, false, false, false, true]);
+    // Timestamps (lavapipe has them) cover the stages that ran and read 0 for the others.
+    if dev.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
+        let ms = s.pass_ms.expect("timestamps on a device that has them");
+        assert_eq!(&ms[..4], &[0.0; 4]);
+        assert!(ms[4].is_finite() && ms[4] >= 0.0);
+        assert!(s.gpu_ms.is_some_and(|t| t.is_finite() && t >= 0.0));
+    }
     let img2 = r.read_linear(dev, q).unwrap();
     assert_eq!(img2, img1);
     display_ok(&r, &img2, &p2, "exposure only");

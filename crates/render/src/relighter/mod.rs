@@ -78,9 +78,9 @@ pub struct FrameStats {
     /// GPU time of the frame (first pass begins → last pass ends) from timestamp queries,
     /// where the adapter has them.
     pub gpu_ms: Option<f64>,
-    /// GPU time of each stage, in the order of [`STAGES`], from timestamps. lavapipe's
-    /// per-pass timestamps do not bracket the work; [`Relighter::profile_stages`] times each
-    /// stage on any adapter.
+    /// GPU time of each stage, in the order of [`STAGES`], from timestamps (0 for a stage this
+    /// frame did not run, see `stages_run`). lavapipe's per-pass timestamps do not bracket the
+    /// work; [`Relighter::profile_stages`] times each stage on any adapter.
     pub pass_ms: Option<[f64; 5]>,
     /// Submit → done, as seen by the host.
     pub wall_ms: f64,
