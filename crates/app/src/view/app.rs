@@ -23,7 +23,10 @@ use super::stats::ModelStats;
 pub(crate) fn wgpu_configuration(vsync: bool) -> egui_wgpu::WgpuConfiguration {
     let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
     setup.device_descriptor = Arc::new(|adapter: &wgpu::Adapter| {
+        // Float atomics: pass 1's splat adds natively instead of in a compare-exchange loop
+        // (as `render::Gpu` asks for them).
         let wanted = wgpu::Features::TIMESTAMP_QUERY
+            | wgpu::Features::SHADER_FLOAT32_ATOMIC
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES;
         wgpu::DeviceDescriptor {
