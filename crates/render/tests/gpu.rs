@@ -402,6 +402,15 @@ fn frames_reuse_what_did_not_change_and_stay_exact() {
     assert_eq!(s.stages_run, [true; 5]);
     let img5 = linear_ok(&r, &p4, &sun, "new environment");
     display_ok(&r, &img5, &p4, "new environment");
+
+    // The same frame again only copies the output; after `invalidate` it runs every stage
+    // (what a timing loop needs) and gives the same image.
+    let s = r.render(dev, q, &p4).unwrap();
+    assert_eq!(s.stages_run, [false, false, false, false, true]);
+    r.invalidate();
+    let s = r.render(dev, q, &p4).unwrap();
+    assert_eq!(s.stages_run, [true; 5]);
+    assert_eq!(r.read_linear(dev, q).unwrap(), img5);
 }
 
 #[test]

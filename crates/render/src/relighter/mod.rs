@@ -786,6 +786,14 @@ impl Relighter {
         })
     }
 
+    /// Makes the next frame run every stage, as if nothing of the last frame could be reused.
+    /// For timing: repeating a frame with the same parameters otherwise only re-runs the
+    /// output copy (see [`FrameStats::stages_run`]).
+    pub fn invalidate(&mut self) {
+        self.light_key = None;
+        self.image_key = None;
+    }
+
     /// Uploads a new environment (two buffers, energies and radiances; counted by [`buffer_writes`](Self::buffer_writes)).
     pub fn set_environment(
         &mut self,
