@@ -315,3 +315,27 @@ fn dwa_compressed_exr_is_refused_before_decoding() {
         other => panic!("expected a read error naming DWA, got {:?}", other.err()),
     }
 }
+
+/// EXR headers that declare far more pixels than their few hundred bytes could hold (found by
+/// `cargo fuzz env_exr`: a 542-byte file made the decoder allocate 1.8 GB) are refused from
+/// the header, naming the declared size and the file size.
+#[test]
+fn exr_declaring_more_pixels_than_its_bytes_hold_is_refused() {
+    for name in ["env_exr_slow_542_bytes.exr", "env_exr_slow_16777409x4.exr"] {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fuzz/regressions/env_exr")
+            .join(name);
+        let bytes = std::fs::read(&path).expect("the regression input is in the repository");
+        match render::env::decode_env_image(&bytes, &path) {
+            Err(e @ RenderError::Read { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains("pixels per byte")
+                        && msg.contains(&format!("{} bytes", bytes.len())),
+                    "{name}: {msg}"
+                )
+            }
+            other => panic!("{name}: expected a read error, got {:?}", other.err()),
+        }
+    }
+}

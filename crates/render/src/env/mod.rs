@@ -47,6 +47,9 @@ pub const MAX_ENV_PIXELS: usize = 1 << 27;
 /// default `R = 32`.
 pub const DEFAULT_ENV_RES: usize = 128;
 
+/// Most pixels an EXR file may declare per byte of its size (see [`decode_env_image`]).
+pub const MAX_PIXELS_PER_BYTE: u64 = 4096;
+
 /// The rotation applied to the environment, `R_y(yaw) · R_x(pitch) · R_z(roll)` (degrees).
 pub fn rotation(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> DMat3 {
     DMat3::from_rotation_y(yaw_deg.to_radians())
@@ -238,6 +241,23 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                     "{}×{} pixels exceed the limit of {MAX_ENV_PIXELS} pixels",
                     size.width(),
                     size.height()
+                )));
+            }
+            // A header may declare far more pixels than the file can hold: exr then allocates
+            // and fills the whole image before it finds the data missing (a 542-byte file took
+            // 1.8 GB and 1 s, found by `cargo fuzz`). No EXR compression packs more than a few
+            // hundred RGB pixels into a byte (deflate's limit is 1032:1, 6 bytes a pixel at
+            // half precision), so refuse more than MAX_PIXELS_PER_BYTE.
+            let declared: u64 = meta
+                .headers
+                .iter()
+                .map(|h| h.layer_size.area() as u64)
+                .sum();
+            if declared > MAX_PIXELS_PER_BYTE * bytes.len() as u64 {
+                return Err(read_err(format!(
+                    "the header declares {declared} pixels but the file has only {} bytes \
+                     (more than {MAX_PIXELS_PER_BYTE} pixels per byte): it is truncated or damaged",
+                    bytes.len()
                 )));
             }
             // exr 1.74's DWA decoder allocates whatever size a section header declares (an
