@@ -221,9 +221,14 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     } else {
         args.envs.clone()
     };
+    // Env cubes of 4 R texels per edge (16 env texels per light texel, as the render bench):
+    // pass 1 splats every env texel each frame, and at the default 128 per edge it would
+    // dominate the timed frames of these small-R models. The references use the same light.
+    let env_res = (4 * sc.settings.cube).clamp(4, render::DEFAULT_ENV_RES);
     let mut envs = Vec::new();
     for p in &env_paths {
-        let env = render::load_environment(p)
+        let env = render::read_env_image(p)
+            .and_then(|img| render::Environment::from_image(&img, env_res, p))
             .with_context(|| format!("loading environment {}", p.display()))?;
         envs.push((
             p.file_stem()
@@ -236,7 +241,7 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     if envs.is_empty() {
         envs.push((
             "sky".to_string(),
-            render::sky_environment(&render::SkyParams::default()),
+            render::env::sky_environment_with_res(&render::SkyParams::default(), env_res),
         ));
     }
     let mut lighting = Vec::new();
