@@ -629,6 +629,19 @@ fn main() {
         "time vs cost, passes 2 + 3 alone: r² = {:.4}",
         r_squared(&pts)
     );
+    let cpu_pts: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| {
+            r.stage_cpu_ms
+                .map(|p| (r.cost_total as f64, p.iter().sum::<f64>()))
+        })
+        .collect();
+    if cpu_pts.len() == rows.len() {
+        println!(
+            "time vs cost by process CPU time, every stage: r² = {:.4}",
+            r_squared(&cpu_pts)
+        );
+    }
     let find = |name: &str, res: u32| rows.iter().find(|r| r.name == name && r.res == res);
     println!("\nspeed-up of adaptive (measured / cost model = fraction cashed in):");
     for &res in &sizes {
