@@ -119,7 +119,7 @@ fn interrupt(mut child: Child, partial: &Path, n: usize, signal: &str) -> usize 
     saved
 }
 
-/// The metadata without what legitimately differs between runs: timings, ray counts and the
+/// The metadata without what legitimately differs between runs: timings, flop and ray counts and the
 /// checkpoint's own statistics.
 fn stable_meta(meta: &str) -> Value {
     let mut v: Value = serde_json::from_str(meta).expect("meta is JSON");
@@ -128,7 +128,9 @@ fn stable_meta(meta: &str) -> Value {
         o.remove(k);
     }
     if let Some(r) = o.get_mut("report").and_then(Value::as_object_mut) {
+        // Timings and counted flops: the work this run did, not what it made.
         r.remove("seconds");
+        r.remove("flops");
     }
     if let Some(effects) = o.get_mut("effects").and_then(Value::as_array_mut) {
         for e in effects.iter_mut().filter_map(Value::as_object_mut) {
