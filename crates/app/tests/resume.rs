@@ -119,8 +119,8 @@ fn interrupt(mut child: Child, partial: &Path, n: usize, signal: &str) -> usize 
     saved
 }
 
-/// The metadata without what legitimately differs between runs: timings, flop and ray counts and the
-/// checkpoint's own statistics.
+/// The metadata without what legitimately differs between runs: timings, flop and ray counts
+/// and the checkpoint's own statistics.
 fn stable_meta(meta: &str) -> Value {
     let mut v: Value = serde_json::from_str(meta).expect("meta is JSON");
     let o = v.as_object_mut().expect("meta is an object");
