@@ -269,6 +269,22 @@ impl ViewerApp {
                         None => row("relight (submit → done)", format!("{:.3} ms", f.wall_ms)),
                     }
                     row("bases used Σk_i", grouped(f.bases_used));
+                    // A relight runs only what the change needs (an exposure change re-runs the
+                    // tone map alone, the accuracy slider passes 2 and 3): say which.
+                    let ran: Vec<&str> = render::STAGES
+                        .iter()
+                        .zip(f.stages_run)
+                        .filter(|(_, r)| *r)
+                        .map(|(n, _)| *n)
+                        .collect();
+                    row(
+                        "stages run",
+                        if ran.len() == render::STAGES.len() {
+                            "all".to_string()
+                        } else {
+                            ran.join(", ")
+                        },
+                    );
                 }
                 row("relight call (UI thread)", format!("{:.3} ms", t.wall_ms));
                 row(
