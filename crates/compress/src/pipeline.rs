@@ -126,7 +126,8 @@ pub struct CompressReport {
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
     /// Times the compression was repeated with a 2× larger sample because the global basis
-    /// left too little of the budget (default energy only).
+    /// left too little of the budget, or because the last doubling moved N by more than
+    /// [`N_STABLE`] (default energy only).
     pub sample_retries: usize,
 }
 
@@ -141,7 +142,9 @@ pub struct CompressReport {
 /// (measured on held-out sample rows, or after the pass) leaves the blocks less than a tenth of
 /// the budget is not an error: the compression is repeated with a sample twice as large (at
 /// most all active rows, whose exact fit always leaves half the budget), and `sample_retries`
-/// in the report says how often.
+/// in the report says how often. The sample also doubles while N is not stable: until two
+/// consecutive sample sizes give Ns within [`N_STABLE`] (10 %) of each other, or the sample is
+/// every active row (`n_by_sample` lists them).
 pub fn compress(
     source: &dyn TransportSource,
     settings: &CompressSettings,
@@ -177,6 +180,11 @@ pub fn compress_with_checkpoint(
     let mut cache = None;
     loop {
         match compress_once(source, &s, progress, checkpoint, &mut cache) {
+            // N moved by more than N_STABLE with the last doubling: a larger sample.
+            Ok(None) => {
+                s.sample_rows = s.sample_rows.saturating_mul(2);
+                retries += 1;
+            }
             Err(CompressError::NoBlockBudget { .. })
                 if settings.energy.is_none()
                     && s.sample_rows < source.width() * source.height() =>
@@ -184,7 +192,7 @@ pub fn compress_with_checkpoint(
                 s.sample_rows = s.sample_rows.saturating_mul(2);
                 retries += 1;
             }
-            Ok((m, mut r)) => {
+            Ok(Some((m, mut r))) => {
                 r.sample_retries = retries;
                 r.seconds.total = t_start.elapsed().as_secs_f64();
                 return Ok((m, r));
@@ -200,7 +208,7 @@ fn compress_once(
     progress: &(dyn Fn(Progress) + Sync),
     checkpoint: Option<&Checkpoint>,
     cache: &mut Option<BasisCache>,
-) -> Result<(Model, CompressReport), CompressError> {
+) -> Result<Option<(Model, CompressReport)>, CompressError> {
     let saved = checkpoint.map(|c| c.attempt(settings.sample_rows));
     let t_start = Instant::now();
     settings.validate()?;
@@ -298,6 +306,12 @@ fn compress_once(
             basis.norm2_est,
             settings.tolerance,
         ));
+    }
+    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
+    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
+    // also before the expensive pass. The held-out flag says the sample is not every row.
+    if basis.held_out && !n_is_stable(&basis.n_by_sample) {
+        return Ok(None);
     }
     let tau_est = budget_est.max(0.0) / big_p as f64;
     let timers = Timers::default();
@@ -517,7 +531,22 @@ fn compress_once(
     report.block_loss = error.block_loss;
     report.rel_error = rel_error;
     report.seconds.total = t_start.elapsed().as_secs_f64();
-    Ok((model, report))
+    Ok(Some((model, report)))
+}
+
+/// Largest relative change of N over the last doubling of the sample for N to count as stable
+/// (default energy): while N moves more, the sample doubles (up to every active row).
+pub const N_STABLE: f64 = 0.1;
+
+/// Whether the last two sample sizes in `history` (`[rows, N]`, see
+/// [`CompressReport::n_by_sample`]) gave Ns within [`N_STABLE`] of each other.
+fn n_is_stable(history: &[[usize; 2]]) -> bool {
+    match history {
+        [.., [_, a], [_, b]] if *a > 0 && *b > 0 => {
+            (*b as f64 - *a as f64).abs() <= N_STABLE * *a as f64
+        }
+        _ => false,
+    }
 }
 
 /// Exact sums over all active rows.

@@ -62,9 +62,10 @@ fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// On the structured scene, N from nested samples of 512, 1024 and 2048 rows changes by at
-/// most 10 % per doubling and approaches the N of every row (exact) from below; the held-out
-/// estimate of the global loss is within 30 % of the true one.
+/// On the structured scene, from first samples of 512, 1024 and 2048 rows: the sample doubles
+/// until N is stable (the last two sizes within `N_STABLE`, or every row), N is within 5 % of the
+/// N of every row (exact), and where the loss was estimated on held-out rows that estimate is
+/// within 30 % of the true loss.
 #[test]
 fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
     let src = common::structured(64, 64, 6, 40.0);
@@ -79,31 +80,40 @@ fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
     };
     let (_, all) = run(4096)?;
     assert!(!all.loss_estimated_on_held_out_rows);
-    let mut prev = 0usize;
+    let mut held_out_runs = 0;
     for sample_rows in [512, 1024, 2048] {
         let (m, r) = run(sample_rows)?;
+        let h = &r.n_by_sample;
         eprintln!(
-            "sample {sample_rows}: N {} (all rows {}), est. loss {:.4e} true {:.4e}, retries {}",
-            r.n_global, all.n_global, r.global_loss_estimate, r.global_loss, r.sample_retries
+            "first sample {sample_rows}: N by sample {h:?} (all rows {}), est. loss {:.4e} true {:.4e}",
+            all.n_global, r.global_loss_estimate, r.global_loss
         );
-        assert!(r.loss_estimated_on_held_out_rows);
+        let sizes: Vec<usize> = h.iter().map(|x| x[0]).collect();
+        let doublings: Vec<usize> = (0..sizes.len())
+            .map(|k| (sample_rows << k).min(4096))
+            .collect();
+        assert_eq!(sizes, doublings, "nested doublings from the first sample");
         let n = r.n_global;
         assert!(
-            n <= all.n_global + all.n_global / 20,
-            "N {n} above all rows' {}",
+            n.abs_diff(all.n_global) <= all.n_global / 20,
+            "N {n} against all rows' {}",
             all.n_global
         );
-        if prev > 0 {
+        if r.loss_estimated_on_held_out_rows {
+            held_out_runs += 1;
+            let [.., [_, a], [_, b]] = h.as_slice() else {
+                panic!("a held-out N from one sample size: {h:?}")
+            };
             assert!(
-                (n as f64 - prev as f64).abs() <= 0.1 * n as f64,
-                "N {prev} → {n}"
+                (*b as f64 - *a as f64).abs() <= compress::N_STABLE * *a as f64,
+                "stopped with N {a} → {b}"
             );
+            let est = r.global_loss_estimate / r.global_loss;
+            assert!((0.7..=1.3).contains(&est), "loss estimate off by {est}");
         }
-        prev = n;
-        let est = r.global_loss_estimate / r.global_loss;
-        assert!((0.7..=1.3).contains(&est), "loss estimate off by {est}");
         assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
     }
+    assert!(held_out_runs > 0, "every run went to all rows");
     Ok(())
 }
 
