@@ -52,6 +52,7 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         seed: args.seed,
         tile: args.tile,
         sample_rows: args.sample_rows,
+        n_stable: args.n_stable,
         ..Default::default()
     };
     check_memory(&settings, &cs, scene.triangle_count(), args.quiet)?;

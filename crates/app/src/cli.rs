@@ -64,6 +64,11 @@ pub(crate) struct BakeArgs {
     /// larger than the image)
     #[arg(long, default_value_t = compress::CompressSettings::default().sample_rows)]
     pub(crate) sample_rows: usize,
+    /// The basis sample doubles while a doubling moves N by more than this fraction (`inf`:
+    /// stop at the first sample that leaves the blocks their budget: a faster bake, a costlier
+    /// model)
+    #[arg(long, default_value_t = compress::N_STABLE)]
+    pub(crate) n_stable: f64,
     /// adaptive | global | blocks:B | cpca:K | cpca-adaptive
     #[arg(long, default_value = "adaptive")]
     pub(crate) method: String,

@@ -310,7 +310,7 @@ fn compress_once(
     // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
     // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
     // also before the expensive pass. The held-out flag says the sample is not every row.
-    if basis.held_out && !n_is_stable(&basis.n_by_sample) {
+    if basis.held_out && !n_is_stable(&basis.n_by_sample, settings.n_stable) {
         return Ok(None);
     }
     let tau_est = budget_est.max(0.0) / big_p as f64;
@@ -534,16 +534,21 @@ fn compress_once(
     Ok(Some((model, report)))
 }
 
-/// Largest relative change of N over the last doubling of the sample for N to count as stable
-/// (default energy): while N moves more, the sample doubles (up to every active row).
+/// Default largest relative change of N over the last doubling of the sample for N to count
+/// as stable (default energy, [`CompressSettings::n_stable`]): while N moves more, the sample
+/// doubles (up to every active row).
 pub const N_STABLE: f64 = 0.1;
 
 /// Whether the last two sample sizes in `history` (`[rows, N]`, see
-/// [`CompressReport::n_by_sample`]) gave Ns within [`N_STABLE`] of each other.
-fn n_is_stable(history: &[[usize; 2]]) -> bool {
+/// [`CompressReport::n_by_sample`]) gave Ns within `tol` (relative) of each other; always with
+/// an infinite `tol`.
+fn n_is_stable(history: &[[usize; 2]], tol: f64) -> bool {
+    if tol.is_infinite() {
+        return true;
+    }
     match history {
         [.., [_, a], [_, b]] if *a > 0 && *b > 0 => {
-            (*b as f64 - *a as f64).abs() <= N_STABLE * *a as f64
+            (*b as f64 - *a as f64).abs() <= tol * *a as f64
         }
         _ => false,
     }

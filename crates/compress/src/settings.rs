@@ -86,6 +86,10 @@ pub struct CompressSettings {
     pub cpca_iterations: usize,
     /// Clusters adaptive binary CPCA starts from (paper §5.2: "usually 5–10").
     pub cpca_initial: usize,
+    /// Default energy only: the sample doubles while the last doubling moved N by more than
+    /// this fraction ([`crate::N_STABLE`], 10 %); `f64::INFINITY` stops at the first sample
+    /// that leaves the blocks their budget (faster, a costlier model).
+    pub n_stable: f64,
 }
 
 impl Default for CompressSettings {
@@ -101,6 +105,7 @@ impl Default for CompressSettings {
             mu_centres: 4,
             cpca_iterations: 4,
             cpca_initial: 8,
+            n_stable: crate::N_STABLE,
         }
     }
 }
@@ -116,6 +121,9 @@ impl CompressSettings {
         let bad = |m: String| Err(CompressError::Settings(m));
         if !(0.0..=1.0).contains(&self.tolerance) {
             return bad(format!("tolerance {} is not in [0, 1]", self.tolerance));
+        }
+        if self.n_stable.is_nan() || self.n_stable < 0.0 {
+            return bad(format!("n_stable {} is not ≥ 0", self.n_stable));
         }
         if let Some(e) = self.energy.filter(|e| !(*e > 0.0 && *e <= 1.0)) {
             return bad(format!("energy {e} is not in (0, 1]"));

@@ -138,3 +138,34 @@ fn a_large_first_sample_is_reached_by_warm_doublings() -> anyhow::Result<()> {
     assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
     Ok(())
 }
+
+/// `n_stable = ∞` stops at the first sample that leaves the blocks their budget (one size in
+/// `n_by_sample` here, where the stability rule takes two); a negative or NaN one is refused.
+#[test]
+fn the_stability_rule_can_be_switched_off_and_is_validated() -> anyhow::Result<()> {
+    let src = common::structured(64, 64, 6, 40.0);
+    let run = |n_stable| {
+        let s = CompressSettings {
+            method: Method::Blocks(8),
+            sample_rows: 1024,
+            mu_centres: 0,
+            n_stable,
+            ..Default::default()
+        };
+        compress(&src, &s, &|_| {})
+    };
+    let (_, stable) = run(compress::N_STABLE)?;
+    let (m, first) = run(f64::INFINITY)?;
+    eprintln!(
+        "stable {:?}, first {:?}",
+        stable.n_by_sample, first.n_by_sample
+    );
+    assert_eq!(first.n_by_sample.len(), 1, "{:?}", first.n_by_sample);
+    assert!(stable.n_by_sample.len() >= 2, "{:?}", stable.n_by_sample);
+    assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
+    for bad in [-0.1, f64::NAN] {
+        let e = run(bad).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("n_stable"), "n_stable {bad}: {e}");
+    }
+    Ok(())
+}
