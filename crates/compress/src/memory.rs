@@ -14,11 +14,11 @@ const WORKSPACE: f64 = 3e6;
 /// them taken as active) and `lights` lights with `settings`, not counting the source.
 ///
 /// The global basis count is not known before the sample is fitted, so the estimate takes its
-/// largest possible value `N = min(l, s)` (`s` the asked sample, at most `P`), and leaves that
-/// keep every vector they may:
-/// it is an upper bound for one attempt (a retry with a twice larger sample, which the report
-/// counts in `sample_retries`, adds the new rows to the same cache). What it counts, in f64
-/// unless said:
+/// largest possible value `N = min(l, s)`, and leaves that keep every vector they may. `s` is
+/// the largest sample the basis reaches: with the default energy the sample doubles until N
+/// is stable, up to [`crate::STABLE_SAMPLE_MAX`] rows (doublings for the budget, which the
+/// report counts in `sample_retries` with the others, may rarely go further), the asked one
+/// otherwise. What it counts, in f64 unless said:
 ///
 /// - the global-basis cache, alive to the end: the light Gram matrix `l²` (or the fitted rows
 ///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), the held-out rows `⅕ s l` and the last Ritz basis
@@ -40,9 +40,16 @@ pub fn memory_estimate(
     memory_estimate_for(settings, width, height, lights, lights.min(s))
 }
 
-/// The largest sample the global basis fits in one attempt.
+/// The largest sample the global basis fits: with the default energy the sample doubles
+/// until N is stable, up to [`crate::STABLE_SAMPLE_MAX`] rows; with a given energy it is the
+/// asked one; never more than every pixel.
 fn largest_sample(settings: &CompressSettings, pixels: usize) -> f64 {
-    (settings.sample_rows as f64).min(pixels as f64)
+    let s = if settings.energy.is_none() && settings.n_stable.is_finite() {
+        settings.sample_rows.max(crate::STABLE_SAMPLE_MAX)
+    } else {
+        settings.sample_rows
+    };
+    (s as f64).min(pixels as f64)
 }
 
 /// [`memory_estimate`] for a known global basis count `n_global` (for instance the `N` of an

@@ -310,7 +310,10 @@ fn compress_once(
     // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
     // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
     // also before the expensive pass. The held-out flag says the sample is not every row.
-    if basis.held_out && !n_is_stable(&basis.n_by_sample, settings.n_stable) {
+    if basis.held_out
+        && basis.sample.len() < STABLE_SAMPLE_MAX
+        && !n_is_stable(&basis.n_by_sample, settings.n_stable)
+    {
         return Ok(None);
     }
     let tau_est = budget_est.max(0.0) / big_p as f64;
@@ -538,6 +541,10 @@ fn compress_once(
 /// as stable (default energy, [`CompressSettings::n_stable`]): while N moves more, the sample
 /// doubles (up to every active row).
 pub const N_STABLE: f64 = 0.1;
+
+/// The sample stops doubling for N's stability at this many rows (the held-out rows it keeps
+/// cost `⅕ s l` f64: 2 GB at l = 6144); doublings for the budget may go on to every row.
+pub const STABLE_SAMPLE_MAX: usize = 65536;
 
 /// Whether the last two sample sizes in `history` (`[rows, N]`, see
 /// [`CompressReport::n_by_sample`]) gave Ns within `tol` (relative) of each other; always with
