@@ -103,26 +103,43 @@ fn texel_at(face: u32, u: i32, v: i32, r: u32) -> u32 {
     return texel_of(face_direction(face, s, t), r);
 }
 
-// Twin of render::env::seamless_bilinear on a cube of resolution r: the four texel centres
-// around d, continued across face edges; the weights sum to one.
-fn cube_bilinear(d: vec3<f32>, r: u32) -> Bilinear {
+// The bilinear cell of direction d on a cube of resolution r: its face, the texel (x0, y0) of
+// its lower corner (each in [-1, r - 1]) and the fractions (fx, fy) towards the next texel.
+struct Cell {
+    face: u32,
+    x0: i32,
+    y0: i32,
+    fx: f32,
+    fy: f32,
+}
+
+fn cube_cell(d: vec3<f32>, r: u32) -> Cell {
     let fc = direction_to_face(d);
     let rf = f32(r);
     let x = (fc.s + 1.0) * 0.5 * rf - 0.5;
     let y = (fc.t + 1.0) * 0.5 * rf - 0.5;
     let xf = floor(x);
     let yf = floor(y);
-    let fx = x - xf;
-    let fy = y - yf;
-    let x0 = i32(xf);
-    let y0 = i32(yf);
+    return Cell(fc.face, i32(xf), i32(yf), x - xf, y - yf);
+}
+
+// The bilinear weights of a cell's corners (x0, y0), (x0 + 1, y0), (x0, y0 + 1),
+// (x0 + 1, y0 + 1); they sum to one.
+fn cell_weights(c: Cell) -> vec4<f32> {
+    return vec4<f32>((1.0 - c.fx) * (1.0 - c.fy), c.fx * (1.0 - c.fy), (1.0 - c.fx) * c.fy, c.fx * c.fy);
+}
+
+// Twin of render::env::seamless_bilinear on a cube of resolution r: the four texel centres
+// around d, continued across face edges; the weights sum to one.
+fn cube_bilinear(d: vec3<f32>, r: u32) -> Bilinear {
+    let c = cube_cell(d, r);
     return Bilinear(
         vec4<u32>(
-            texel_at(fc.face, x0, y0, r),
-            texel_at(fc.face, x0 + 1, y0, r),
-            texel_at(fc.face, x0, y0 + 1, r),
-            texel_at(fc.face, x0 + 1, y0 + 1, r),
+            texel_at(c.face, c.x0, c.y0, r),
+            texel_at(c.face, c.x0 + 1, c.y0, r),
+            texel_at(c.face, c.x0, c.y0 + 1, r),
+            texel_at(c.face, c.x0 + 1, c.y0 + 1, r),
         ),
-        vec4<f32>((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy),
+        cell_weights(c),
     );
 }

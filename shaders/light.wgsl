@@ -21,21 +21,14 @@
 
 // cube_bilinear on the bake cubemap with its corners from `seam` (no branches).
 fn bake_bilinear(d: vec3<f32>) -> Bilinear {
-    let fc = direction_to_face(d);
     let r = frame.cube_r;
-    let rf = f32(r);
-    let x = (fc.s + 1.0) * 0.5 * rf - 0.5;
-    let y = (fc.t + 1.0) * 0.5 * rf - 0.5;
-    let xf = floor(x);
-    let yf = floor(y);
-    let fx = x - xf;
-    let fy = y - yf;
+    let c = cube_cell(d, r);
     // x0 + 1 and y0 + 1 in [0, R], so no index leaves the table.
     let w = r + 2u;
-    let row0 = (fc.face * w + u32(i32(yf) + 1)) * w + u32(i32(xf) + 1);
+    let row0 = (c.face * w + u32(c.y0 + 1)) * w + u32(c.x0 + 1);
     return Bilinear(
         vec4<u32>(seam[row0], seam[row0 + 1u], seam[row0 + w], seam[row0 + w + 1u]),
-        vec4<f32>((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy),
+        cell_weights(c),
     );
 }
 
