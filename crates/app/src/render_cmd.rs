@@ -51,19 +51,13 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
         relighter.render(&gpu.device, &gpu.queue, &params)?;
         let mut times = Vec::with_capacity(TIMED_FRAMES);
         let mut cost = model.cost_per_pixel();
-        // Whole frames (a repeated frame would reuse everything but the output copy), timed by
-        // the GPU's timestamps where they bracket the work, by the wall clock on a CPU adapter
-        // (lavapipe's timestamps do not).
+        // Whole frames (a repeated frame would reuse everything but the output copy), timed as
+        // FrameStats::frame_ms says.
         let cpu_adapter = gpu.adapter_info.device_type == eframe::wgpu::DeviceType::Cpu;
         for _ in 0..TIMED_FRAMES {
             relighter.invalidate();
-            let t = Instant::now();
             let stats = relighter.render(&gpu.device, &gpu.queue, &params)?;
-            let wall = t.elapsed().as_secs_f64() * 1e3;
-            times.push(match stats.gpu_ms {
-                Some(ms) if !cpu_adapter => ms,
-                _ => wall,
-            });
+            times.push(stats.frame_ms(cpu_adapter));
             cost = stats.cost_per_pixel;
         }
         times.sort_by(f64::total_cmp);

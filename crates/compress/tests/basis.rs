@@ -42,19 +42,25 @@ fn low_rank_plus_noise(
     }
 }
 
+/// 8 × 8 fixed blocks, no μ estimate, a first basis sample of `sample_rows` rows and the
+/// stability tolerance `n_stable`: the settings every test here varies.
+fn settings(sample_rows: usize, n_stable: f64) -> CompressSettings {
+    CompressSettings {
+        method: Method::Blocks(8),
+        sample_rows,
+        mu_centres: 0,
+        n_stable,
+        ..Default::default()
+    }
+}
+
 /// Low rank 12 plus 0.01 % noise: the target loss (ε²/2 = 0.125 %) sits between the noise
 /// and the weakest component (≈ 2.7 %), so the right N is 12, at every sample size.
 #[test]
 fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
     let src = low_rank_plus_noise(64, 64, 6, 12, 1e-4, 7);
     for sample_rows in [96, 256, 1024, 4096] {
-        let s = CompressSettings {
-            method: Method::Blocks(8),
-            sample_rows,
-            mu_centres: 0,
-            ..Default::default()
-        };
-        let (m, r) = compress(&src, &s, &|_| {})?;
+        let (m, r) = compress(&src, &settings(sample_rows, compress::N_STABLE), &|_| {})?;
         eprintln!("sample {sample_rows}: N by sample {:?}", r.n_by_sample);
         assert_eq!(r.n_global, 12, "N at {sample_rows} sample rows");
         assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
@@ -69,15 +75,7 @@ fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
 #[test]
 fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
     let src = common::structured(64, 64, 6, 40.0);
-    let run = |sample_rows| {
-        let s = CompressSettings {
-            method: Method::Blocks(8),
-            sample_rows,
-            mu_centres: 0,
-            ..Default::default()
-        };
-        compress(&src, &s, &|_| {})
-    };
+    let run = |sample_rows| compress(&src, &settings(sample_rows, compress::N_STABLE), &|_| {});
     let (_, all) = run(4096)?;
     assert!(!all.loss_estimated_on_held_out_rows);
     let mut held_out_runs = 0;
@@ -123,13 +121,7 @@ fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
 #[test]
 fn a_large_first_sample_is_reached_by_warm_doublings() -> anyhow::Result<()> {
     let src = low_rank_plus_noise(96, 96, 4, 12, 1e-4, 11);
-    let s = CompressSettings {
-        method: Method::Blocks(8),
-        sample_rows: 8192,
-        mu_centres: 0,
-        ..Default::default()
-    };
-    let (m, r) = compress(&src, &s, &|_| {})?;
+    let (m, r) = compress(&src, &settings(8192, compress::N_STABLE), &|_| {})?;
     eprintln!("N by sample {:?}", r.n_by_sample);
     let sizes: Vec<usize> = r.n_by_sample.iter().map(|h| h[0]).collect();
     assert_eq!(sizes, vec![4096, 8192], "the sample sizes fitted");
@@ -144,16 +136,7 @@ fn a_large_first_sample_is_reached_by_warm_doublings() -> anyhow::Result<()> {
 #[test]
 fn the_stability_rule_can_be_switched_off_and_is_validated() -> anyhow::Result<()> {
     let src = common::structured(64, 64, 6, 40.0);
-    let run = |n_stable| {
-        let s = CompressSettings {
-            method: Method::Blocks(8),
-            sample_rows: 1024,
-            mu_centres: 0,
-            n_stable,
-            ..Default::default()
-        };
-        compress(&src, &s, &|_| {})
-    };
+    let run = |n_stable| compress(&src, &settings(1024, n_stable), &|_| {});
     let (_, stable) = run(compress::N_STABLE)?;
     let (m, first) = run(f64::INFINITY)?;
     eprintln!(

@@ -233,13 +233,6 @@ fn process_cpu_ms() -> Option<f64> {
 
 /// lavapipe's timestamps do not bracket the work of a pass: on a CPU adapter, time frames
 /// submit → done; elsewhere use the timestamps where the adapter has them.
-fn frame_time(stats: &render::FrameStats, cpu_adapter: bool) -> f64 {
-    match stats.gpu_ms {
-        Some(ms) if !cpu_adapter => ms,
-        _ => stats.wall_ms,
-    }
-}
-
 fn bench_model(
     c: &mut Criterion,
     gpu: &Gpu,
@@ -280,7 +273,7 @@ fn bench_model(
                         },
                     )
                     .expect("frame");
-                total += frame_time(&s, cpu_adapter);
+                total += s.frame_ms(cpu_adapter);
             }
             Duration::from_secs_f64(total * 1e-3)
         })
@@ -301,7 +294,7 @@ fn bench_model(
                 },
             )
             .expect("frame");
-        times.push(frame_time(&s, cpu_adapter));
+        times.push(s.frame_ms(cpu_adapter));
         if let Some(t) = s.gpu_ms {
             ts.push(t);
         }

@@ -189,16 +189,11 @@ fn evaluate(
             }
             let last = params(&lighting[lighting.len() - 1]);
             let mut times = Vec::new();
-            // Timestamps where they bracket the work; lavapipe's do not (as in the bench).
             let cpu_adapter = gpu.adapter_info.device_type == eframe::wgpu::DeviceType::Cpu;
             for _ in 0..frames {
                 // A whole frame each time: a repeated one would only re-run the output copy.
                 rl.invalidate();
-                let s = rl.render(d, q, &last)?;
-                times.push(match s.gpu_ms {
-                    Some(ms) if !cpu_adapter => ms,
-                    _ => s.wall_ms,
-                });
+                times.push(rl.render(d, q, &last)?.frame_ms(cpu_adapter));
             }
             times
         }

@@ -97,6 +97,17 @@ pub struct FrameStats {
     pub stages_run: [bool; 5],
 }
 
+impl FrameStats {
+    /// The frame's time for timing loops: the GPU's timestamps where they bracket the work,
+    /// the wall clock (submit → done) on a CPU adapter, whose timestamps do not (lavapipe).
+    pub fn frame_ms(&self, cpu_adapter: bool) -> f64 {
+        match self.gpu_ms {
+            Some(ms) if !cpu_adapter => ms,
+            _ => self.wall_ms,
+        }
+    }
+}
+
 /// One chunk on the GPU: its tile table, its floats and the bind group using them.
 struct Chunk {
     tiles: u32,
