@@ -3,9 +3,17 @@
 //!
 //! **Cache.** A [`BasisCache`] lives for one [`crate::compress`] call. It keeps the nested
 //! stratified sample, the light Gram matrix `FᵀF` of the fitted rows (or the rows themselves
-//! when `l` is too large for an `l × l` matrix), the held-out rows and the last Ritz basis, so
-//! that growing the sample (the stability loop below, or a retry of `compress`) only fetches
-//! and adds the new rows: nothing is recomputed from scratch.
+//! when `l` is too large for an `l × l` matrix), every sampled row as f32 and the last Ritz
+//! basis, so that growing the sample (the stability loop below, or a retry of `compress`) only
+//! fetches and adds the new rows: nothing is recomputed from scratch. The pass over the tiles
+//! reads the sampled rows from the cache ([`CachedRows`]) instead of tracing them again: on
+//! the default scene (256², R = 32) the sample is 32 768 of the 43 235 rows.
+//!
+//! **Lit lights.** Lights that no sampled row reaches (below the floor: 2557 of the default
+//! scene's 6144) are zero columns of every sampled row, so the operator is zero on them and
+//! its eigenvectors there too. The Gram update, the eigen problem and the projection run on
+//! the lit lights alone, exactly, and `V_g` gets zero rows elsewhere: on the default scene
+//! that cuts the Gram flops 3.4×, the eigen flops 2.4× and the projection's 1.6×.
 //!
 //! **Route.** Only the leading `N ≪ l` eigenvectors of `FᵀF` are needed, so there is no dense
 //! `l × l` eigen decomposition (≈ 9 l³ flops, 2·10¹² at l = 6144): a randomized block subspace
@@ -28,6 +36,7 @@
 //! 8192 rows against 698 in-sample from 16384, and three times the cost per pixel), because a
 //! basis fitted to a few thousand rows generalises slowly.
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use faer::linalg::matmul::triangular::{self, BlockStructure};
@@ -58,9 +67,23 @@ pub(crate) struct GlobalBasis {
     pub n_by_sample: Vec<[usize; 2]>,
     /// Whether N was chosen on held-out rows.
     pub held_out: bool,
+    /// The lights whose row of `v` is not zero (ascending), and `v` restricted to them
+    /// (`support.len() × N`): `T V = T[:, support] V[support, :]` exactly. Lights no sampled
+    /// row reaches (below the floor of the default scene: 2557 of 6144) get zero rows in `v`.
+    pub support: Vec<usize>,
+    pub v_support: Mat<f64>,
 }
 
 impl GlobalBasis {
+    /// The lights with a non-zero row in `v` and `v` restricted to them.
+    pub(crate) fn support_of(v: MatRef<'_, f64>) -> (Vec<usize>, Mat<f64>) {
+        let support: Vec<usize> = (0..v.nrows())
+            .filter(|&i| (0..v.ncols()).any(|j| v[(i, j)] != 0.0))
+            .collect();
+        let v_support = gather_rows(v, &support);
+        (support, v_support)
+    }
+
     pub(crate) fn n(&self) -> usize {
         self.v.ncols()
     }
@@ -130,6 +153,18 @@ enum Fit {
     Rows(Vec<Mat<f64>>),
 }
 
+/// One batch of sampled rows, kept as f32 on the lights the batch reaches: the held-out rows
+/// for the loss estimate, and every row for the pass over the tiles ([`CachedRows`]), which
+/// then does not trace them again.
+struct Kept {
+    /// The lights with a non-zero entry in some row of the batch, ascending.
+    cols: Vec<usize>,
+    /// `rows × cols.len()`, row-major.
+    data: Vec<f32>,
+    /// The rows of the batch that are held out.
+    hold: Vec<usize>,
+}
+
 /// One stratum `[lo, hi)` of the active pixels with the index of its sampled pixel.
 #[derive(Clone, Copy)]
 struct Cell {
@@ -148,12 +183,16 @@ pub(crate) struct BasisCache {
     sample: Vec<u32>,
     fit: Fit,
     fit_rows: usize,
-    /// Held-out rows in batches (`rows × l` each).
-    hold: Vec<Mat<f64>>,
+    /// Every sampled row, by batch, and where each sampled pixel's row is.
+    kept: Vec<Kept>,
+    kept_at: HashMap<u32, (u32, u32)>,
     hold_rows: usize,
     norm2_fit: f64,
     norm2_hold: f64,
     max_abs: f32,
+    /// Lights with a non-zero entry in some sampled row (fitted or held out), ascending: the
+    /// operator `FᵀF (+ HᵀH)` is zero outside them, so the eigen problem is solved on them.
+    lit: Vec<bool>,
     /// The last Ritz basis (warm start) and the N chosen with it.
     warm: Option<(Mat<f64>, usize)>,
     history: Vec<[usize; 2]>,
@@ -180,11 +219,13 @@ impl BasisCache {
             sample: Vec::new(),
             fit,
             fit_rows: 0,
-            hold: Vec::new(),
+            kept: Vec::new(),
+            kept_at: HashMap::new(),
             hold_rows: 0,
             norm2_fit: 0.0,
             norm2_hold: 0.0,
             max_abs: 0.0,
+            lit: vec![false; lights],
             warm: None,
             history: Vec::new(),
             seconds: BasisSeconds::default(),
@@ -271,67 +312,159 @@ impl BasisCache {
         let rows = fetch_rows(source, pixels)?;
         self.seconds.rows += t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
+        let fit_before = self.fit_rows;
         let base = self.sample.len();
         let (fit_idx, hold_idx): (Vec<usize>, Vec<usize>) =
             (0..pixels.len()).partition(|i| (base + i) % HOLD != HOLD - 1);
         self.sample.extend_from_slice(pixels);
         self.max_abs = rows.iter().fold(self.max_abs, |m, &x| m.max(x.abs()));
-        let f = Mat::from_fn(fit_idx.len(), l, |i, j| rows[fit_idx[i] * l + j] as f64);
-        let h = Mat::from_fn(hold_idx.len(), l, |i, j| rows[hold_idx[i] * l + j] as f64);
-        self.norm2_fit += f.squared_norm_l2();
-        self.norm2_hold += h.squared_norm_l2();
-        self.fit_rows += f.nrows();
-        if h.nrows() > 0 {
-            self.hold_rows += h.nrows();
-            self.hold.push(h);
+        // The lights this batch reaches: the Gram update is computed on them alone and
+        // scattered (exact: the other columns of the batch are zero).
+        let mut reached = vec![false; l];
+        for row in rows.chunks_exact(l) {
+            for (r, &x) in reached.iter_mut().zip(row) {
+                *r |= x != 0.0;
+            }
         }
+        let cols: Vec<usize> = (0..l).filter(|&j| reached[j]).collect();
+        let a = cols.len();
+        for &j in &cols {
+            self.lit[j] = true;
+        }
+        let mut data = Vec::with_capacity(pixels.len() * a);
+        for row in rows.chunks_exact(l) {
+            data.extend(cols.iter().map(|&j| row[j]));
+        }
+        let norm2 = |idx: &[usize]| -> f64 {
+            idx.iter()
+                .flat_map(|&i| &data[i * a..(i + 1) * a])
+                .map(|&x| x as f64 * x as f64)
+                .sum()
+        };
+        self.norm2_fit += norm2(&fit_idx);
+        self.norm2_hold += norm2(&hold_idx);
+        self.fit_rows += fit_idx.len();
+        self.hold_rows += hold_idx.len();
         match &mut self.fit {
-            Fit::Gram(g) if f.nrows() > 0 => triangular::matmul(
-                g.as_mut(),
-                BlockStructure::TriangularLower,
-                Accum::Add,
-                f.as_ref().transpose(),
-                BlockStructure::Rectangular,
-                f.as_ref(),
-                BlockStructure::Rectangular,
-                1.0,
-                par(),
-            ),
+            Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
+                let fa: Vec<f64> = fit_idx
+                    .iter()
+                    .flat_map(|&i| &data[i * a..(i + 1) * a])
+                    .map(|&x| x as f64)
+                    .collect();
+                let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
+                let mut c = Mat::<f64>::zeros(a, a);
+                triangular::matmul(
+                    c.as_mut(),
+                    BlockStructure::TriangularLower,
+                    Accum::Replace,
+                    fa.transpose(),
+                    BlockStructure::Rectangular,
+                    fa,
+                    BlockStructure::Rectangular,
+                    1.0,
+                    par(),
+                );
+                for (jc, &j) in cols.iter().enumerate() {
+                    let (src, dst) = (c.col(jc), g.col_mut(j));
+                    let mut dst = dst;
+                    for (ic, &i) in cols.iter().enumerate().skip(jc) {
+                        dst[i] += src[ic];
+                    }
+                }
+            }
             Fit::Gram(_) => {}
-            Fit::Rows(batches) => batches.push(f),
+            Fit::Rows(batches) => batches.push(Mat::from_fn(fit_idx.len(), l, |i, j| {
+                rows[fit_idx[i] * l + j] as f64
+            })),
         }
+        let b = self.kept.len() as u32;
+        for (k, &p) in pixels.iter().enumerate() {
+            self.kept_at.insert(p, (b, k as u32));
+        }
+        self.kept.push(Kept {
+            cols,
+            data,
+            hold: hold_idx,
+        });
         self.seconds.gram += t0.elapsed().as_secs_f64();
         if matches!(self.fit, Fit::Gram(_)) {
-            self.flops.gram += (fit_idx.len() * l * l) as f64;
+            self.flops.gram += (self.fit_rows - fit_before) as f64 * (a * a) as f64;
         }
         Ok(())
     }
 
-    /// `A Q` for `A = FᵀF` (plus `HᵀH` when `with_hold`); the Gram must be mirrored.
-    fn apply(&self, q: MatRef<'_, f64>, with_hold: bool) -> Mat<f64> {
-        let mut y = match &self.fit {
-            Fit::Gram(g) => matmul(g.as_ref(), q),
-            Fit::Rows(batches) => {
+    /// The lit lights, ascending.
+    fn support(&self) -> Vec<usize> {
+        (0..self.lights).filter(|&j| self.lit[j]).collect()
+    }
+
+    /// The operator restricted to the lit lights: `A[s, s]` of the mirrored Gram, or `None`
+    /// when the fitted rows are kept instead.
+    fn operator(&self, support: &[usize]) -> Option<Mat<f64>> {
+        match &self.fit {
+            Fit::Gram(g) => Some(Mat::from_fn(support.len(), support.len(), |i, j| {
+                g[(support[i], support[j])]
+            })),
+            Fit::Rows(_) => None,
+        }
+    }
+
+    /// `A[s, s] Q` for `A = FᵀF` (plus `HᵀH` when `with_hold`) on the lit lights `s`, with
+    /// `q` given on them; `op` is [`Self::operator`].
+    fn apply(
+        &self,
+        op: Option<&Mat<f64>>,
+        support: &[usize],
+        q: MatRef<'_, f64>,
+        with_hold: bool,
+    ) -> Mat<f64> {
+        let mut y = match (op, &self.fit) {
+            (Some(g), _) => matmul(g.as_ref(), q),
+            (None, Fit::Rows(batches)) => {
                 let mut y = Mat::<f64>::zeros(q.nrows(), q.ncols());
                 for f in batches {
-                    add_gram_product(&mut y, f.as_ref(), q);
+                    add_gram_product(&mut y, gather_cols(f.as_ref(), support).as_ref(), q);
                 }
                 y
             }
+            (None, Fit::Gram(_)) => unreachable!("the Gram route always has an operator"),
         };
         if with_hold {
-            for h in &self.hold {
+            let pos = positions(support, self.lights);
+            for k in &self.kept {
+                let h = held_out_on(k, &pos, support.len());
                 add_gram_product(&mut y, h.as_ref(), q);
             }
         }
         y
     }
 
-    /// `H Q` over the held-out batches (`h × b`).
-    fn hold_times(&self, q: MatRef<'_, f64>) -> Mat<f64> {
+    /// The row of a sampled pixel into `out` (length `l`), or `false` when it was not sampled.
+    fn kept_row(&self, pixel: u32, out: &mut [f32]) -> bool {
+        let Some(&(b, r)) = self.kept_at.get(&pixel) else {
+            return false;
+        };
+        let k = &self.kept[b as usize];
+        let a = k.cols.len();
+        out.fill(0.0);
+        for (&j, &x) in k
+            .cols
+            .iter()
+            .zip(&k.data[r as usize * a..(r as usize + 1) * a])
+        {
+            out[j] = x;
+        }
+        true
+    }
+
+    /// `H Q` over the held-out batches (`h × b`), for `q` given on the lit lights `support`.
+    fn hold_times(&self, support: &[usize], q: MatRef<'_, f64>) -> Mat<f64> {
         let mut out = Mat::<f64>::zeros(self.hold_rows, q.ncols());
         let mut off = 0;
-        for h in &self.hold {
+        let pos = positions(support, self.lights);
+        for k in &self.kept {
+            let h = held_out_on(k, &pos, support.len());
             let part = matmul(h.as_ref(), q);
             out.as_mut()
                 .subrows_mut(off, h.nrows())
@@ -363,8 +496,11 @@ impl BasisCache {
         } else {
             self.fit_rows + self.hold_rows
         };
-        let cap = l.min(rows_in_op).max(1);
         self.mirror();
+        let support = self.support();
+        let a = support.len().max(1);
+        let op = self.operator(&support);
+        let cap = a.min(rows_in_op).max(1);
         let norm2_all = self.norm2_fit + self.norm2_hold;
         // Warm start: room for N to grow with the sample (by the growth of the last doubling),
         // since a block too small to hold the new N is thrown away and redone larger.
@@ -384,10 +520,25 @@ impl BasisCache {
                 ITERS_COLD
             };
             let mut rng = Pcg64::seed_from_u64(self.rng.random());
-            let warm = self.warm.as_ref().map(|w| w.0.as_ref());
-            let (v, lambda) = ritz(|q| self.apply(q, !cv), l, b, warm, iters, &mut rng)?;
+            let warm = self
+                .warm
+                .as_ref()
+                .map(|w| gather_rows(w.0.as_ref(), &support));
+            let (va, lambda) = if support.is_empty() {
+                (Mat::<f64>::zeros(0, b), vec![0.0; b])
+            } else {
+                ritz(
+                    |q| self.apply(op.as_ref(), &support, q, !cv),
+                    a,
+                    b,
+                    warm.as_ref().map(|w| w.as_ref()),
+                    iters,
+                    &mut rng,
+                )?
+            };
+            let v = scatter_rows(va.as_ref(), &support, l);
             self.seconds.eigen += t0.elapsed().as_secs_f64();
-            self.flops.eigen += self.ritz_flops(b, iters, cv);
+            self.flops.eigen += self.ritz_flops(a, b, iters, cv);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -416,12 +567,12 @@ impl BasisCache {
 }
 
 impl BasisCache {
-    /// Flops of one [`ritz`] call with `b` columns and `iters` power steps: `iters + 1`
-    /// operator products (`2 l² b` through the Gram, `4 s l b` through the rows), as many thin
-    /// QRs plus one (`≈ 4 l b²` each, Householder with the explicit Q), and the Rayleigh–Ritz
-    /// products `Qᵀ Z` and `Q U` (`2 l b²` each).
-    fn ritz_flops(&self, b: usize, iters: usize, cv: bool) -> f64 {
-        let (l, b) = (self.lights as f64, b as f64);
+    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps:
+    /// `iters + 1` operator products (`2 a² b` through the Gram, `4 s a b` through the rows),
+    /// as many thin QRs plus one (`≈ 4 a b²` each, Householder with the explicit Q), and the
+    /// Rayleigh–Ritz products `Qᵀ Z` and `Q U` (`2 a b²` each).
+    fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool) -> f64 {
+        let (l, b) = (a as f64, b as f64);
         let rows = if cv {
             self.fit_rows
         } else {
@@ -600,8 +751,9 @@ pub(crate) fn global_basis(
     let s = cache.sample.len();
     let norm2_all = cache.norm2_fit + cache.norm2_hold;
     let norm2_est = norm2_all * p as f64 / s as f64;
+    let (support, v_support) = GlobalBasis::support_of(v.as_ref());
     let loss2_est = if cv {
-        let x = cache.hold_times(v.as_ref());
+        let x = cache.hold_times(&support, v_support.as_ref());
         let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), gram.as_ref());
         loss2 * p as f64 / cache.hold_rows as f64
     } else {
@@ -617,14 +769,20 @@ pub(crate) fn global_basis(
         loss2_est,
         n_by_sample: cache.history.clone(),
         held_out: cv,
+        support,
+        v_support,
     })
 }
 
 /// `Σ_sampled ‖t (I − V Vᵀ)‖²` for any `V` with Gram `G = VᵀV`, from the cached fit and
-/// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`.
+/// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`. `v` is given
+/// (`l × N`) lies on the lit lights (the rest of `A` is zero) and is restricted to them.
 fn in_sample_loss2(cache: &mut BasisCache, v: MatRef<'_, f64>, g: MatRef<'_, f64>) -> f64 {
     cache.mirror();
-    let av = cache.apply(v, true);
+    let lit = cache.support();
+    let op = cache.operator(&lit);
+    let v = gather_rows(v, &lit);
+    let av = cache.apply(op.as_ref(), &lit, v.as_ref(), true);
     let m = matmul(v.transpose(), av.as_ref());
     let mut tr = 0.0;
     let mut trg = 0.0;
@@ -661,6 +819,101 @@ fn exact_basis(
     let total: f64 = lambda.iter().sum();
     let n = count_for_energy(&lambda, total, energy, true).unwrap_or(lambda.len());
     Ok(svd.U().subcols(0, n.min(sv.nrows())).to_owned())
+}
+
+/// `pos[j]`: the index of light `j` in `support`, `usize::MAX` off it.
+fn positions(support: &[usize], l: usize) -> Vec<usize> {
+    let mut pos = vec![usize::MAX; l];
+    for (i, &j) in support.iter().enumerate() {
+        pos[j] = i;
+    }
+    pos
+}
+
+/// The held-out rows of one kept batch as f64 on the lights of a support (`pos` from
+/// [`positions`]). Entries off the support are dropped: the support is either every lit
+/// light or the lights where the basis has non-zero rows (a lit light whose components all
+/// round to zero in f32 is not on it), and `H V = H[:, s] V[s, :]` either way.
+fn held_out_on(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
+    let nc = k.cols.len();
+    let mut h = Mat::<f64>::zeros(k.hold.len(), a);
+    for (i, &r) in k.hold.iter().enumerate() {
+        for (&j, &x) in k.cols.iter().zip(&k.data[r * nc..(r + 1) * nc]) {
+            if let Some(&c) = pos.get(j).filter(|&&c| c != usize::MAX) {
+                h[(i, c)] = x as f64;
+            }
+        }
+    }
+    h
+}
+
+/// A source that serves the rows the global basis sampled from its cache and fetches the
+/// others from `inner`: the pass over the tiles then traces only the unsampled pixels (the
+/// default scene at 256², R = 32: 10 467 of 43 235). The rows are the very values `inner`
+/// gave, so the model is the same bit for bit.
+pub(crate) struct CachedRows<'a> {
+    pub inner: &'a dyn TransportSource,
+    pub cache: Option<&'a BasisCache>,
+}
+
+impl TransportSource for CachedRows<'_> {
+    fn width(&self) -> usize {
+        self.inner.width()
+    }
+    fn height(&self) -> usize {
+        self.inner.height()
+    }
+    fn lights(&self) -> usize {
+        self.inner.lights()
+    }
+    fn active(&self, pixel: usize) -> bool {
+        self.inner.active(pixel)
+    }
+    fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), crate::SourceError> {
+        let Some(cache) = self.cache else {
+            return self.inner.rows(pixels, out);
+        };
+        let l = self.inner.lights();
+        let mut missing = Vec::new();
+        for (k, &p) in pixels.iter().enumerate() {
+            if !cache.kept_row(p, &mut out[k * l..(k + 1) * l]) {
+                missing.push(k);
+            }
+        }
+        if missing.len() == pixels.len() {
+            return self.inner.rows(pixels, out);
+        }
+        if !missing.is_empty() {
+            let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
+            let mut buf = vec![0.0f32; wanted.len() * l];
+            self.inner.rows(&wanted, &mut buf)?;
+            for (m, &k) in missing.iter().enumerate() {
+                out[k * l..(k + 1) * l].copy_from_slice(&buf[m * l..(m + 1) * l]);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The columns `cols` of `m`.
+pub(crate) fn gather_cols(m: MatRef<'_, f64>, cols: &[usize]) -> Mat<f64> {
+    Mat::from_fn(m.nrows(), cols.len(), |i, j| m[(i, cols[j])])
+}
+
+/// The rows `rows` of `m`.
+pub(crate) fn gather_rows(m: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
+    Mat::from_fn(rows.len(), m.ncols(), |i, j| m[(rows[i], j)])
+}
+
+/// An `l`-row matrix with row `rows[i]` = row `i` of `m` and zeros elsewhere.
+fn scatter_rows(m: MatRef<'_, f64>, rows: &[usize], l: usize) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(l, m.ncols());
+    for (i, &r) in rows.iter().enumerate() {
+        for j in 0..m.ncols() {
+            out[(r, j)] = m[(i, j)];
+        }
+    }
+    out
 }
 
 /// Orthonormal basis of the column span of `a` (thin QR, Q factor), column signs kept.

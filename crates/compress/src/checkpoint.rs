@@ -599,6 +599,7 @@ impl<'a> Attempt<'a> {
             let n = v.ncols();
             ensure(v.nrows() == lights && n > 0, "basis shape")?;
             ensure(gram.nrows() == n && gram.ncols() == n, "Gram shape")?;
+            let (support, v_support) = GlobalBasis::support_of(v.as_ref());
             Ok(GlobalBasis {
                 v,
                 gram,
@@ -607,6 +608,8 @@ impl<'a> Attempt<'a> {
                 loss2_est,
                 n_by_sample,
                 held_out,
+                support,
+                v_support,
             })
         })?;
         self.ck.lock().basis_reused += 1;
@@ -627,6 +630,8 @@ impl<'a> Attempt<'a> {
             loss2_est,
             n_by_sample,
             held_out,
+            support: _,
+            v_support: _,
         } = b;
         let mut e = Enc::default();
         e.mat(v);

@@ -21,11 +21,14 @@ const WORKSPACE: f64 = 3e6;
 /// otherwise. What it counts, in f64 unless said:
 ///
 /// - the global-basis cache, alive to the end: the light Gram matrix `l²` (or the fitted rows
-///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), the held-out rows `⅕ s l` and the last Ritz basis
-///   `l N`; while fitting, five `l × N` blocks of the subspace iteration;
+///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), every sampled row as f32 (`s l`, 4 bytes; they
+///   are served to the pass over the tiles instead of being traced again) with a 32-byte
+///   index entry each, and the last Ritz basis `l N`; while fitting, five `l × N` blocks of
+///   the subspace iteration;
 /// - the adaptive and fixed-block pass, per busy worker thread: one chunk of rows (f32 and
 ///   f64), a tile's projected rows with the quadtree's copies and factors, `10 t² N` for tiles
-///   of `t × t` pixels, and 3 MB of product and factorisation workspace; and the leaves of
+///   of `t × t` pixels (`3 t² N` for fixed blocks), and 3 MB of product and factorisation
+///   workspace; and the leaves of
 ///   every tile, at most `2 P N` f32;
 /// - global PCA and CPCA: every projected row twice while they are gathered, then the
 ///   clustering's or the factorisation's copies and factors, `12 P N` in all (measured);
@@ -71,7 +74,7 @@ pub fn memory_estimate_for(
     } else {
         0.8 * s * l
     };
-    let cache = 8.0 * (fit + 0.2 * s * l + l * n) + 16.0 * p;
+    let cache = 8.0 * (fit + l * n) + 4.0 * s * l + 32.0 * s + 16.0 * p;
     let fitting = 8.0 * (5.0 * l * n + 2.0 * n * n) + 12.0 * SAMPLE_BATCH * l;
     let basis = 8.0 * (l * n + n * n);
     let t = settings.tile.max(1);
@@ -80,7 +83,14 @@ pub fn memory_estimate_for(
     let workers = threads.min(tiles).max(1.0);
     let pass = match settings.method {
         Method::Adaptive | Method::Blocks(_) => {
-            let per_worker = 12.0 * PROJECT_CHUNK * l + 8.0 * 10.0 * tile * n + WORKSPACE;
+            // The quadtree holds up to ten copies of a tile's rows; fixed blocks three (the
+            // projected rows, one block's copy and its factors).
+            let copies = if matches!(settings.method, Method::Adaptive) {
+                10.0
+            } else {
+                3.0
+            };
+            let per_worker = 12.0 * PROJECT_CHUNK * l + 8.0 * copies * tile * n + WORKSPACE;
             workers * per_worker + 4.0 * 2.0 * p * n
         }
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {

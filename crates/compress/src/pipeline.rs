@@ -8,7 +8,7 @@ use faer::Mat;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::basis::{BasisCache, BasisSeconds, GlobalBasis, global_basis};
+use crate::basis::{BasisCache, BasisSeconds, CachedRows, GlobalBasis, global_basis};
 use crate::checkpoint::{Checkpoint, TileResult, Tiles};
 use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
 use crate::linalg::FactorPath;
@@ -318,6 +318,11 @@ fn compress_once(
     }
     let tau_est = budget_est.max(0.0) / big_p as f64;
     let timers = Timers::default();
+    // From here on, the rows the sample fetched come from the cache, the others from `source`.
+    let source = &CachedRows {
+        inner: source,
+        cache: cache.as_ref(),
+    };
 
     // 2. μ estimate (§5.1).
     let t0 = Instant::now();

@@ -135,9 +135,13 @@ pub(crate) fn project(
         let rows = fetch_rows(source, chunk)?;
         Timers::add(&timers.rows, t0);
         let t1 = Instant::now();
-        let t = Mat::from_fn(chunk.len(), l, |i, j| rows[i * l + j] as f64);
-        norm2 += t.squared_norm_l2();
-        let xc = matmul(t.as_ref(), basis.v.as_ref());
+        norm2 += rows.iter().map(|&v| v as f64 * v as f64).sum::<f64>();
+        // Only the lights the basis has a row for: the other columns meet zero rows of V_g.
+        let support = &basis.support;
+        let t = Mat::from_fn(chunk.len(), support.len(), |i, k| {
+            rows[i * l + support[k]] as f64
+        });
+        let xc = matmul(t.as_ref(), basis.v_support.as_ref());
         x.as_mut()
             .subrows_mut(c * CHUNK, chunk.len())
             .copy_from(xc.as_ref());
@@ -147,7 +151,7 @@ pub(crate) fn project(
     let loss2 = global_loss2(norm2, x.as_ref(), basis.gram.as_ref());
     Timers::add(&timers.projection, t1);
     let p = pixels.len() as u64;
-    let flops = 2 * p * (l * n) as u64 + 2 * p * (n * n) as u64;
+    let flops = 2 * p * (basis.support.len() * n) as u64 + 2 * p * (n * n) as u64;
     timers
         .projection_flops
         .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);

@@ -3,7 +3,7 @@
 
 mod common;
 
-use compress::{CompressSettings, DenseSource, Method, compress};
+use compress::{CompressSettings, DenseSource, Method, TransportSource, compress};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -149,6 +149,69 @@ fn the_stability_rule_can_be_switched_off_and_is_validated() -> anyhow::Result<(
     for bad in [-0.1, f64::NAN] {
         let e = run(bad).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("n_stable"), "n_stable {bad}: {e}");
+    }
+    Ok(())
+}
+
+/// Lights no row reaches (below the floor of a real scene: 42 % of them on the default
+/// scene) are left out of the Gram matrix, the eigen problem and the projection, exactly: the
+/// basis has zero rows there, the Gram flops count only the reached lights, and the model
+/// still meets its tolerance with the error the report gives.
+#[test]
+fn lights_no_row_reaches_are_left_out_exactly() -> anyhow::Result<()> {
+    let mut src = common::structured(32, 32, 4, 40.0);
+    let l = src.lights;
+    let unlit = |j: usize| j % 3 == 1 || j < l / 4;
+    for row in src.t.chunks_exact_mut(l) {
+        for (j, x) in row.iter_mut().enumerate() {
+            if unlit(j) {
+                *x = 0.0;
+            }
+        }
+    }
+    let reached = (0..l).filter(|&j| !unlit(j)).count();
+    let (m, r) = compress(&src, &settings(256, f64::INFINITY), &|_| {})?;
+    let n = m.n_global as usize;
+    for j in (0..l).filter(|&j| unlit(j)) {
+        assert!(
+            m.basis[j * n..(j + 1) * n].iter().all(|&v| v == 0.0),
+            "basis row of unlit light {j}"
+        );
+    }
+    // ⅘ of the sampled rows are fitted; each adds reached² to the Gram.
+    let gram = r.flops.global_basis.gram;
+    let fitted = (r.sample_rows - r.sample_rows / 5) as f64;
+    assert!(
+        gram <= fitted * (reached * reached) as f64 * 1.01 && gram > 0.0,
+        "Gram flops {gram:.3e} for {fitted} fitted rows on {reached} of {l} lights"
+    );
+    let e = common::measured_error(&src, &m);
+    assert!(e <= 0.05 * (1.0 + 1e-6), "error {e}");
+    assert!(
+        (e - r.rel_error).abs() <= 1e-6,
+        "{e} against {}",
+        r.rel_error
+    );
+    Ok(())
+}
+
+/// The rows the global basis sampled are kept and served to the pass over the tiles, so the
+/// source (the bake, in the app) traces every active row exactly once.
+#[test]
+fn every_row_is_fetched_once() -> anyhow::Result<()> {
+    let src = common::structured(48, 48, 4, 40.0);
+    for sample_rows in [512, 4096] {
+        let counting = common::Counting::new(&src);
+        let (m, _) = compress(&counting, &settings(sample_rows, f64::INFINITY), &|_| {})?;
+        let fetched = counting.fetched.into_inner().unwrap();
+        for (p, &k) in fetched.iter().enumerate() {
+            let want = u32::from(src.active(p));
+            assert_eq!(
+                k, want,
+                "pixel {p} fetched {k} times (sample {sample_rows})"
+            );
+        }
+        assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
     }
     Ok(())
 }

@@ -1,8 +1,10 @@
 //! Resumable compression (`compress::checkpoint`): a checkpoint reproduces the uninterrupted
 //! model byte for byte for every method, traces only what was not saved, names and redoes
 //! damaged files, and refuses saved work made from other inputs.
+
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use compress::{
     Checkpoint, CheckpointError, CompressError, CompressSettings, DenseSource, Fingerprint, Method,
@@ -39,38 +41,6 @@ fn scene(w: usize, h: usize, r: usize) -> DenseSource {
         lights: l,
         t,
         mask,
-    }
-}
-
-/// Counts the rows the compression asks for: what a resume must not trace again.
-struct Counting<'a> {
-    inner: &'a DenseSource,
-    rows: AtomicUsize,
-}
-
-impl TransportSource for Counting<'_> {
-    fn width(&self) -> usize {
-        self.inner.width
-    }
-    fn height(&self) -> usize {
-        self.inner.height
-    }
-    fn lights(&self) -> usize {
-        self.inner.lights
-    }
-    fn active(&self, pixel: usize) -> bool {
-        self.inner.active(pixel)
-    }
-    fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), compress::SourceError> {
-        self.rows.fetch_add(pixels.len(), Ordering::Relaxed);
-        self.inner.rows(pixels, out)
-    }
-}
-
-fn counting(src: &DenseSource) -> Counting<'_> {
-    Counting {
-        inner: src,
-        rows: AtomicUsize::new(0),
     }
 }
 
@@ -159,7 +129,7 @@ fn every_method_resumes_to_the_same_bytes_without_tracing_again() {
         assert_eq!(tiles, 9, "{method}");
         assert_eq!(ck.stats().written, tiles + 2, "{method}: basis, μ, tiles");
 
-        let c = counting(&src);
+        let c = common::Counting::new(&src);
         let ck = Checkpoint::open(&dir, &c, &s, &fp("a"), true).unwrap();
         assert!(ck.resumed());
         same(
@@ -167,7 +137,7 @@ fn every_method_resumes_to_the_same_bytes_without_tracing_again() {
             &want,
             &format!("{method}: resumed"),
         );
-        assert_eq!(c.rows.load(Ordering::Relaxed), 0, "{method}: traced again");
+        assert_eq!(c.total(), 0, "{method}: traced again");
         let st = ck.stats();
         assert_eq!((st.basis_reused, st.mu_reused, st.tiles_reused), (1, 1, 9));
         assert!(st.damaged.is_empty() && st.write_error.is_none());
@@ -190,10 +160,10 @@ fn a_partial_checkpoint_traces_only_the_missing_tiles() {
     std::fs::remove_file(&files[0]).unwrap();
     std::fs::remove_file(&files[4]).unwrap();
     std::fs::remove_file(dir.join("s4096/mu.bin")).unwrap();
-    let c = counting(&src);
+    let c = common::Counting::new(&src);
     let ck = Checkpoint::open(&dir, &c, &s, &fp("a"), true).unwrap();
     same(&run(&c, &s, &ck).unwrap(), &want, "resumed");
-    let traced = c.rows.load(Ordering::Relaxed);
+    let traced = c.total();
     let mu_rows = traced - (63 + 64);
     assert!(traced > 63 + 64, "the μ estimate traces its patches again");
     let st = ck.stats();

@@ -1,7 +1,7 @@
 //! Shared helpers: synthetic transport matrices and an f64 reconstruction of a model.
 #![allow(dead_code, reason = "each test binary uses a subset")]
 
-use compress::{DenseSource, Model};
+use compress::{DenseSource, Model, TransportSource};
 
 /// Unit direction of cubemap-like texel `j` of `l = 6 R²` (a deterministic spread over the
 /// sphere; the exact cubemap geometry is irrelevant to compression).
@@ -130,4 +130,52 @@ pub(crate) fn orthonormality_defect(m: &Model) -> f64 {
         }
     }
     worst
+}
+
+/// A source that counts the rows asked for, per pixel: what the compression traces.
+pub(crate) struct Counting<'a> {
+    pub(crate) inner: &'a DenseSource,
+    pub(crate) fetched: std::sync::Mutex<Vec<u32>>,
+}
+
+impl<'a> Counting<'a> {
+    pub(crate) fn new(inner: &'a DenseSource) -> Self {
+        Counting {
+            inner,
+            fetched: std::sync::Mutex::new(vec![0; inner.width * inner.height]),
+        }
+    }
+
+    /// Rows asked for so far, in all.
+    pub(crate) fn total(&self) -> usize {
+        self.fetched
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|&k| k as usize)
+            .sum()
+    }
+}
+
+impl TransportSource for Counting<'_> {
+    fn width(&self) -> usize {
+        self.inner.width
+    }
+    fn height(&self) -> usize {
+        self.inner.height
+    }
+    fn lights(&self) -> usize {
+        self.inner.lights
+    }
+    fn active(&self, pixel: usize) -> bool {
+        self.inner.active(pixel)
+    }
+    fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), compress::SourceError> {
+        let mut f = self.fetched.lock().unwrap();
+        for &p in pixels {
+            f[p as usize] += 1;
+        }
+        drop(f);
+        self.inner.rows(pixels, out)
+    }
 }
