@@ -124,8 +124,9 @@ pub(crate) const HOLD: usize = 5;
 /// Largest light count whose `l × l` Gram matrix is kept (f64: 512 MiB at 8192).
 pub const LIGHT_GRAM_MAX: usize = 8192;
 
-/// Rows fetched per source call while sampling.
-const BATCH: usize = 1024;
+/// Rows fetched per source call while sampling: also the inner dimension of each Gram
+/// update, which runs at 73 GFLOP/s from 2048 rows on against 63 from 1024 (default scene).
+const BATCH: usize = 2048;
 
 /// Power steps of a cold / warm-started subspace iteration. Two warm steps with `b ≈ 1.25 N`
 /// columns find as good a basis as one step with twice the columns (the same N on the default
@@ -317,16 +318,16 @@ impl BasisCache {
         let (fit_idx, hold_idx): (Vec<usize>, Vec<usize>) =
             (0..pixels.len()).partition(|i| (base + i) % HOLD != HOLD - 1);
         self.sample.extend_from_slice(pixels);
-        self.max_abs = rows.iter().fold(self.max_abs, |m, &x| m.max(x.abs()));
-        // The lights this batch reaches: the Gram update is computed on them alone and
-        // scattered (exact: the other columns of the batch are zero).
-        let mut reached = vec![false; l];
+        // The lights this batch reaches (the largest |entry| of each column): the Gram update
+        // is computed on them alone and scattered (exact: the other columns are zero).
+        let mut col_max = vec![0.0f32; l];
         for row in rows.chunks_exact(l) {
-            for (r, &x) in reached.iter_mut().zip(row) {
-                *r |= x != 0.0;
+            for (m, &x) in col_max.iter_mut().zip(row) {
+                *m = m.max(x.abs());
             }
         }
-        let cols: Vec<usize> = (0..l).filter(|&j| reached[j]).collect();
+        self.max_abs = col_max.iter().fold(self.max_abs, |m, &x| m.max(x));
+        let cols: Vec<usize> = (0..l).filter(|&j| col_max[j] != 0.0).collect();
         let a = cols.len();
         for &j in &cols {
             self.lit[j] = true;
@@ -336,10 +337,13 @@ impl BasisCache {
             data.extend(cols.iter().map(|&j| row[j]));
         }
         let norm2 = |idx: &[usize]| -> f64 {
-            idx.iter()
-                .flat_map(|&i| &data[i * a..(i + 1) * a])
-                .map(|&x| x as f64 * x as f64)
-                .sum()
+            let mut acc = 0.0;
+            for &i in idx {
+                for &x in &data[i * a..(i + 1) * a] {
+                    acc += x as f64 * x as f64;
+                }
+            }
+            acc
         };
         self.norm2_fit += norm2(&fit_idx);
         self.norm2_hold += norm2(&hold_idx);
@@ -347,11 +351,10 @@ impl BasisCache {
         self.hold_rows += hold_idx.len();
         match &mut self.fit {
             Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
-                let fa: Vec<f64> = fit_idx
-                    .iter()
-                    .flat_map(|&i| &data[i * a..(i + 1) * a])
-                    .map(|&x| x as f64)
-                    .collect();
+                let mut fa = Vec::with_capacity(fit_idx.len() * a);
+                for &i in &fit_idx {
+                    fa.extend(data[i * a..(i + 1) * a].iter().map(|&x| x as f64));
+                }
                 let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
                 let mut c = Mat::<f64>::zeros(a, a);
                 triangular::matmul(

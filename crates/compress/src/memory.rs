@@ -5,7 +5,7 @@ use crate::basis::LIGHT_GRAM_MAX;
 use crate::{CompressSettings, Method};
 
 /// Rows per source call while sampling (`basis.rs`) and per projection chunk (`rows.rs`).
-const SAMPLE_BATCH: f64 = 1024.0;
+const SAMPLE_BATCH: f64 = 2048.0;
 const PROJECT_CHUNK: f64 = 256.0;
 /// Matrix-product packing buffers and factorisation workspaces a worker touches (measured).
 const WORKSPACE: f64 = 3e6;
@@ -24,7 +24,7 @@ const WORKSPACE: f64 = 3e6;
 ///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), every sampled row as f32 (`s l`, 4 bytes; they
 ///   are served to the pass over the tiles instead of being traced again) with a 32-byte
 ///   index entry each, and the last Ritz basis `l N`; while fitting, five `l × N` blocks of
-///   the subspace iteration;
+///   the subspace iteration, or one batch of rows and its `l × l` Gram while it is added;
 /// - the adaptive and fixed-block pass, per busy worker thread: one chunk of rows (f32 and
 ///   f64), a tile's projected rows with the quadtree's copies and factors, `10 t² N` for tiles
 ///   of `t × t` pixels (`3 t² N` for fixed blocks), and 3 MB of product and factorisation
@@ -75,7 +75,10 @@ pub fn memory_estimate_for(
         0.8 * s * l
     };
     let cache = 8.0 * (fit + l * n) + 4.0 * s * l + 32.0 * s + 16.0 * p;
-    let fitting = 8.0 * (5.0 * l * n + 2.0 * n * n) + 12.0 * SAMPLE_BATCH * l;
+    // One batch of rows (f32 as fetched, f64 for the product) and, on the Gram route, its
+    // batch Gram before it is scattered into the cache's.
+    let batch_gram = if lights <= LIGHT_GRAM_MAX { l * l } else { 0.0 };
+    let fitting = 8.0 * (5.0 * l * n + 2.0 * n * n + batch_gram) + 12.0 * SAMPLE_BATCH * l;
     let basis = 8.0 * (l * n + n * n);
     let t = settings.tile.max(1);
     let tile = (t as f64).powi(2).min(p);
