@@ -495,7 +495,14 @@ pub(crate) fn cost_vs_patch(
     .map(|p| (active / p).max(1))
     .collect();
     counts.dedup();
-    let blocks = analysis::cost_vs_block_size(d, &cs, &sides)?;
+    let mut blocks = analysis::cost_vs_block_size(d, &cs, &sides)?;
+    // Then every side between the coarse minimum's neighbours: the √2 steps only bracket the
+    // minimum (areas 2× apart), and eq. 27's p* is to be compared with the best area.
+    if !args.quick {
+        let refine = refinement_sides(&blocks);
+        blocks.extend(analysis::cost_vs_block_size(d, &cs, &refine)?);
+        blocks.sort_by_key(|c| c.param);
+    }
     let cpca = analysis::cost_vs_clusters(d, &cs, &counts)?;
     let mut best = json!({});
     for (stem, pts, p_star, name, caption) in [
@@ -504,7 +511,8 @@ pub(crate) fn cost_vs_patch(
             &blocks,
             est.p_star,
             "fixed blocks",
-            "Fig. 9a: cost per pixel of fixed B×B blocks (B in steps of about √2) versus mean \
+            "Fig. 9a: cost per pixel of fixed B×B blocks (B in steps of about √2, then every B \
+             between the cheapest one's neighbours) versus mean \
              patch area, the global-to-local term n·N (blue) and the local-to-pixel term n·p \
              (red) apart; eq. 27's p* (green, quadtree μ: where a block and its four children \
              cost the same) and p_opt = N(1 − s)/s (orange: the minimum of the same constant-μ \
@@ -580,11 +588,35 @@ pub(crate) fn cost_vs_patch(
             .iter()
             .min_by(|a, b| a.cost_per_pixel.total_cmp(&b.cost_per_pixel))
         {
-            best[stem] = json!({ "param": m.param, "mean_patch": area(m), "cost_per_pixel": m.cost_per_pixel, "p_star": p_star, "p_opt": est.p_opt });
+            // For fixed blocks, the predictions against the block area B² as well.
+            let b2 = (stem == "cost_blocks").then(|| (m.param * m.param) as f64);
+            best[stem] = json!({
+                "param": m.param, "mean_patch": area(m), "cost_per_pixel": m.cost_per_pixel,
+                "p_star": p_star, "p_opt": est.p_opt, "block_area": b2,
+                "p_star_over_block_area": p_star.zip(b2).map(|(p, b)| p / b),
+                "p_opt_over_block_area": est.p_opt.zip(b2).map(|(p, b)| p / b),
+            });
         }
     }
     summary["cost_vs_patch"] = best;
     Ok(())
+}
+
+/// The block sides strictly between the neighbours of the cheapest point of a sweep (sorted
+/// by side) that the sweep does not have yet.
+pub(crate) fn refinement_sides(points: &[analysis::CostPoint]) -> Vec<usize> {
+    let Some(k) = (0..points.len()).min_by(|&a, &b| {
+        points[a]
+            .cost_per_pixel
+            .total_cmp(&points[b].cost_per_pixel)
+    }) else {
+        return Vec::new();
+    };
+    let lo = points[k.saturating_sub(1)].param;
+    let hi = points[(k + 1).min(points.len() - 1)].param;
+    (lo + 1..hi)
+        .filter(|s| points.iter().all(|c| c.param != *s))
+        .collect()
 }
 
 /// Largest image side of the cost-versus-resolution study without `--force`.
@@ -1300,6 +1332,35 @@ pub(crate) fn flatland(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn refinement_fills_the_sides_between_the_minimums_neighbours() {
+        let pt = |param: usize, cost: f64| compress::analysis::CostPoint {
+            param,
+            blocks: 1,
+            n_global: 1,
+            global_term_per_pixel: 0.0,
+            pixel_term_per_pixel: 0.0,
+            cost_per_pixel: cost,
+            rel_error: 0.0,
+        };
+        let sweep = [
+            pt(4, 9.0),
+            pt(8, 5.0),
+            pt(11, 4.0),
+            pt(16, 4.5),
+            pt(23, 6.0),
+        ];
+        assert_eq!(super::refinement_sides(&sweep), vec![9, 10, 12, 13, 14, 15]);
+        // At an end of the sweep, the one neighbour there is.
+        let sweep = [pt(2, 1.0), pt(3, 2.0), pt(4, 3.0)];
+        assert_eq!(super::refinement_sides(&sweep), Vec::<usize>::new());
+        let sweep = [pt(16, 3.0), pt(23, 1.0)];
+        assert_eq!(
+            super::refinement_sides(&sweep),
+            (17..23).collect::<Vec<_>>()
+        );
+        assert!(super::refinement_sides(&[]).is_empty());
+    }
     use super::*;
 
     #[test]
