@@ -404,13 +404,28 @@ fn frames_reuse_what_did_not_change_and_stay_exact() {
     display_ok(&r, &img5, &p4, "new environment");
 
     // The same frame again only copies the output; after `invalidate` it runs every stage
-    // (what a timing loop needs) and gives the same image.
+    // (what a timing loop needs) and gives the same image: the same to the rounding of pass
+    // 1's float atomics, whose order of addition differs from run to run (in 3 of 8 runs the
+    // bits differed, by at most 7·10⁻⁸ of the peak), and within the twin's bound again.
     let s = r.render(dev, q, &p4).unwrap();
     assert_eq!(s.stages_run, [false, false, false, false, true]);
     r.invalidate();
     let s = r.render(dev, q, &p4).unwrap();
     assert_eq!(s.stages_run, [true; 5]);
-    assert_eq!(r.read_linear(dev, q).unwrap(), img5);
+    let img6 = linear_ok(&r, &p4, &sun, "after invalidate");
+    let (diff, peak) = max_err(
+        &img6.rgb,
+        &img5
+            .rgb
+            .iter()
+            .map(|c| c.map(f64::from))
+            .collect::<Vec<_>>(),
+    );
+    eprintln!("after invalidate: {diff:.3e} of the peak {peak:.3e} from the first render");
+    assert!(
+        diff <= 1e-6 * peak,
+        "after invalidate: {diff} of {peak} from the first render"
+    );
 }
 
 #[test]
