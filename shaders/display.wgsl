@@ -19,27 +19,40 @@ fn tonemap_channel(x_in: f32, tm: u32) -> f32 {
     return clamp(y, 0.0, 1.0);
 }
 
-fn srgb_encode(v: f32) -> f32 {
-    if v <= 0.0031308 {
-        return 12.92 * v;
-    }
-    return 1.055 * pow(v, 1.0 / 2.4) - 0.055;
+// sRGB encoding of v ∈ [0, 1] without `pow`: above the linear toe, 1.055 v^(1/2.4) − 0.055 is
+// replaced by a fit in v^(1/2), v^(1/4), v^(1/8) and v (reweighted least squares; largest
+// error 3.2·10⁻⁵ in f32, 0.008 of an 8-bit level, so the encoded byte differs from the exact
+// one only where the exact value lies within that of a rounding boundary). Three square roots
+// instead of a logarithm and an exponential: on llvmpipe the display encoding was 40 % of the
+// per-pixel pass of the cheapest models.
+fn srgb_encode(v: vec3<f32>) -> vec3<f32> {
+    let s1 = sqrt(v);
+    let s2 = sqrt(s1);
+    let s3 = sqrt(s2);
+    let curve = 0.653968422 * s1 + 0.688755014 * s2 - 0.318510972 * s3 - 0.0201856529 * v
+        - 0.00405823429;
+    return select(curve, 12.92 * v, v <= vec3<f32>(0.0031308));
 }
 
 // The display value of linear RGB `c` (before exposure).
 fn display_value(c_in: vec3<f32>) -> u32 {
     let c = c_in * frame.exposure;
-    let e = vec3<f32>(
-        srgb_encode(tonemap_channel(c.x, frame.tonemap)),
-        srgb_encode(tonemap_channel(c.y, frame.tonemap)),
-        srgb_encode(tonemap_channel(c.z, frame.tonemap)),
+    let t = vec3<f32>(
+        tonemap_channel(c.x, frame.tonemap),
+        tonemap_channel(c.y, frame.tonemap),
+        tonemap_channel(c.z, frame.tonemap),
     );
-    return pack4x8unorm(vec4<f32>(e, 1.0));
+    return pack4x8unorm(vec4<f32>(srgb_encode(t), 1.0));
 }
 
-// Writes the display value of pixel `pixel` (y · width + x) of linear RGB `c`.
+// Writes the display value of pixel `pixel` (y · width + x) of linear RGB `c`. Where the rows
+// are not padded (the width is a multiple of 64) the display index is the pixel's; otherwise
+// one integer division (a scalar loop per SIMD group on a CPU adapter).
 fn store_display(pixel: u32, c: vec3<f32>) {
-    let y = pixel / frame.width;
-    let x = pixel - y * frame.width;
-    display[y * frame.display_pitch + x] = display_value(c);
+    var at = pixel;
+    if frame.display_pitch != frame.width {
+        let y = pixel / frame.width;
+        at = y * frame.display_pitch + (pixel - y * frame.width);
+    }
+    display[at] = display_value(c);
 }

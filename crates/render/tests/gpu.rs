@@ -264,44 +264,57 @@ fn pass_one_matches_the_twin_with_and_without_float_atomics_and_partial_runs() {
     }
 }
 
+/// The display bytes pass 3 writes (tone map, then the sRGB curve without `pow`) against the
+/// CPU's exact formulas, over exposures from −10 to +6 EV (so that the pixels sweep the whole
+/// curve, toe included), for an image whose rows are padded (width 40) and one whose are not
+/// (width 64, the display index is the pixel's): at most one level apart, and few bytes off
+/// at all (a biased curve would move many).
 #[test]
 fn display_output_matches_the_cpu_tone_map() {
     let Some(gpu) = common::gpu() else { return };
-    let model = random_model(&spec(9));
     let env = sky_environment_with_res(&SkyParams::default(), 16);
-    let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
-    for (tm, ev) in [
-        (Tonemap::Aces, 0.0),
-        (Tonemap::Reinhard, 1.5),
-        (Tonemap::None, -1.0),
+    for spec in [
+        spec(9),
+        Spec {
+            width: 64,
+            height: 16,
+            block_sizes: vec![(16, 16), (8, 8)],
+            ..spec(9)
+        },
     ] {
-        let p = FrameParams {
-            exposure_ev: ev,
-            tonemap: tm,
-            yaw_deg: 30.0,
-            ..Default::default()
-        };
-        r.render(&gpu.device, &gpu.queue, &p).unwrap();
-        let lin = r.read_linear(&gpu.device, &gpu.queue).unwrap();
-        let disp = r.read_display(&gpu.device, &gpu.queue).unwrap();
-        let want = render::tonemap_to_srgb8(&lin.rgb, ev, tm);
-        assert_eq!(disp.len(), want.len());
-        let worst = disp
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (*a as i32 - *b as i32).abs())
-            .max()
-            .unwrap();
-        assert!(worst <= 1, "{tm:?}: off by {worst}");
+        let model = random_model(&spec);
+        let mut r = Relighter::new(&gpu.device, &gpu.queue, &model, &env).unwrap();
+        let (mut off, mut total, mut lit) = (0usize, 0usize, false);
+        for tm in [Tonemap::Aces, Tonemap::Reinhard, Tonemap::None] {
+            for ev in [-10.0, -6.0, -3.0, -1.0, 0.0, 1.5, 3.0, 6.0] {
+                let p = FrameParams {
+                    exposure_ev: ev,
+                    tonemap: tm,
+                    yaw_deg: 30.0,
+                    ..Default::default()
+                };
+                r.render(&gpu.device, &gpu.queue, &p).unwrap();
+                let lin = r.read_linear(&gpu.device, &gpu.queue).unwrap();
+                let disp = r.read_display(&gpu.device, &gpu.queue).unwrap();
+                let want = render::tonemap_to_srgb8(&lin.rgb, ev, tm);
+                assert_eq!(disp.len(), want.len());
+                let worst = worst_u8(&disp, &want);
+                assert!(worst <= 1, "{}² {tm:?} {ev} EV: off by {worst}", spec.width);
+                off += disp.iter().zip(&want).filter(|(a, b)| a != b).count();
+                total += disp.len();
+                lit |= disp.chunks(4).any(|p| p[0] > 10);
+            }
+        }
+        eprintln!("width {}: {off} of {total} display bytes one level off", spec.width);
+        assert!(lit, "display is black");
         assert!(
-            disp.chunks(4).any(|p| p[0] > 10),
-            "{tm:?}: display is black"
+            off as f64 <= 0.01 * total as f64,
+            "{off} of {total} bytes off by one"
         );
+        let tex = r.output_texture();
+        assert!(tex.usage().contains(wgpu::TextureUsages::TEXTURE_BINDING));
+        drop(r.output_view_srgb());
     }
-    let tex = r.output_texture();
-    assert!(tex.usage().contains(wgpu::TextureUsages::TEXTURE_BINDING));
-    let view = r.output_view_srgb();
-    drop(view);
 }
 
 /// Largest difference between two RGBA8 images.
