@@ -121,6 +121,11 @@ pub struct BasisFlops {
 /// One sampled row in `HOLD` is held out of the fit to estimate the global loss.
 pub(crate) const HOLD: usize = 5;
 
+/// Bytes of sampled rows the cache keeps for the tile pass (f32, on the lights each batch
+/// reaches; the default scene at 256², R = 32 keeps 470 MB). Past it only the held-out rows are
+/// kept, and the tile pass traces the other sampled rows again.
+pub const ROW_CACHE_MAX_BYTES: usize = 2 << 30;
+
 /// Largest light count whose `l × l` Gram matrix is kept (f64: 512 MiB at 8192).
 pub const LIGHT_GRAM_MAX: usize = 8192;
 
@@ -187,6 +192,9 @@ pub(crate) struct BasisCache {
     /// Every sampled row, by batch, and where each sampled pixel's row is.
     kept: Vec<Kept>,
     kept_at: HashMap<u32, (u32, u32)>,
+    kept_bytes: usize,
+    /// [`ROW_CACHE_MAX_BYTES`] (smaller in tests).
+    row_cache_max: usize,
     hold_rows: usize,
     norm2_fit: f64,
     norm2_hold: f64,
@@ -222,6 +230,8 @@ impl BasisCache {
             fit_rows: 0,
             kept: Vec::new(),
             kept_at: HashMap::new(),
+            kept_bytes: 0,
+            row_cache_max: ROW_CACHE_MAX_BYTES,
             hold_rows: 0,
             norm2_fit: 0.0,
             norm2_hold: 0.0,
@@ -381,15 +391,33 @@ impl BasisCache {
                 rows[fit_idx[i] * l + j] as f64
             })),
         }
+        // Every row while the cache is under its cap; past it, only the held-out rows (the loss
+        // estimate needs them; the fitted ones are traced again by the tile pass).
         let b = self.kept.len() as u32;
-        for (k, &p) in pixels.iter().enumerate() {
-            self.kept_at.insert(p, (b, k as u32));
-        }
-        self.kept.push(Kept {
-            cols,
-            data,
-            hold: hold_idx,
-        });
+        let bytes = 4 * data.len();
+        let kept = if self.kept_bytes + bytes <= self.row_cache_max {
+            for (k, &p) in pixels.iter().enumerate() {
+                self.kept_at.insert(p, (b, k as u32));
+            }
+            Kept {
+                cols,
+                data,
+                hold: hold_idx,
+            }
+        } else {
+            let mut held = Vec::with_capacity(hold_idx.len() * a);
+            for (k, &i) in hold_idx.iter().enumerate() {
+                held.extend_from_slice(&data[i * a..(i + 1) * a]);
+                self.kept_at.insert(pixels[i], (b, k as u32));
+            }
+            Kept {
+                cols,
+                data: held,
+                hold: (0..hold_idx.len()).collect(),
+            }
+        };
+        self.kept_bytes += 4 * kept.data.len();
+        self.kept.push(kept);
         self.seconds.gram += t0.elapsed().as_secs_f64();
         if matches!(self.fit, Fit::Gram(_)) {
             self.flops.gram += (self.fit_rows - fit_before) as f64 * (a * a) as f64;
@@ -1093,6 +1121,66 @@ mod tests {
                 r.norm_max()
             );
         }
+    }
+
+    /// Past its cap the cache keeps only the held-out rows: the others are not served (the
+    /// tile pass traces them again), and the basis is the same bits as with every row kept.
+    #[test]
+    fn the_row_cache_stops_at_its_cap_and_changes_nothing_else() {
+        let (w, h, l) = (48usize, 48usize, 24usize);
+        let mut rng = Pcg64::seed_from_u64(11);
+        let t: Vec<f32> = (0..w * h * l)
+            .map(|i| {
+                let (p, j) = (i / l, i % l);
+                ((p % 7) as f32 * 0.3 + (j as f32 * 0.1).sin())
+                    * (1.0 + rng.random_range(0.0..0.01))
+            })
+            .collect();
+        let src = crate::DenseSource {
+            width: w,
+            height: h,
+            lights: l,
+            t,
+            mask: Vec::new(),
+        };
+        let active: Vec<u32> = (0..(w * h) as u32).collect();
+        let fit = |cap: usize| {
+            let mut c = BasisCache::new(&active, l, 5);
+            c.row_cache_max = cap;
+            let b = global_basis(&mut c, &src, 2200, 0.999, true).expect("basis");
+            (c, b)
+        };
+        let (all, b_all) = fit(usize::MAX);
+        // Room for the first batch of 2048 rows only: the second (152 more, so that the loss is
+        // estimated on held-out rows) keeps its held-out fifth.
+        let (capped, b_capped) = fit(4 * 2048 * l);
+        assert_eq!(b_all.v, b_capped.v, "the cap changed the basis");
+        assert_eq!(b_all.loss2_est, b_capped.loss2_est);
+        assert!(b_all.held_out);
+        assert_eq!(all.kept_at.len(), all.sample.len());
+        assert!(capped.kept_at.len() < capped.sample.len());
+        let mut row = vec![0.0f32; l];
+        let (mut served, mut refused) = (0, 0);
+        for &p in &capped.sample {
+            if capped.kept_row(p, &mut row) {
+                let want = &src.t[p as usize * l..(p as usize + 1) * l];
+                assert_eq!(row.as_slice(), want, "pixel {p}");
+                served += 1;
+            } else {
+                refused += 1;
+            }
+        }
+        assert_eq!(served, capped.kept_at.len());
+        assert!(
+            refused > 0 && served > 0,
+            "{served} served, {refused} refused"
+        );
+        // Every row of the first batch, the held-out ones of the second.
+        let second = (2048..capped.sample.len())
+            .filter(|k| k % HOLD == HOLD - 1)
+            .count();
+        assert_eq!(capped.kept_at.len(), 2048 + second);
+        assert!(capped.kept_bytes <= 4 * (2048 + second) * l);
     }
 
     /// Past κ ≈ 10⁷, and on rank-deficient blocks, Cholesky QR declines and the Householder

@@ -39,7 +39,7 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
-pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX};
+pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
 pub use memory::{memory_estimate, memory_estimate_for};

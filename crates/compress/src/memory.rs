@@ -22,7 +22,8 @@ const WORKSPACE: f64 = 3e6;
 ///
 /// - the global-basis cache, alive to the end: the light Gram matrix `l²` (or the fitted rows
 ///   `⅘ s l` when `l >` [`LIGHT_GRAM_MAX`]), every sampled row as f32 (`s l`, 4 bytes; they
-///   are served to the pass over the tiles instead of being traced again) with a 32-byte
+///   are served to the pass over the tiles instead of being traced again) up to
+///   [`crate::ROW_CACHE_MAX_BYTES`] and the held-out fifth past it, with a 32-byte
 ///   index entry each, and the last Ritz basis `l N`; while fitting, five `l × N` blocks of
 ///   the subspace iteration, or one batch of rows and its `l × l` Gram while it is added;
 /// - the adaptive and fixed-block pass, per busy worker thread: one chunk of rows (f32 and
@@ -74,7 +75,8 @@ pub fn memory_estimate_for(
     } else {
         0.8 * s * l
     };
-    let cache = 8.0 * (fit + l * n) + 4.0 * s * l + 32.0 * s + 16.0 * p;
+    let kept = (4.0 * s * l).min(crate::basis::ROW_CACHE_MAX_BYTES as f64 + 0.8 * s * l);
+    let cache = 8.0 * (fit + l * n) + kept + 32.0 * s + 16.0 * p;
     // One batch of rows (f32 as fetched, f64 for the product) and, on the Gram route, its
     // batch Gram before it is scattered into the cache's.
     let batch_gram = if lights <= LIGHT_GRAM_MAX { l * l } else { 0.0 };

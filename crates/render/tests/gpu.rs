@@ -305,7 +305,10 @@ fn display_output_matches_the_cpu_tone_map() {
                 lit |= disp.chunks(4).any(|p| p[0] > 10);
             }
         }
-        eprintln!("width {}: {off} of {total} display bytes one level off", spec.width);
+        eprintln!(
+            "width {}: {off} of {total} display bytes one level off",
+            spec.width
+        );
         assert!(lit, "display is black");
         assert!(
             off as f64 <= 0.01 * total as f64,
