@@ -339,3 +339,37 @@ fn exr_declaring_more_pixels_than_its_bytes_hold_is_refused() {
         }
     }
 }
+
+/// Two-part EXRs whose offset table sends the reader of the RGB part to chunks of the other
+/// part are read errors, never panics: the input `cargo fuzz env_exr` found (exr 1.74 trips a
+/// debug assertion on it, and in release builds decodes such a chunk with the wrong part's
+/// header), and the two-part seed with its RGB part's table pointed at the luma part's chunks,
+/// which only the check in `decode_env_image` catches (its error names the parts). The
+/// undamaged seed still reads its RGB part.
+#[test]
+fn exr_chunks_listed_under_another_part_are_refused() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz");
+    for (name, says) in [
+        ("env_exr_chunk_of_another_layer.exr", ""),
+        (
+            "env_exr_offset_table_to_another_part.exr",
+            "a chunk of part 0 is listed in the offset table of part 1",
+        ),
+    ] {
+        let path = dir.join("regressions/env_exr").join(name);
+        let bytes = std::fs::read(&path).expect("the regression input is in the repository");
+        match render::env::decode_env_image(&bytes, &path) {
+            Err(e @ RenderError::Read { .. }) => {
+                let msg = e.to_string();
+                assert!(msg.contains(says), "{name}: {msg}");
+            }
+            other => panic!(
+                "{name}: expected a read error, got {:?}",
+                other.map(|i| (i.width, i.height))
+            ),
+        }
+    }
+    let seed = dir.join("seeds/env_exr/two_layers_8x4.exr");
+    let img = render::env::decode_env_image(&std::fs::read(&seed).unwrap(), &seed).unwrap();
+    assert_eq!((img.width, img.height), (8, 4));
+}

@@ -288,7 +288,8 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                         img.rgb[i] = [r, g, b];
                     },
                 )
-                .first_valid_layer()
+                .first_valid_layer();
+            let image = CheckedLayer(image)
                 .all_attributes()
                 .from_buffered(std::io::Cursor::new(bytes))
                 .map_err(|e| read_err(e.to_string()))?;
@@ -308,6 +309,75 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
     };
     img.validate(path)?;
     Ok(img)
+}
+
+/// exr's `first_valid_layer()` with the check exr 1.74 leaves to a debug assertion: the blocks
+/// it decodes are chosen by the offset table of the chosen layer, but a damaged multi-part file
+/// can point that table at a chunk of another part (found by `cargo fuzz`, a 1963-byte file).
+/// exr then panics in debug builds and, in release builds, decodes the chunk with the wrong
+/// header. Here such a chunk is an error.
+struct CheckedLayer<L>(L);
+
+struct CheckedLayerReader<R> {
+    inner: R,
+    /// The layer whose blocks the inner reader asked for.
+    layer: std::cell::Cell<Option<usize>>,
+}
+
+impl<'s, L: exr::prelude::ReadLayers<'s>> exr::prelude::ReadLayers<'s> for CheckedLayer<L> {
+    type Layers = L::Layers;
+    type Reader = CheckedLayerReader<L::Reader>;
+
+    fn create_layers_reader(
+        &'s self,
+        headers: &[exr::meta::header::Header],
+    ) -> exr::error::Result<Self::Reader> {
+        Ok(CheckedLayerReader {
+            inner: self.0.create_layers_reader(headers)?,
+            layer: std::cell::Cell::new(None),
+        })
+    }
+}
+
+impl<R: exr::image::read::image::LayersReader> exr::image::read::image::LayersReader
+    for CheckedLayerReader<R>
+{
+    type Layers = R::Layers;
+
+    fn filter_block(
+        &self,
+        meta: &exr::meta::MetaData,
+        tile: exr::block::chunk::TileCoordinates,
+        block: exr::block::BlockIndex,
+    ) -> bool {
+        let keep = self.inner.filter_block(meta, tile, block);
+        if keep && self.layer.get().is_none() {
+            self.layer.set(Some(block.layer));
+        }
+        keep
+    }
+
+    fn read_block(
+        &mut self,
+        headers: &[exr::meta::header::Header],
+        block: exr::block::UncompressedBlock,
+    ) -> exr::error::UnitResult {
+        if self.layer.get() != Some(block.index.layer) {
+            return Err(exr::error::Error::Invalid(
+                format!(
+                    "a chunk of part {} is listed in the offset table of part {}",
+                    block.index.layer,
+                    self.layer.get().unwrap_or(0)
+                )
+                .into(),
+            ));
+        }
+        self.inner.read_block(headers, block)
+    }
+
+    fn into_layers(self) -> Self::Layers {
+        self.inner.into_layers()
+    }
 }
 
 /// Reads an environment map file and builds its env cube at [`DEFAULT_ENV_RES`].
