@@ -430,12 +430,13 @@ impl BasisCache {
         (0..self.lights).filter(|&j| self.lit[j]).collect()
     }
 
-    /// The operator restricted to the lit lights: `A[s, s]` of the mirrored Gram, or `None`
-    /// when the fitted rows are kept instead.
+    /// The operator restricted to the lit lights, `A[s, s]`, read from the lower triangle the
+    /// Gram updates accumulate; `None` when the fitted rows are kept instead.
     fn operator(&self, support: &[usize]) -> Option<Mat<f64>> {
         match &self.fit {
             Fit::Gram(g) => Some(Mat::from_fn(support.len(), support.len(), |i, j| {
-                g[(support[i], support[j])]
+                let (a, b) = (support[i], support[j]);
+                g[(a.max(b), a.min(b))]
             })),
             Fit::Rows(_) => None,
         }
@@ -505,19 +506,6 @@ impl BasisCache {
         out
     }
 
-    /// Copies the accumulated lower triangle of the light Gram into its upper triangle (the
-    /// next additions touch only the lower one).
-    fn mirror(&mut self) {
-        if let Fit::Gram(g) = &mut self.fit {
-            let l = g.nrows();
-            for j in 0..l {
-                for i in 0..j {
-                    g[(i, j)] = g[(j, i)];
-                }
-            }
-        }
-    }
-
     /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
     /// Returns the basis (`l × N`, orthonormal) and `N`.
     fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
@@ -527,7 +515,6 @@ impl BasisCache {
         } else {
             self.fit_rows + self.hold_rows
         };
-        self.mirror();
         let support = self.support();
         let a = support.len().max(1);
         let op = self.operator(&support);
@@ -820,7 +807,6 @@ pub(crate) fn global_basis(
 /// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`. `v` is given
 /// (`l × N`) lies on the lit lights (the rest of `A` is zero) and is restricted to them.
 fn in_sample_loss2(cache: &mut BasisCache, v: MatRef<'_, f64>, g: MatRef<'_, f64>) -> f64 {
-    cache.mirror();
     let lit = cache.support();
     let op = cache.operator(&lit);
     let v = gather_rows(v, &lit);
