@@ -110,8 +110,11 @@ pub const MERGE_MIN: usize = 64;
 
 /// A child passes its parent the components it needs for a per-pixel budget this many times
 /// smaller than the one leaves keep: what it leaves out (at most this fraction of the keep
-/// budget, per level) only loosens the parent's tails, never the exact accounting.
-pub const MERGE_DELTA: f64 = 0.02;
+/// budget, per level) only loosens the parent's tails, never the exact accounting. 0.1 rather
+/// than 0.02: the merges of the default scene (256², R = 32) take 9.2 instead of 14.5
+/// thread-seconds for 0.04 % more multiply-adds per pixel (0.06 % at 128², R = 16 on the three
+/// analysis scenes; 0.25 cost 0.1–0.3 % for little more speed).
+pub const MERGE_DELTA: f64 = 0.1;
 
 struct Node {
     rect: Rect,
