@@ -215,3 +215,37 @@ fn every_row_is_fetched_once() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// A light that only a few unsampled rows reach has a zero row in V_g, so their energy there
+/// is lost by the global projection: the exact accounting of the pass over every row still
+/// reports the true error, and the tolerance holds (the pipeline grows the sample when the
+/// loss leaves the blocks no budget).
+#[test]
+fn energy_in_lights_the_sample_missed_is_accounted_exactly() -> anyhow::Result<()> {
+    let mut src = common::structured(32, 32, 4, 40.0);
+    let l = src.lights;
+    // One light no row reaches, then lit brightly in a few rows only.
+    let dark = l - 1;
+    for row in src.t.chunks_exact_mut(l) {
+        row[dark] = 0.0;
+    }
+    let peak = src.t.iter().fold(0.0f32, |m, &x| m.max(x.abs()));
+    for (k, p) in [3usize, 517, 1000].into_iter().enumerate() {
+        src.t[p * l + dark] = peak * (0.5 + k as f32);
+    }
+    for sample_rows in [64, 256] {
+        let (m, r) = compress(&src, &settings(sample_rows, f64::INFINITY), &|_| {})?;
+        let e = common::measured_error(&src, &m);
+        eprintln!(
+            "sample {sample_rows}: fitted {} rows, error {e:.5} (reported {:.5})",
+            r.sample_rows, r.rel_error
+        );
+        assert!(e <= 0.05 * (1.0 + 1e-6), "error {e}");
+        assert!(
+            (e - r.rel_error).abs() <= 1e-6,
+            "{e} against {}",
+            r.rel_error
+        );
+    }
+    Ok(())
+}
