@@ -13,13 +13,15 @@
 //! scene's 6144) are zero columns of every sampled row, so the operator is zero on them and
 //! its eigenvectors there too. The Gram update, the eigen problem and the projection run on
 //! the lit lights alone, exactly, and `V_g` gets zero rows elsewhere: on the default scene
-//! that cuts the Gram flops 3.4×, the eigen flops 2.4× and the projection's 1.6×.
+//! that cuts the Gram flops 3.5× (0.99 → 0.29 TFLOP), the subspace iteration's 2.4× (1.24 →
+//! 0.52 TFLOP, then 0.43 with the Cholesky QR below) and the projection's 1.6×.
 //!
 //! **Route.** Only the leading `N ≪ l` eigenvectors of `FᵀF` are needed, so there is no dense
 //! `l × l` eigen decomposition (≈ 9 l³ flops, 2·10¹² at l = 6144): a randomized block subspace
 //! iteration ([`ritz`]) with a few power steps and a Rayleigh–Ritz step costs
 //! `(q + 1) · 2 l² b` flops for `b ≈ 1.25 N` columns, warm-started from the previous sample's
-//! basis. The operator is the explicit light Gram while `l ≤` [`LIGHT_GRAM_MAX`]: it is built
+//! basis; its bases are orthonormalised by Cholesky QR ([`chol_qr`]), Householder where that is
+//! unstable. The operator is the explicit light Gram while `l ≤` [`LIGHT_GRAM_MAX`]: it is built
 //! incrementally in `l²/2` flops per row (linear in the sample, so a doubling only pays for its
 //! new rows), and once the sample has more rows than `l / 2` one product with it is cheaper than
 //! going through the rows twice (`2 l² b` against `4 s l b`). Above that size (`l²` f64 would
