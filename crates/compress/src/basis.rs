@@ -155,7 +155,8 @@ const WARM_GROWTH_MIN: f64 = 1.1;
 
 /// The fitted rows, as their light Gram or as the rows themselves.
 enum Fit {
-    /// Lower triangle of `FᵀF` (`l × l`), accumulated in f64.
+    /// Lower triangle of `FᵀF` on the lit lights (in the order of [`BasisCache::support`]),
+    /// accumulated in f64: the other rows and columns of `FᵀF` are zero.
     Gram(Mat<f64>),
     /// Batches of fitted rows (`rows × l` each).
     Rows(Vec<Mat<f64>>),
@@ -217,7 +218,7 @@ impl BasisCache {
     /// An empty cache for the active pixels of a source with `lights` lights.
     pub(crate) fn new(active: &[u32], lights: usize, seed: u64) -> BasisCache {
         let fit = if lights <= LIGHT_GRAM_MAX {
-            Fit::Gram(Mat::zeros(lights, lights))
+            Fit::Gram(Mat::zeros(0, 0))
         } else {
             Fit::Rows(Vec::new())
         };
@@ -325,7 +326,6 @@ impl BasisCache {
         let rows = fetch_rows(source, pixels)?;
         self.seconds.rows += t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
-        let fit_before = self.fit_rows;
         let base = self.sample.len();
         let (fit_idx, hold_idx): (Vec<usize>, Vec<usize>) =
             (0..pixels.len()).partition(|i| (base + i) % HOLD != HOLD - 1);
@@ -341,8 +341,26 @@ impl BasisCache {
         self.max_abs = col_max.iter().fold(self.max_abs, |m, &x| m.max(x));
         let cols: Vec<usize> = (0..l).filter(|&j| col_max[j] != 0.0).collect();
         let a = cols.len();
-        for &j in &cols {
-            self.lit[j] = true;
+        let grows = cols.iter().any(|&j| !self.lit[j]);
+        if grows {
+            // New lit lights: move the Gram to the larger support (rare after the first
+            // batch; the new rows and columns are zero).
+            let old = self.support();
+            for &j in &cols {
+                self.lit[j] = true;
+            }
+            let support = lit_list(&self.lit);
+            if let Fit::Gram(g) = &mut self.fit {
+                let new = support.len();
+                let pos = positions(&support, l);
+                let mut bigger = Mat::<f64>::zeros(new, new);
+                for (jo, &j) in old.iter().enumerate() {
+                    for (io, &i) in old.iter().enumerate().skip(jo) {
+                        bigger[(pos[i], pos[j])] = g[(io, jo)];
+                    }
+                }
+                *g = bigger;
+            }
         }
         let mut data = Vec::with_capacity(pixels.len() * a);
         for row in rows.chunks_exact(l) {
@@ -361,30 +379,58 @@ impl BasisCache {
         self.norm2_hold += norm2(&hold_idx);
         self.fit_rows += fit_idx.len();
         self.hold_rows += hold_idx.len();
+        let lit_pos = (a != self.lit.iter().filter(|&&x| x).count())
+            .then(|| positions(&lit_list(&self.lit), l));
         match &mut self.fit {
             Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
-                let mut fa = Vec::with_capacity(fit_idx.len() * a);
-                for &i in &fit_idx {
-                    fa.extend(data[i * a..(i + 1) * a].iter().map(|&x| x as f64));
-                }
-                let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
-                let mut c = Mat::<f64>::zeros(a, a);
-                triangular::matmul(
-                    c.as_mut(),
-                    BlockStructure::TriangularLower,
-                    Accum::Replace,
-                    fa.transpose(),
-                    BlockStructure::Rectangular,
-                    fa,
-                    BlockStructure::Rectangular,
-                    1.0,
-                    par(),
-                );
-                for (jc, &j) in cols.iter().enumerate() {
-                    let (src, dst) = (c.col(jc), g.col_mut(j));
-                    let mut dst = dst;
-                    for (ic, &i) in cols.iter().enumerate().skip(jc) {
-                        dst[i] += src[ic];
+                let lit = g.nrows();
+                let batch_rows = |width: usize, at: &dyn Fn(usize) -> usize| {
+                    let mut fa = vec![0.0f64; fit_idx.len() * width];
+                    for (r, &i) in fit_idx.iter().enumerate() {
+                        for (k, &x) in data[i * a..(i + 1) * a].iter().enumerate() {
+                            fa[r * width + at(k)] = x as f64;
+                        }
+                    }
+                    fa
+                };
+                let add_gram = |dst: faer::MatMut<'_, f64>, fa: MatRef<'_, f64>, accum| {
+                    triangular::matmul(
+                        dst,
+                        BlockStructure::TriangularLower,
+                        accum,
+                        fa.transpose(),
+                        BlockStructure::Rectangular,
+                        fa,
+                        BlockStructure::Rectangular,
+                        1.0,
+                        par(),
+                    )
+                };
+                match &lit_pos {
+                    // The batch reaches much less than the lit set (a band of the image below
+                    // the horizon): its own Gram, scattered into the lit one.
+                    Some(pos) if (a as f64) < 0.95 * lit as f64 => {
+                        let fa = batch_rows(a, &|k| k);
+                        let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
+                        let mut c = Mat::<f64>::zeros(a, a);
+                        add_gram(c.as_mut(), fa, Accum::Replace);
+                        for (jc, &j) in cols.iter().enumerate() {
+                            for (ic, &i) in cols.iter().enumerate().skip(jc) {
+                                g[(pos[i], pos[j])] += c[(ic, jc)];
+                            }
+                        }
+                        self.flops.gram += (fit_idx.len() * a * a) as f64;
+                    }
+                    // Otherwise on every lit light (zeros where the batch reaches none), added
+                    // straight into the lit Gram's lower triangle.
+                    _ => {
+                        let fa = match &lit_pos {
+                            Some(pos) => batch_rows(lit, &|k| pos[cols[k]]),
+                            None => batch_rows(lit, &|k| k),
+                        };
+                        let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), lit);
+                        add_gram(g.as_mut(), fa, Accum::Add);
+                        self.flops.gram += (fit_idx.len() * lit * lit) as f64;
                     }
                 }
             }
@@ -421,25 +467,26 @@ impl BasisCache {
         self.kept_bytes += 4 * kept.data.len();
         self.kept.push(kept);
         self.seconds.gram += t0.elapsed().as_secs_f64();
-        if matches!(self.fit, Fit::Gram(_)) {
-            self.flops.gram += (self.fit_rows - fit_before) as f64 * (a * a) as f64;
-        }
+
         Ok(())
     }
 
     /// The lit lights, ascending.
     fn support(&self) -> Vec<usize> {
-        (0..self.lights).filter(|&j| self.lit[j]).collect()
+        lit_list(&self.lit)
     }
 
-    /// The operator restricted to the lit lights, `A[s, s]`, read from the lower triangle the
-    /// Gram updates accumulate; `None` when the fitted rows are kept instead.
+    /// The operator on the lit lights `support` (which must be [`Self::support`]), `A[s, s]`,
+    /// symmetric from the lower triangle the Gram updates accumulate; `None` when the fitted
+    /// rows are kept instead.
     fn operator(&self, support: &[usize]) -> Option<Mat<f64>> {
         match &self.fit {
-            Fit::Gram(g) => Some(Mat::from_fn(support.len(), support.len(), |i, j| {
-                let (a, b) = (support[i], support[j]);
-                g[(a.max(b), a.min(b))]
-            })),
+            Fit::Gram(g) => {
+                debug_assert_eq!(g.nrows(), support.len());
+                Some(Mat::from_fn(support.len(), support.len(), |i, j| {
+                    g[(i.max(j), i.min(j))]
+                }))
+            }
             Fit::Rows(_) => None,
         }
     }
@@ -849,6 +896,11 @@ fn exact_basis(
     let total: f64 = lambda.iter().sum();
     let n = count_for_energy(&lambda, total, energy, true).unwrap_or(lambda.len());
     Ok(svd.U().subcols(0, n.min(sv.nrows())).to_owned())
+}
+
+/// The indices of the `true` entries, ascending.
+fn lit_list(lit: &[bool]) -> Vec<usize> {
+    (0..lit.len()).filter(|&j| lit[j]).collect()
 }
 
 /// `pos[j]`: the index of light `j` in `support`, `usize::MAX` off it.
