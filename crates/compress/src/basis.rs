@@ -255,6 +255,7 @@ impl BasisCache {
         &mut self,
         source: &dyn TransportSource,
         target: usize,
+        progress: &dyn Fn(usize, usize),
     ) -> Result<(), CompressError> {
         let p = self.active.len();
         let mut new: Vec<usize> = Vec::new();
@@ -309,8 +310,10 @@ impl BasisCache {
             self.taken[i] = true;
         }
         let pixels: Vec<u32> = new.iter().map(|&i| self.active[i]).collect();
+        let goal = self.sample.len() + pixels.len();
         for chunk in pixels.chunks(BATCH) {
             self.add_rows(source, chunk)?;
+            progress(self.sample.len(), goal);
         }
         Ok(())
     }
@@ -469,6 +472,11 @@ impl BasisCache {
         self.seconds.gram += t0.elapsed().as_secs_f64();
 
         Ok(())
+    }
+
+    /// Rows sampled so far.
+    pub(crate) fn sample_len(&self) -> usize {
+        self.sample.len()
     }
 
     /// The lit lights, ascending.
@@ -769,13 +777,15 @@ fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> 
 }
 
 /// Fits the global basis to the cached sample grown to `sample_rows` active pixels (see the
-/// module doc for the route and the choice of N).
+/// module doc for the route and the choice of N). `progress(rows, of)` is told the sample
+/// rows fetched so far and those of the sample being reached.
 pub(crate) fn global_basis(
     cache: &mut BasisCache,
     source: &dyn TransportSource,
     sample_rows: usize,
     energy: f64,
     held_out: bool,
+    progress: &dyn Fn(usize, usize),
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
     let p = cache.active.len();
@@ -786,7 +796,7 @@ pub(crate) fn global_basis(
     if cache.warm.is_none() && cache.sample.is_empty() && energy < 1.0 - 1e-8 {
         let mut s = COLD_SAMPLE;
         while s < target {
-            cache.grow_to(source, s)?;
+            cache.grow_to(source, s, progress)?;
             if cache.max_abs > 0.0 {
                 let n = cache.sample.len();
                 let chosen = cache.choose(energy, held_out && n >= 64 && n < p)?;
@@ -795,7 +805,7 @@ pub(crate) fn global_basis(
             s *= 2;
         }
     }
-    cache.grow_to(source, target)?;
+    cache.grow_to(source, target, progress)?;
     let (v, cv) = if energy >= 1.0 - 1e-8 {
         (exact_basis(cache, source, energy)?, false)
     } else if cache.max_abs == 0.0 {
@@ -1187,7 +1197,7 @@ mod tests {
         let fit = |cap: usize| {
             let mut c = BasisCache::new(&active, l, 5);
             c.row_cache_max = cap;
-            let b = global_basis(&mut c, &src, 2200, 0.999, true).expect("basis");
+            let b = global_basis(&mut c, &src, 2200, 0.999, true, &|_, _| {}).expect("basis");
             (c, b)
         };
         let (all, b_all) = fit(usize::MAX);

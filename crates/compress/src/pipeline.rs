@@ -236,18 +236,34 @@ fn compress_once(
     // 1. Global basis.
     progress(Progress {
         stage: "global basis",
-        done: 0,
-        total: 1,
+        done: cache.as_ref().map_or(0, BasisCache::sample_len),
+        total: settings.sample_rows.min(big_p),
     });
     let t0 = Instant::now();
     let basis = match saved.as_ref().and_then(|a| a.load_basis(l)) {
         Some(b) => b,
         None => {
             let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
+            // The bar counts sample rows fetched out of the sample being reached (it grows
+            // with each doubling of the stability rule).
+            let rows_done = |done: usize, total: usize| {
+                progress(Progress {
+                    stage: "global basis",
+                    done,
+                    total,
+                })
+            };
             // Earlier attempts whose basis was loaded did not grow the cache: replay them, so
             // this fit starts where it would in an uninterrupted run.
             for rows in checkpoint.map(Checkpoint::take_replays).unwrap_or_default() {
-                global_basis(cache, source, rows, energy, settings.energy.is_none())?;
+                global_basis(
+                    cache,
+                    source,
+                    rows,
+                    energy,
+                    settings.energy.is_none(),
+                    &rows_done,
+                )?;
             }
             let b = global_basis(
                 cache,
@@ -255,6 +271,7 @@ fn compress_once(
                 settings.sample_rows,
                 energy,
                 settings.energy.is_none(),
+                &rows_done,
             )?;
             if let Some(a) = &saved {
                 a.save_basis(&b);
@@ -287,8 +304,8 @@ fn compress_once(
     }
     progress(Progress {
         stage: "global basis",
-        done: 1,
-        total: 1,
+        done: basis.sample.len(),
+        total: basis.sample.len(),
     });
     let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
     if settings.energy.is_some() && budget_est < -1e-12 * basis.norm2_est {

@@ -148,12 +148,16 @@ fn small_samples_keep_the_guarantee() -> anyhow::Result<()> {
 fn report_keys_and_progress() -> anyhow::Result<()> {
     let src = structured(16, 16, 4, 30.0);
     let stages = std::sync::Mutex::new(Vec::<&'static str>::new());
+    let basis_rows = std::sync::Mutex::new(Vec::<(usize, usize)>::new());
     let progress = |p: compress::Progress| {
         let mut s = stages.lock().unwrap_or_else(|e| e.into_inner());
         if s.last() != Some(&p.stage) {
             s.push(p.stage);
         }
         assert!(p.done <= p.total);
+        if p.stage == "global basis" {
+            basis_rows.lock().unwrap().push((p.done, p.total));
+        }
     };
     let (m, r) = compress(
         &src,
@@ -188,5 +192,14 @@ fn report_keys_and_progress() -> anyhow::Result<()> {
     assert_eq!(r.cost_total, m.cost_total());
     let s = stages.into_inner().unwrap_or_default();
     assert_eq!(s, ["global basis", "mu estimate", "tiles", "finalize"]);
+    // The global basis counts sample rows, never backwards, and ends at the whole sample.
+    let rows = basis_rows.into_inner().unwrap();
+    assert!(rows.windows(2).all(|w| w[1].0 >= w[0].0), "{rows:?}");
+    assert_eq!(
+        rows.last(),
+        Some(&(r.sample_rows, r.sample_rows)),
+        "{rows:?}"
+    );
+    assert!(rows.len() > 2, "{rows:?}");
     Ok(())
 }
