@@ -185,14 +185,19 @@ fn lights_no_row_reaches_are_left_out_exactly() -> anyhow::Result<()> {
         gram <= fitted * (reached * reached) as f64 * 1.01 && gram > 0.0,
         "Gram flops {gram:.3e} for {fitted} fitted rows on {reached} of {l} lights"
     );
-    let e = common::measured_error(&src, &m);
+    meets_tolerance_exactly(&src, &m, &r);
+    Ok(())
+}
+
+/// The model meets ε = 0.05 against the raw rows, with the error the report gives.
+fn meets_tolerance_exactly(src: &DenseSource, m: &compress::Model, r: &compress::CompressReport) {
+    let e = common::measured_error(src, m);
     assert!(e <= 0.05 * (1.0 + 1e-6), "error {e}");
     assert!(
         (e - r.rel_error).abs() <= 1e-6,
         "{e} against {}",
         r.rel_error
     );
-    Ok(())
 }
 
 /// The rows the global basis sampled are kept and served to the pass over the tiles, so the
@@ -235,17 +240,11 @@ fn energy_in_lights_the_sample_missed_is_accounted_exactly() -> anyhow::Result<(
     }
     for sample_rows in [64, 256] {
         let (m, r) = compress(&src, &settings(sample_rows, f64::INFINITY), &|_| {})?;
-        let e = common::measured_error(&src, &m);
         eprintln!(
-            "sample {sample_rows}: fitted {} rows, error {e:.5} (reported {:.5})",
+            "sample {sample_rows}: fitted {} rows, error {:.5}",
             r.sample_rows, r.rel_error
         );
-        assert!(e <= 0.05 * (1.0 + 1e-6), "error {e}");
-        assert!(
-            (e - r.rel_error).abs() <= 1e-6,
-            "{e} against {}",
-            r.rel_error
-        );
+        meets_tolerance_exactly(&src, &m, &r);
     }
     Ok(())
 }
