@@ -599,18 +599,16 @@ impl BasisCache {
                 .warm
                 .as_ref()
                 .map(|w| gather_rows(w.0.as_ref(), &support));
-            let (va, lambda) = if support.is_empty() {
-                (Mat::<f64>::zeros(0, b), vec![0.0; b])
-            } else {
-                ritz(
-                    |q| self.apply(op.as_ref(), &support, q, !cv),
-                    a,
-                    b,
-                    warm.as_ref().map(|w| w.as_ref()),
-                    iters,
-                    &mut rng,
-                )?
-            };
+            // `global_basis` only fits a sample with a non-zero entry, so some light is lit.
+            debug_assert!(!support.is_empty());
+            let (va, lambda) = ritz(
+                |q| self.apply(op.as_ref(), &support, q, !cv),
+                a,
+                b,
+                warm.as_ref().map(|w| w.as_ref()),
+                iters,
+                &mut rng,
+            )?;
             let v = scatter_rows(va.as_ref(), &support, l);
             self.seconds.eigen += t0.elapsed().as_secs_f64();
             self.flops.eigen += self.ritz_flops(a, b, iters, cv);
