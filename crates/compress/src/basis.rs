@@ -46,6 +46,7 @@ use faer::{Accum, Mat, MatRef, Side};
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::linalg::{matmul, par};
@@ -335,12 +336,26 @@ impl BasisCache {
         self.sample.extend_from_slice(pixels);
         // The lights this batch reaches (the largest |entry| of each column): the Gram update
         // is computed on them alone and scattered (exact: the other columns are zero).
-        let mut col_max = vec![0.0f32; l];
-        for row in rows.chunks_exact(l) {
-            for (m, &x) in col_max.iter_mut().zip(row) {
-                *m = m.max(x.abs());
-            }
-        }
+        let col_max = rows
+            .par_chunks(l * 64)
+            .map(|chunk| {
+                let mut m = vec![0.0f32; l];
+                for row in chunk.chunks_exact(l) {
+                    for (m, &x) in m.iter_mut().zip(row) {
+                        *m = m.max(x.abs());
+                    }
+                }
+                m
+            })
+            .reduce(
+                || vec![0.0f32; l],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x = x.max(y);
+                    }
+                    a
+                },
+            );
         self.max_abs = col_max.iter().fold(self.max_abs, |m, &x| m.max(x));
         let cols: Vec<usize> = (0..l).filter(|&j| col_max[j] != 0.0).collect();
         let a = cols.len();
@@ -365,9 +380,15 @@ impl BasisCache {
                 *g = bigger;
             }
         }
-        let mut data = Vec::with_capacity(pixels.len() * a);
-        for row in rows.chunks_exact(l) {
-            data.extend(cols.iter().map(|&j| row[j]));
+        let mut data = vec![0.0f32; pixels.len() * a];
+        if a > 0 {
+            data.par_chunks_mut(a)
+                .zip(rows.par_chunks(l))
+                .for_each(|(d, row)| {
+                    for (d, &j) in d.iter_mut().zip(&cols) {
+                        *d = row[j];
+                    }
+                });
         }
         let norm2 = |idx: &[usize]| -> f64 {
             let mut acc = 0.0;
@@ -387,36 +408,38 @@ impl BasisCache {
         match &mut self.fit {
             Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
                 let lit = g.nrows();
-                let batch_rows = |width: usize, at: &dyn Fn(usize) -> usize| {
-                    let mut fa = vec![0.0f64; fit_idx.len() * width];
-                    for (r, &i) in fit_idx.iter().enumerate() {
-                        for (k, &x) in data[i * a..(i + 1) * a].iter().enumerate() {
-                            fa[r * width + at(k)] = x as f64;
-                        }
-                    }
+                // The batch on `width` columns in f32 for `add_gram_f32`, scaled by a power of
+                // two (exact) to a largest entry in [½, 1), with the entries below 2⁻⁶⁰ of it
+                // set to zero: every product is then a normal f32 (subnormal operands run tens
+                // of times slower, and glossy lobes' tails reach 10⁻³⁰), and what is dropped is
+                // below 10⁻³⁶ of the batch's largest Gram entry. This only shapes the basis: the
+                // losses are computed from the rows themselves.
+                let batch_max = cols.iter().fold(0.0f32, |m, &j| m.max(col_max[j]));
+                let scale = 2f32.powi(-(batch_max.log2().floor() as i32) - 1);
+                let floor = 2f32.powi(-60);
+                // `at[k]`: the column of the batch's k-th light.
+                let batch_rows = |width: usize, at: &[usize]| {
+                    let mut fa = vec![0.0f32; fit_idx.len() * width];
+                    fa.par_chunks_mut(width)
+                        .zip(fit_idx.par_iter())
+                        .for_each(|(row, &i)| {
+                            for (&c, &x) in at.iter().zip(&data[i * a..(i + 1) * a]) {
+                                let y = x * scale;
+                                row[c] = if y.abs() < floor { 0.0 } else { y };
+                            }
+                        });
                     fa
                 };
-                let add_gram = |dst: faer::MatMut<'_, f64>, fa: MatRef<'_, f64>, accum| {
-                    triangular::matmul(
-                        dst,
-                        BlockStructure::TriangularLower,
-                        accum,
-                        fa.transpose(),
-                        BlockStructure::Rectangular,
-                        fa,
-                        BlockStructure::Rectangular,
-                        1.0,
-                        par(),
-                    )
-                };
+                let unscale = 1.0 / (scale as f64 * scale as f64);
                 match &lit_pos {
                     // The batch reaches much less than the lit set (a band of the image below
                     // the horizon): its own Gram, scattered into the lit one.
                     Some(pos) if (a as f64) < 0.95 * lit as f64 => {
-                        let fa = batch_rows(a, &|k| k);
+                        let at: Vec<usize> = (0..a).collect();
+                        let fa = batch_rows(a, &at);
                         let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
                         let mut c = Mat::<f64>::zeros(a, a);
-                        add_gram(c.as_mut(), fa, Accum::Replace);
+                        add_gram_f32(c.as_mut(), fa, unscale);
                         for (jc, &j) in cols.iter().enumerate() {
                             for (ic, &i) in cols.iter().enumerate().skip(jc) {
                                 g[(pos[i], pos[j])] += c[(ic, jc)];
@@ -427,12 +450,13 @@ impl BasisCache {
                     // Otherwise on every lit light (zeros where the batch reaches none), added
                     // straight into the lit Gram's lower triangle.
                     _ => {
-                        let fa = match &lit_pos {
-                            Some(pos) => batch_rows(lit, &|k| pos[cols[k]]),
-                            None => batch_rows(lit, &|k| k),
+                        let at: Vec<usize> = match &lit_pos {
+                            Some(pos) => cols.iter().map(|&j| pos[j]).collect(),
+                            None => (0..a).collect(),
                         };
+                        let fa = batch_rows(lit, &at);
                         let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), lit);
-                        add_gram(g.as_mut(), fa, Accum::Add);
+                        add_gram_f32(g.as_mut(), fa, unscale);
                         self.flops.gram += (fit_idx.len() * lit * lit) as f64;
                     }
                 }
@@ -695,6 +719,52 @@ fn add_gram_product(y: &mut Mat<f64>, f: MatRef<'_, f64>, q: MatRef<'_, f64>) {
         1.0,
         par(),
     );
+}
+
+/// Rows per f32 partial Gram product in [`add_gram_f32`].
+const GRAM_F32_ROWS: usize = 512;
+
+/// `g += unscale · FᵀF` on the lower triangle, for f32 rows `f`: the products of f32 entries
+/// run in f32 over [`GRAM_F32_ROWS`] rows at a time (twice the f64 rate), and the partial sums
+/// are added in f64. Transport entries are non-negative, so every term of an entry has the
+/// entry's sign and each partial sum is accurate to about `√512 · 2⁻²⁴ ≈ 1.4·10⁻⁶` of the
+/// entry itself (of the largest entry for signed rows). `f` must be scaled so that its products
+/// neither overflow nor leave the normal range (see `add_rows`).
+fn add_gram_f32(mut g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64) {
+    let w = f.ncols();
+    let mut part = Mat::<f32>::zeros(w, w);
+    let mut r = 0;
+    while r < f.nrows() {
+        let k = GRAM_F32_ROWS.min(f.nrows() - r);
+        let fr = f.subrows(r, k);
+        triangular::matmul(
+            part.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Replace,
+            fr.transpose(),
+            BlockStructure::Rectangular,
+            fr,
+            BlockStructure::Rectangular,
+            1.0,
+            par(),
+        );
+        for j in 0..w {
+            let src = &part
+                .col(j)
+                .try_as_col_major()
+                .expect("contiguous")
+                .as_slice()[j..];
+            let dst = g
+                .as_mut()
+                .col_mut(j)
+                .try_as_col_major_mut()
+                .expect("contiguous");
+            for (d, &x) in dst.as_slice_mut()[j..].iter_mut().zip(src) {
+                *d += x as f64 * unscale;
+            }
+        }
+        r += k;
+    }
 }
 
 /// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
@@ -1127,6 +1197,52 @@ mod tests {
             matmul(u.as_ref(), s.as_ref()).as_ref(),
             v.as_ref().transpose(),
         )
+    }
+
+    /// The f32 Gram products against the f64 Gram of the same f32 rows: non-negative rows
+    /// (transport) to ~1e-6 of each entry over several partial sums, signed ones to ~1e-6 of
+    /// the largest entry; the upper triangle is left alone.
+    #[test]
+    fn f32_gram_products_match_the_f64_gram() {
+        let mut rng = Pcg64::seed_from_u64(7);
+        for signed in [false, true] {
+            let (rows, w) = (3 * GRAM_F32_ROWS + 37, 61);
+            let f: Vec<f32> = (0..rows * w)
+                .map(|_| {
+                    // Entries spanning 10⁶, a third of them zero (shadowed lights).
+                    let x: f64 = rng.random_range(0.0..1.0);
+                    let v = if x < 0.33 { 0.0 } else { 10f64.powf(-6.0 * x) };
+                    let v = if signed && rng.random_bool(0.5) {
+                        -v
+                    } else {
+                        v
+                    };
+                    v as f32
+                })
+                .collect();
+            let f32m = MatRef::from_row_major_slice(&f, rows, w);
+            let f64m = Mat::from_fn(rows, w, |i, j| f[i * w + j] as f64);
+            let exact = matmul(f64m.transpose(), f64m.as_ref());
+            let mut g = Mat::<f64>::from_fn(w, w, |i, j| if i < j { 7.0 } else { 0.0 });
+            add_gram_f32(g.as_mut(), f32m, 1.0);
+            let largest = (0..w).map(|i| exact[(i, i)]).fold(0.0, f64::max);
+            for j in 0..w {
+                for i in 0..w {
+                    if i < j {
+                        assert_eq!(g[(i, j)], 7.0, "upper triangle touched");
+                        continue;
+                    }
+                    let err = (g[(i, j)] - exact[(i, j)]).abs();
+                    let scale = if signed { largest } else { exact[(i, j)] };
+                    assert!(
+                        err <= 2e-6 * scale + 1e-300,
+                        "({i}, {j}): {} against {} (signed {signed})",
+                        g[(i, j)],
+                        exact[(i, j)]
+                    );
+                }
+            }
+        }
     }
 
     fn orthogonality(q: MatRef<'_, f64>) -> f64 {

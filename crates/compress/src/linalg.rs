@@ -153,9 +153,17 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
             what: "Gram eigen decomposition",
         })?;
     let vecs = evd.U();
-    // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones).
-    let w = matmul(vecs.transpose(), x);
-    let norms: Vec<f64> = (0..p).map(|k| w.row(k).norm_l2()).collect();
+    // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones). Summed
+    // column by column (contiguous; a strided robust norm per row cost 2 % of the default
+    // bake), on the scaled rows, whose entries are at most √(pN): no overflow.
+    let w = matmul(vecs.transpose(), xs.as_ref());
+    let mut sq = vec![0.0f64; p];
+    for j in 0..w.ncols() {
+        for (acc, &v) in sq.iter_mut().zip(w.col(j).iter()) {
+            *acc += v * v;
+        }
+    }
+    let norms: Vec<f64> = sq.iter().map(|&s2| s2.sqrt() * scale).collect();
     let mut order: Vec<usize> = (0..p).collect();
     order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
     let u = Mat::from_fn(p, p, |i, j| vecs[(i, order[j])]);
