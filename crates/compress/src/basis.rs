@@ -24,7 +24,10 @@
 //! unstable. The operator is the explicit light Gram while `l ≤` [`LIGHT_GRAM_MAX`]: it is built
 //! incrementally in `l²/2` flops per row (linear in the sample, so a doubling only pays for its
 //! new rows), and once the sample has more rows than `l / 2` one product with it is cheaper than
-//! going through the rows twice (`2 l² b` against `4 s l b`). Above that size (`l²` f64 would
+//! going through the rows twice (`2 l² b` against `4 s l b`). The Gram's products run in f32
+//! over 512 rows at a time, summed in f64 ([`add_gram_f32`]: twice the f64 rate; the rows are
+//! f32 as traced, and non-negative, so each partial sum is good to ~10⁻⁶ of its entry); the
+//! eigen problem stays f64. Above that size (`l²` f64 would
 //! pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
 //!
 //! **N.** `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1: "the number
