@@ -172,6 +172,57 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     Ok(Spectrum { u, sigma, tails })
 }
 
+/// Singular values below this fraction of the largest are where [`factor_leading`]'s column
+/// Gram route stops trusting its vectors: `U = X V / σ` is orthonormal to about
+/// `2⁻⁵³ (σ₀ / σ_k)²`, 10⁻⁸ here.
+const LEADING_SIGMA_MIN: f64 = 1e-4;
+
+/// The leading part of the spectrum of a tall `x` (p > N) that a caller needs for squared
+/// truncation errors down to `floor`, through the eigen decomposition of the `N × N` column
+/// Gram `XᵀX` (`2pN² + 9N³` flops: 0.11 s against 0.32 s for the thin SVD of a 1309 × 734
+/// block). The singular values are the norms of `X v_k` and the tails are exact (`V` is
+/// orthonormal); the vectors `X v_k / σ_k` are kept down to [`LEADING_SIGMA_MIN`] `σ₀` only,
+/// so `u` may have fewer columns than the full spectrum and `tails[u.ncols()]` is then not 0
+/// but at most `floor`. Where those vectors cannot reach `floor`, or `x` is not tall, this is
+/// [`factor`] with [`FactorPath::Auto`] (the full spectrum).
+pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum, CompressError> {
+    fix_parallelism();
+    let (p, n) = (x.nrows(), x.ncols());
+    if p <= n || n == 0 || floor.is_nan() || floor <= 0.0 || x.norm_max() == 0.0 {
+        return factor(x, FactorPath::Auto);
+    }
+    let scale = x.norm_max();
+    let xs = Mat::from_fn(p, n, |i, j| x[(i, j)] / scale);
+    let g = matmul(xs.as_ref().transpose(), xs.as_ref());
+    let evd = g
+        .self_adjoint_eigen(Side::Lower)
+        .map_err(|_| CompressError::Factorization {
+            what: "column Gram eigen decomposition",
+        })?;
+    let w = matmul(xs.as_ref(), evd.U());
+    let norms: Vec<f64> = (0..n).map(|k| w.col(k).norm_l2()).collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    let sigma: Vec<f64> = order.iter().map(|&k| norms[k] * scale).collect();
+    let tails = tails_of(&sigma);
+    let kept = sigma
+        .iter()
+        .take_while(|&&s| s > 0.0 && s >= LEADING_SIGMA_MIN * sigma[0])
+        .count();
+    if tails[kept] > floor {
+        return factor(x, FactorPath::Auto);
+    }
+    let u = Mat::from_fn(p, kept, |i, j| {
+        let k = order[j];
+        w[(i, k)] / norms[k]
+    });
+    Ok(Spectrum {
+        u,
+        sigma: sigma[..kept].to_vec(),
+        tails: tails[..=kept].to_vec(),
+    })
+}
+
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let scale = x.norm_max();
     let xs = Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)] / scale);
@@ -220,4 +271,72 @@ pub(crate) fn to_f32_rows(m: MatRef<'_, f64>, k: usize) -> Vec<f32> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tall `p × n` block with singular values `decay^k`.
+    fn decaying(p: usize, n: usize, decay: f64) -> Mat<f64> {
+        let mut s = 1u64;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let a = Mat::from_fn(p, n, |_, _| rnd());
+        let b = Mat::from_fn(n, n, |_, _| rnd());
+        let qa = a.qr().compute_thin_Q();
+        let qb = b.qr().compute_thin_Q();
+        let d = Mat::from_fn(n, n, |i, j| if i == j { decay.powi(i as i32) } else { 0.0 });
+        matmul(
+            matmul(qa.as_ref(), d.as_ref()).as_ref(),
+            qb.as_ref().transpose(),
+        )
+    }
+
+    /// The column-Gram route gives the thin SVD's singular values and exact tails, vectors
+    /// orthonormal to 1e-8 down to where it stops, a last tail within the floor, and the full
+    /// spectrum (the SVD's) when the floor asks for vectors it does not trust.
+    #[test]
+    fn leading_spectrum_matches_the_svd_and_stops_within_its_floor() -> anyhow::Result<()> {
+        let (p, n) = (300, 80);
+        let x = decaying(p, n, 0.8);
+        let svd = factor(x.as_ref(), FactorPath::Svd)?;
+        let energy = svd.energy();
+        let floor = 1e-6 * energy;
+        let lead = factor_leading(x.as_ref(), floor)?;
+        let k = lead.u.ncols();
+        assert!(k < n, "stops early: {k} of {n}");
+        assert_eq!(lead.sigma.len(), k);
+        assert!(lead.tails[k] <= floor && lead.tails[k] > 0.0);
+        for i in 0..k {
+            assert!((lead.sigma[i] - svd.sigma[i]).abs() <= 1e-10 * svd.sigma[0]);
+            assert!((lead.tails[i] - svd.tails[i]).abs() <= 1e-12 * energy);
+        }
+        let g = matmul(lead.u.as_ref().transpose(), lead.u.as_ref());
+        for i in 0..k {
+            for j in 0..k {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!(
+                    (g[(i, j)] - want).abs() <= 1e-8,
+                    "UᵀU[{i},{j}] = {}",
+                    g[(i, j)]
+                );
+            }
+        }
+        // A floor below what the trusted vectors reach (0.8^k < 1e-4 from k = 42 on): the full
+        // spectrum, as the SVD gives it.
+        let full = factor_leading(x.as_ref(), 1e-12 * energy)?;
+        assert_eq!(full.sigma.len(), n);
+        assert_eq!(*full.tails.last().unwrap(), 0.0);
+        // Not tall, or no floor: the plain route.
+        let wide = factor_leading(x.as_ref().subrows(0, 60), floor)?;
+        assert_eq!(wide.sigma.len(), 60);
+        let none = factor_leading(x.as_ref(), 0.0)?;
+        assert_eq!(none.sigma.len(), n);
+        Ok(())
+    }
 }

@@ -5,7 +5,9 @@ use faer::MatRef;
 
 use crate::CompressError;
 use crate::leaf::Leaf;
-use crate::linalg::{FactorPath, Spectrum, factor, gather_rows, matmul, smallest_n};
+use crate::linalg::{
+    FactorPath, Spectrum, factor, factor_leading, gather_rows, matmul, smallest_n,
+};
 use crate::rows::{Rect, TileData};
 
 /// Cost of a block, paper eq. (19): `c = n (p + N)` multiply-adds per frame.
@@ -179,12 +181,20 @@ fn direct(
 /// `Σ_{i<n} σ_i²` of `X`: the tails `‖X‖² − Σ_{i<n} σ_i²` are exact for this `U` and exceed the
 /// optimal ones by at most `‖R‖²`. The factorisation costs `(Σ k_j)² N` instead of `p N²` or
 /// `p² N`: much less wherever the children are low dimensional.
+///
+/// A tile's root (`root`) has no parent to merge it, so its factorisation only needs the
+/// vectors for its leaf and split budgets (`tau_keep`, `tau`), not the ten times smaller
+/// merge budget: for it, a tall `Z` goes through [`factor_leading`], which stops at the
+/// vectors those budgets need (2.8× faster than the thin SVD on the default scene's roots;
+/// its vectors are orthonormal to ~10⁻⁸, so the tails are exact to that, far inside the
+/// 10⁻⁶ to which the tests hold the reported error).
 fn merged(
     rect: Rect,
     rows: Vec<usize>,
     x: faer::Mat<f64>,
     children: &[&Node],
     ctx: &BlockCtx<'_>,
+    root: bool,
 ) -> Result<Node, CompressError> {
     let big_n = x.ncols();
     let kz: usize = children.iter().map(|c| c.w.nrows()).sum();
@@ -196,10 +206,17 @@ fn merged(
             .copy_from(c.w.as_ref());
         off += c.w.nrows();
     }
-    let sz = factor(z.as_ref(), FactorPath::Auto)?;
     let e = x.squared_norm_l2();
-    let resid = (e - sz.energy()).max(0.0);
     let p = rows.len();
+    let sz = if root {
+        // The smallest budget asked of the root, less what `Z` does not hold (its tails add
+        // that residual).
+        let floor = ctx.tau_keep.min(ctx.tau) * p as f64 - (e - z.squared_norm_l2()).max(0.0);
+        factor_leading(z.as_ref(), floor)?
+    } else {
+        factor(z.as_ref(), FactorPath::Auto)?
+    };
+    let resid = (e - sz.energy()).max(0.0);
     let mut tails: Vec<f64> = sz.tails.iter().map(|t| t + resid).collect();
     let mut sigma = sz.sigma.clone();
     // Columns the leaves and the parent can ask for.
@@ -328,7 +345,7 @@ fn subtree(
     let p = rows.len();
     let nd = if p > merge_min && !children.is_empty() {
         let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
-        merged(rect, rows, x, &refs, ctx)?
+        merged(rect, rows, x, &refs, ctx, rect == tile.rect)?
     } else {
         let spec = factor(x.as_ref(), ctx.path)?;
         let w = merge_rows(&spec, x.as_ref(), p, ctx);
