@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::CompressError;
 use crate::leaf::Leaf;
-use crate::linalg::{Spectrum, factor, gather_rows, matmul};
+use crate::linalg::{Spectrum, factor, factor_to, gather_rows, matmul};
 use crate::rows::Rect;
 use crate::tree::{BlockCtx, TreeStats, cost, mu};
 
@@ -185,7 +185,7 @@ fn leaf_of(
 ) -> Result<Leaf, CompressError> {
     rows.sort_unstable();
     let xc = gather_rows(x, rows);
-    let spec = factor(xc.as_ref(), ctx.path)?;
+    let spec = factor_to(xc.as_ref(), ctx.path, ctx.tau_keep * rows.len() as f64)?;
     let px: Vec<u32> = rows.iter().map(|&r| pixels[r]).collect();
     let k = spec.smallest_n(ctx.tau_keep * rows.len() as f64);
     Ok(Leaf::new(
@@ -316,7 +316,8 @@ fn best_split(
     let mut nj = Vec::new();
     for h in &halves {
         let xh = gather_rows(x, h);
-        nj.push(factor(xh.as_ref(), ctx.path)?.smallest_n(ctx.tau * h.len() as f64));
+        let floor = ctx.tau * h.len() as f64;
+        nj.push(factor_to(xh.as_ref(), ctx.path, floor)?.smallest_n(floor));
     }
     stats.splits_tried += 1;
     if let Some(m) = mu(n, &nj) {

@@ -172,6 +172,19 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     Ok(Spectrum { u, sigma, tails })
 }
 
+/// The spectrum by `path`, of which only the part down to squared truncation errors of
+/// `floor` is needed: with [`FactorPath::Auto`], tall blocks take [`factor_leading`].
+pub(crate) fn factor_to(
+    x: MatRef<'_, f64>,
+    path: FactorPath,
+    floor: f64,
+) -> Result<Spectrum, CompressError> {
+    match path {
+        FactorPath::Auto => factor_leading(x, floor),
+        _ => factor(x, path),
+    }
+}
+
 /// Singular values below this fraction of the largest are where [`factor_leading`]'s column
 /// Gram route stops trusting its vectors: `U = X V / σ` is orthonormal to about
 /// `2⁻⁵³ (σ₀ / σ_k)²`, 10⁻⁸ here.

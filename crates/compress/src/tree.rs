@@ -6,7 +6,7 @@ use faer::MatRef;
 use crate::CompressError;
 use crate::leaf::Leaf;
 use crate::linalg::{
-    FactorPath, Spectrum, factor, factor_leading, gather_rows, matmul, smallest_n,
+    FactorPath, Spectrum, factor, factor_leading, factor_to, gather_rows, matmul, smallest_n,
 };
 use crate::rows::{Rect, TileData};
 
@@ -429,7 +429,7 @@ pub(crate) fn single_leaf(
     x: MatRef<'_, f64>,
     ctx: &BlockCtx<'_>,
 ) -> Result<Leaf, CompressError> {
-    let spec = factor(x, ctx.path)?;
+    let spec = factor_to(x, ctx.path, ctx.tau_keep * pixels.len() as f64)?;
     let k = spec.smallest_n(ctx.tau_keep * pixels.len() as f64);
     Ok(Leaf::new(rect, pixels, x, &spec, k, ctx.gram.as_ref()))
 }
