@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::basis::GlobalBasis;
-use crate::linalg::{FactorPath, factor, gather_rows};
+use crate::linalg::{FactorPath, factor_to, gather_rows};
 use crate::rows::{Rect, Timers, active_in, project};
 use crate::{CompressError, TransportSource};
 
@@ -193,8 +193,9 @@ pub(crate) fn estimate_mu(
                 .collect();
             if !rows.is_empty() {
                 let xr = gather_rows(x.as_ref(), &rows);
-                let spec = factor(xr.as_ref(), FactorPath::Auto)?;
-                pts.push((rows.len(), spec.smallest_n(tau * rows.len() as f64)));
+                let floor = tau * rows.len() as f64;
+                let spec = factor_to(xr.as_ref(), FactorPath::Auto, floor)?;
+                pts.push((rows.len(), spec.smallest_n(floor)));
             }
             side *= 2;
         }
