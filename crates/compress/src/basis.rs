@@ -418,7 +418,10 @@ impl BasisCache {
                 // below 10⁻³⁶ of the batch's largest Gram entry. This only shapes the basis: the
                 // losses are computed from the rows themselves.
                 let batch_max = cols.iter().fold(0.0f32, |m, &j| m.max(col_max[j]));
-                let scale = 2f32.powi(-(batch_max.log2().floor() as i32) - 1);
+                // (The exponent is clamped so that the scale itself stays a normal f32 even
+                // for a batch whose largest entry is subnormal or near f32's maximum.)
+                let exponent = (batch_max.log2().floor() as i32 + 1).clamp(-100, 100);
+                let scale = 2f32.powi(-exponent);
                 let floor = 2f32.powi(-60);
                 // `at[k]`: the column of the batch's k-th light.
                 let batch_rows = |width: usize, at: &[usize]| {

@@ -248,3 +248,29 @@ fn energy_in_lights_the_sample_missed_is_accounted_exactly() -> anyhow::Result<(
     }
     Ok(())
 }
+
+/// The light Gram's f32 products are scaled per batch by a power of two: the same transport
+/// scaled to 10⁻²⁵ (whose f32 products would underflow to zero) and to 10³⁰ (they would
+/// overflow) compresses to the same N and cost as at unit scale, with the reported error exact.
+#[test]
+fn the_f32_gram_is_scale_free() -> anyhow::Result<()> {
+    let base = common::structured(32, 32, 4, 40.0);
+    let max = base.t.iter().fold(0.0f32, |m, &x| m.max(x.abs()));
+    let mut models = Vec::new();
+    for target in [1.0f32, 1e-25, 1e30] {
+        // A power-of-two factor: the scaled entries are exact.
+        let factor = 2f32.powi((target / max).log2().round() as i32);
+        let src = DenseSource {
+            t: base.t.iter().map(|&x| x * factor).collect(),
+            ..base.clone()
+        };
+        let (m, r) = compress(&src, &settings(4096, f64::INFINITY), &|_| {})?;
+        meets_tolerance_exactly(&src, &m, &r);
+        models.push((target, m.n_global, m.cost_total()));
+    }
+    let (n1, c1) = (models[0].1, models[0].2);
+    for &(target, n, c) in &models[1..] {
+        assert_eq!((n, c), (n1, c1), "scale {target:e}");
+    }
+    Ok(())
+}
