@@ -164,12 +164,19 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
         }
     }
     let norms: Vec<f64> = sq.iter().map(|&s2| s2.sqrt() * scale).collect();
-    let mut order: Vec<usize> = (0..p).collect();
-    order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    let order = descending(&norms);
     let u = Mat::from_fn(p, p, |i, j| vecs[(i, order[j])]);
     let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
     let tails = tails_of(&sigma);
     Ok(Spectrum { u, sigma, tails })
+}
+
+/// The indices of `norms` from the largest to the smallest (the order of the singular values
+/// both Gram routes read off the norms of `W`).
+fn descending(norms: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..norms.len()).collect();
+    order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    order
 }
 
 /// The spectrum by `path`, of which only the part down to squared truncation errors of
@@ -214,8 +221,7 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
         })?;
     let w = matmul(xs.as_ref(), evd.U());
     let norms: Vec<f64> = (0..n).map(|k| w.col(k).norm_l2()).collect();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+    let order = descending(&norms);
     let sigma: Vec<f64> = order.iter().map(|&k| norms[k] * scale).collect();
     let tails = tails_of(&sigma);
     let kept = sigma
