@@ -410,8 +410,7 @@ impl BasisCache {
             .then(|| positions(&lit_list(&self.lit), l));
         match &mut self.fit {
             Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
-                let lit = g.nrows();
-                // The batch on `width` columns in f32 for `add_gram_f32`, scaled by a power of
+                // The batch on its own columns in f32 for `add_gram_f32`, scaled by a power of
                 // two (exact) to a largest entry in [½, 1), with the entries below 2⁻⁶⁰ of it
                 // set to zero: every product is then a normal f32 (subnormal operands run tens
                 // of times slower, and glossy lobes' tails reach 10⁻³⁰), and what is dropped is
@@ -423,49 +422,28 @@ impl BasisCache {
                 let exponent = (batch_max.log2().floor() as i32 + 1).clamp(-100, 100);
                 let scale = 2f32.powi(-exponent);
                 let floor = 2f32.powi(-60);
-                // `at[k]`: the column of the batch's k-th light.
-                let batch_rows = |width: usize, at: &[usize]| {
-                    let mut fa = vec![0.0f32; fit_idx.len() * width];
-                    fa.par_chunks_mut(width)
+                let fa = {
+                    let mut fa = vec![0.0f32; fit_idx.len() * a];
+                    fa.par_chunks_mut(a)
                         .zip(fit_idx.par_iter())
                         .for_each(|(row, &i)| {
-                            for (&c, &x) in at.iter().zip(&data[i * a..(i + 1) * a]) {
-                                let y = x * scale;
-                                row[c] = if y.abs() < floor { 0.0 } else { y };
+                            for (y, &x) in row.iter_mut().zip(&data[i * a..(i + 1) * a]) {
+                                let v = x * scale;
+                                *y = if v.abs() < floor { 0.0 } else { v };
                             }
                         });
                     fa
                 };
                 let unscale = 1.0 / (scale as f64 * scale as f64);
-                match &lit_pos {
-                    // The batch reaches much less than the lit set (a band of the image below
-                    // the horizon): its own Gram, scattered into the lit one.
-                    Some(pos) if (a as f64) < 0.95 * lit as f64 => {
-                        let at: Vec<usize> = (0..a).collect();
-                        let fa = batch_rows(a, &at);
-                        let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
-                        let mut c = Mat::<f64>::zeros(a, a);
-                        add_gram_f32(c.as_mut(), fa, unscale);
-                        for (jc, &j) in cols.iter().enumerate() {
-                            for (ic, &i) in cols.iter().enumerate().skip(jc) {
-                                g[(pos[i], pos[j])] += c[(ic, jc)];
-                            }
-                        }
-                        self.flops.gram += (fit_idx.len() * a * a) as f64;
-                    }
-                    // Otherwise on every lit light (zeros where the batch reaches none), added
-                    // straight into the lit Gram's lower triangle.
-                    _ => {
-                        let at: Vec<usize> = match &lit_pos {
-                            Some(pos) => cols.iter().map(|&j| pos[j]).collect(),
-                            None => (0..a).collect(),
-                        };
-                        let fa = batch_rows(lit, &at);
-                        let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), lit);
-                        add_gram_f32(g.as_mut(), fa, unscale);
-                        self.flops.gram += (fit_idx.len() * lit * lit) as f64;
-                    }
-                }
+                // The batch's Gram on its own `a` lights, added into the lit Gram at their
+                // positions (ascending, so its lower triangle lands in the lower triangle).
+                let at: Vec<usize> = match &lit_pos {
+                    Some(pos) => cols.iter().map(|&j| pos[j]).collect(),
+                    None => (0..a).collect(),
+                };
+                let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
+                add_gram_f32(g.as_mut(), fa, unscale, &at);
+                self.flops.gram += (fit_idx.len() * a * a) as f64;
             }
             Fit::Gram(_) => {}
             Fit::Rows(batches) => batches.push(Mat::from_fn(fit_idx.len(), l, |i, j| {
@@ -521,9 +499,25 @@ impl BasisCache {
         match &self.fit {
             Fit::Gram(g) => {
                 debug_assert_eq!(g.nrows(), support.len());
-                Some(Mat::from_fn(support.len(), support.len(), |i, j| {
-                    g[(i.max(j), i.min(j))]
-                }))
+                // Column by column in parallel (a serial copy of the default scene's 3591²
+                // Gram took 0.1 s per subspace iteration).
+                let a = support.len();
+                let mut op = Mat::<f64>::zeros(a, a);
+                op.as_mut()
+                    .par_col_iter_mut()
+                    .enumerate()
+                    .for_each(|(j, col)| {
+                        let to = col
+                            .try_as_col_major_mut()
+                            .expect("contiguous")
+                            .as_slice_mut();
+                        for (i, t) in to[..j].iter_mut().enumerate() {
+                            *t = g[(j, i)];
+                        }
+                        let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
+                        to[j..].copy_from_slice(&from[j..]);
+                    });
+                Some(op)
             }
             Fit::Rows(_) => None,
         }
@@ -552,8 +546,8 @@ impl BasisCache {
         if with_hold {
             let pos = positions(support, self.lights);
             for k in &self.kept {
-                let h = held_out_on(k, &pos, support.len());
-                add_gram_product(&mut y, h.as_ref(), q);
+                let ht = held_out_t(k, &pos, support.len());
+                add_gram_product(&mut y, ht.transpose(), q);
             }
         }
         y
@@ -583,8 +577,9 @@ impl BasisCache {
         let mut off = 0;
         let pos = positions(support, self.lights);
         for k in &self.kept {
-            let h = held_out_on(k, &pos, support.len());
-            let part = matmul(h.as_ref(), q);
+            let ht = held_out_t(k, &pos, support.len());
+            let h = ht.transpose();
+            let part = matmul(h, q);
             out.as_mut()
                 .subrows_mut(off, h.nrows())
                 .copy_from(part.as_ref());
@@ -672,7 +667,7 @@ impl BasisCache {
 impl BasisCache {
     /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps:
     /// `iters + 1` operator products (`2 a² b` through the Gram, `4 s a b` through the rows),
-    /// `iters + 2` Cholesky QR passes (`2 a b²` each: one per basis, two for the last; a
+    /// `iters + 1` Cholesky QR passes (`2 a b²` each: one per power step, two for the last; a
     /// Householder fallback takes about twice that), and the Rayleigh–Ritz products `Qᵀ Z` and
     /// `Q U` (`2 a b²` each).
     fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool) -> f64 {
@@ -694,7 +689,7 @@ impl BasisCache {
             Fit::Rows(_) => 4.0 * rows * l * b,
         };
         let k = iters as f64 + 1.0;
-        k * product + (k + 1.0) * 2.0 * l * b * b + 4.0 * l * b * b
+        k * product + k * 2.0 * l * b * b + 4.0 * l * b * b
     }
 
     /// The factor by which N is expected to grow with the next doubling of the sample: the
@@ -730,15 +725,26 @@ fn add_gram_product(y: &mut Mat<f64>, f: MatRef<'_, f64>, q: MatRef<'_, f64>) {
 /// Rows per f32 partial Gram product in [`add_gram_f32`].
 const GRAM_F32_ROWS: usize = 512;
 
-/// `g += unscale · FᵀF` on the lower triangle, for f32 rows `f`: the products of f32 entries
-/// run in f32 over [`GRAM_F32_ROWS`] rows at a time (twice the f64 rate), and the partial sums
-/// are added in f64. Transport entries are non-negative, so every term of an entry has the
-/// entry's sign and each partial sum is accurate to about `√512 · 2⁻²⁴ ≈ 1.4·10⁻⁶` of the
-/// entry itself (of the largest entry for signed rows). `f` must be scaled so that its products
-/// neither overflow nor leave the normal range (see `add_rows`).
-fn add_gram_f32(mut g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64) {
+/// `g[at[i], at[j]] += unscale · (FᵀF)[i, j]` on the lower triangle, for f32 rows `f` and
+/// ascending positions `at` (one per column of `f`): the products of f32 entries run in f32
+/// over [`GRAM_F32_ROWS`] rows at a time (twice the f64 rate), and the partial sums are added
+/// in f64, each column of `g` by its own task. Transport entries are non-negative, so every
+/// term of an entry has the entry's sign and each partial sum is accurate to about
+/// `√512 · 2⁻²⁴ ≈ 1.4·10⁻⁶` of the entry itself (of the largest entry for signed rows). `f`
+/// must be scaled so that its products neither overflow nor leave the normal range (see
+/// `add_rows`).
+fn add_gram_f32(g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64, at: &[usize]) {
     let w = f.ncols();
+    debug_assert_eq!(at.len(), w);
+    debug_assert!(at.windows(2).all(|p| p[0] < p[1]));
+    let mut src = vec![usize::MAX; g.ncols()];
+    for (k, &c) in at.iter().enumerate() {
+        src[c] = k;
+    }
+    // Whether `at` is a run of consecutive positions (the batch reaches every lit light).
+    let run = at.last().is_none_or(|&last| last + 1 - at[0] == w);
     let mut part = Mat::<f32>::zeros(w, w);
+    let mut g = g;
     let mut r = 0;
     while r < f.nrows() {
         let k = GRAM_F32_ROWS.min(f.nrows() - r);
@@ -754,21 +760,34 @@ fn add_gram_f32(mut g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64) 
             1.0,
             par(),
         );
-        for j in 0..w {
-            let src = &part
-                .col(j)
-                .try_as_col_major()
-                .expect("contiguous")
-                .as_slice()[j..];
-            let dst = g
-                .as_mut()
-                .col_mut(j)
-                .try_as_col_major_mut()
-                .expect("contiguous");
-            for (d, &x) in dst.as_slice_mut()[j..].iter_mut().zip(src) {
-                *d += x as f64 * unscale;
-            }
-        }
+        let part = part.as_ref();
+        g.as_mut()
+            .par_col_iter_mut()
+            .enumerate()
+            .for_each(|(c, col)| {
+                let j = src[c];
+                if j == usize::MAX {
+                    return;
+                }
+                let from = &part
+                    .col(j)
+                    .try_as_col_major()
+                    .expect("contiguous")
+                    .as_slice()[j..];
+                let to = col
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
+                if run {
+                    for (d, &x) in to[c..].iter_mut().zip(from) {
+                        *d += x as f64 * unscale;
+                    }
+                } else {
+                    for (&i, &x) in at[j..].iter().zip(from) {
+                        to[i] += x as f64 * unscale;
+                    }
+                }
+            });
         r += k;
     }
 }
@@ -799,11 +818,23 @@ pub(crate) fn ritz(
         }
     }
     // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
-    // ones before it need the span and a good conditioning.
+    // ones before it need the span and a good conditioning. The starting block has that
+    // already once its random columns have unit length: the warm ones are orthonormal, and
+    // random directions in `l ≥ b` dimensions are nearly orthogonal to them and to each other
+    // (`κ ≤ (1 + √(b/l)) / (1 − √(b/l))`, about 3 for the default scene's cold start), so it
+    // goes to the first product without a QR pass.
     let mut q = if iters == 0 {
         orthonormalise(q.as_ref())
     } else {
-        condition(q.as_ref())
+        for j in w..b {
+            let norm = q.col(j).norm_l2();
+            if norm > 0.0 {
+                for i in 0..l {
+                    q[(i, j)] /= norm;
+                }
+            }
+        }
+        q
     };
     for k in 0..iters {
         let y = apply(q.as_ref());
@@ -997,20 +1028,28 @@ fn positions(support: &[usize], l: usize) -> Vec<usize> {
 }
 
 /// The held-out rows of one kept batch as f64 on the lights of a support (`pos` from
-/// [`positions`]). Entries off the support are dropped: the support is either every lit
+/// [`positions`]), transposed (`support × rows`). Entries off the support are dropped: the support is either every lit
 /// light or the lights where the basis has non-zero rows (a lit light whose components all
 /// round to zero in f32 is not on it), and `H V = H[:, s] V[s, :]` either way.
-fn held_out_on(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
+fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
     let nc = k.cols.len();
-    let mut h = Mat::<f64>::zeros(k.hold.len(), a);
-    for (i, &r) in k.hold.iter().enumerate() {
-        for (&j, &x) in k.cols.iter().zip(&k.data[r * nc..(r + 1) * nc]) {
-            if let Some(&c) = pos.get(j).filter(|&&c| c != usize::MAX) {
-                h[(i, c)] = x as f64;
+    // Transposed (`a × h`, one column per held-out row) so that the rows fill in parallel.
+    let mut ht = Mat::<f64>::zeros(a, k.hold.len());
+    ht.as_mut()
+        .par_col_iter_mut()
+        .zip(k.hold.par_iter())
+        .for_each(|(col, &r)| {
+            let to = col
+                .try_as_col_major_mut()
+                .expect("contiguous")
+                .as_slice_mut();
+            for (&j, &x) in k.cols.iter().zip(&k.data[r * nc..(r + 1) * nc]) {
+                if let Some(&c) = pos.get(j).filter(|&&c| c != usize::MAX) {
+                    to[c] = x as f64;
+                }
             }
-        }
-    }
-    h
+        });
+    ht
 }
 
 /// A source that serves the rows the global basis sampled from its cache and fetches the
@@ -1207,11 +1246,12 @@ mod tests {
 
     /// The f32 Gram products against the f64 Gram of the same f32 rows: non-negative rows
     /// (transport) to ~1e-6 of each entry over several partial sums, signed ones to ~1e-6 of
-    /// the largest entry; the upper triangle is left alone.
+    /// the largest entry; the upper triangle and the positions no column maps to are left
+    /// alone, whether the columns land on consecutive positions or spread out.
     #[test]
     fn f32_gram_products_match_the_f64_gram() {
         let mut rng = Pcg64::seed_from_u64(7);
-        for signed in [false, true] {
+        for (signed, spread) in [(false, false), (true, false), (false, true)] {
             let (rows, w) = (3 * GRAM_F32_ROWS + 37, 61);
             let f: Vec<f32> = (0..rows * w)
                 .map(|_| {
@@ -1229,21 +1269,32 @@ mod tests {
             let f32m = MatRef::from_row_major_slice(&f, rows, w);
             let f64m = Mat::from_fn(rows, w, |i, j| f[i * w + j] as f64);
             let exact = matmul(f64m.transpose(), f64m.as_ref());
-            let mut g = Mat::<f64>::from_fn(w, w, |i, j| if i < j { 7.0 } else { 0.0 });
-            add_gram_f32(g.as_mut(), f32m, 1.0);
+            // Spread: column k of the rows at position 3k + 1 of a larger Gram.
+            let (size, at): (usize, Vec<usize>) = if spread {
+                (3 * w + 2, (0..w).map(|k| 3 * k + 1).collect())
+            } else {
+                (w, (0..w).collect())
+            };
+            let mut g = Mat::<f64>::from_fn(size, size, |i, j| if i < j { 7.0 } else { 0.0 });
+            add_gram_f32(g.as_mut(), f32m, 1.0, &at);
+            for c in 0..size {
+                for i in 0..size {
+                    if i < c {
+                        assert_eq!(g[(i, c)], 7.0, "upper triangle touched");
+                    } else if !at.contains(&i) || !at.contains(&c) {
+                        assert_eq!(g[(i, c)], 0.0, "({i}, {c}) is no column's position");
+                    }
+                }
+            }
             let largest = (0..w).map(|i| exact[(i, i)]).fold(0.0, f64::max);
             for j in 0..w {
-                for i in 0..w {
-                    if i < j {
-                        assert_eq!(g[(i, j)], 7.0, "upper triangle touched");
-                        continue;
-                    }
-                    let err = (g[(i, j)] - exact[(i, j)]).abs();
+                for i in j..w {
+                    let got = g[(at[i], at[j])];
+                    let err = (got - exact[(i, j)]).abs();
                     let scale = if signed { largest } else { exact[(i, j)] };
                     assert!(
                         err <= 2e-6 * scale + 1e-300,
-                        "({i}, {j}): {} against {} (signed {signed})",
-                        g[(i, j)],
+                        "({i}, {j}): {got} against {} (signed {signed}, spread {spread})",
                         exact[(i, j)]
                     );
                 }

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::CompressError;
 use crate::leaf::Leaf;
-use crate::linalg::{Spectrum, factor, factor_to, gather_rows, matmul};
+use crate::linalg::{Spectrum, dimension, factor, factor_to, gather_rows, matmul};
 use crate::rows::Rect;
 use crate::tree::{BlockCtx, TreeStats, cost, mu};
 
@@ -317,7 +317,7 @@ fn best_split(
     for h in &halves {
         let xh = gather_rows(x, h);
         let floor = ctx.tau * h.len() as f64;
-        nj.push(factor_to(xh.as_ref(), ctx.path, floor)?.smallest_n(floor));
+        nj.push(dimension(xh.as_ref(), ctx.path, floor)?);
     }
     stats.splits_tried += 1;
     if let Some(m) = mu(n, &nj) {

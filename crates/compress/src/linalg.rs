@@ -242,6 +242,61 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
     })
 }
 
+/// `tails[n] = extra + Σ_{k ≥ n} lambda_k` for descending energies `lambda` (from
+/// [`energies`]): the tails of a spectrum known by its values, plus a residual `extra` that
+/// no vector holds.
+pub(crate) fn energy_tails(lambda: &[f64], extra: f64) -> Vec<f64> {
+    let mut tails = vec![extra; lambda.len() + 1];
+    for k in (0..lambda.len()).rev() {
+        tails[k] = tails[k + 1] + lambda[k];
+    }
+    tails
+}
+
+/// The smallest `n` with `tails[n] ≤ floor` for `x` by `path`, from the spectrum's values
+/// alone ([`energies`]) on [`FactorPath::Auto`].
+pub(crate) fn dimension(
+    x: MatRef<'_, f64>,
+    path: FactorPath,
+    floor: f64,
+) -> Result<usize, CompressError> {
+    Ok(match path {
+        FactorPath::Auto => smallest_n(&energy_tails(&energies(x)?, 0.0), floor),
+        _ => factor(x, path)?.smallest_n(floor),
+    })
+}
+
+/// The squared singular values of `x`, descending, without any vectors: the eigenvalues of
+/// the smaller of its two Gram matrices (`min(p, N)² max(p, N) + (4/3) min(p, N)³` flops, a
+/// third of [`factor_leading`]'s on the default scene's tile roots), computed on `x` scaled
+/// to a unit largest entry. Each is accurate to about `10⁻¹⁵ ‖X‖²_F` absolutely (rounding
+/// can make an exact zero a tiny negative, clamped to 0): enough to compare tails against
+/// per-block budgets, not to resolve singular values below `10⁻⁸ σ₀`.
+pub(crate) fn energies(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
+    fix_parallelism();
+    let (p, n) = (x.nrows(), x.ncols());
+    let scale = x.norm_max();
+    if p == 0 || n == 0 || scale == 0.0 {
+        return Ok(vec![0.0; p.min(n)]);
+    }
+    let xs = Mat::from_fn(p, n, |i, j| x[(i, j)] / scale);
+    let g = if p <= n {
+        matmul(xs.as_ref(), xs.as_ref().transpose())
+    } else {
+        matmul(xs.as_ref().transpose(), xs.as_ref())
+    };
+    let mut lambda =
+        g.self_adjoint_eigenvalues(Side::Lower)
+            .map_err(|_| CompressError::Factorization {
+                what: "Gram eigenvalues",
+            })?;
+    lambda.reverse();
+    Ok(lambda
+        .into_iter()
+        .map(|l| l.max(0.0) * scale * scale)
+        .collect())
+}
+
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let scale = x.norm_max();
     let xs = Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)] / scale);

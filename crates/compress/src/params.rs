@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::basis::GlobalBasis;
-use crate::linalg::{FactorPath, factor_to, gather_rows};
+use crate::linalg::{FactorPath, dimension, gather_rows};
 use crate::rows::{Rect, Timers, active_in, project};
 use crate::{CompressError, TransportSource};
 
@@ -194,8 +194,9 @@ pub(crate) fn estimate_mu(
             if !rows.is_empty() {
                 let xr = gather_rows(x.as_ref(), &rows);
                 let floor = tau * rows.len() as f64;
-                let spec = factor_to(xr.as_ref(), FactorPath::Auto, floor)?;
-                pts.push((rows.len(), spec.smallest_n(floor)));
+                // Only the dimensionality: the spectrum's values, no vectors.
+                let n = dimension(xr.as_ref(), FactorPath::Auto, floor)?;
+                pts.push((rows.len(), n));
             }
             side *= 2;
         }

@@ -6,7 +6,8 @@ use faer::MatRef;
 use crate::CompressError;
 use crate::leaf::Leaf;
 use crate::linalg::{
-    FactorPath, Spectrum, factor, factor_leading, factor_to, gather_rows, matmul, smallest_n,
+    FactorPath, Spectrum, energies, energy_tails, factor, factor_leading, factor_to, gather_rows,
+    matmul, smallest_n,
 };
 use crate::rows::{Rect, TileData};
 
@@ -196,16 +197,7 @@ fn merged(
     ctx: &BlockCtx<'_>,
     root: bool,
 ) -> Result<Node, CompressError> {
-    let big_n = x.ncols();
-    let kz: usize = children.iter().map(|c| c.w.nrows()).sum();
-    let mut z = faer::Mat::<f64>::zeros(kz, big_n);
-    let mut off = 0;
-    for c in children {
-        z.as_mut()
-            .subrows_mut(off, c.w.nrows())
-            .copy_from(c.w.as_ref());
-        off += c.w.nrows();
-    }
+    let z = stacked(children, x.ncols());
     let e = x.squared_norm_l2();
     let p = rows.len();
     let sz = if root {
@@ -298,7 +290,8 @@ pub(crate) fn quadtree(
 /// A node with the cost and the blocks of its best subdivision. The leaves are made only for
 /// the blocks the root finally keeps (a leaf's exact tails cost `k N²`).
 struct Sub {
-    /// The node itself when it is split (else it is `chosen[0]`).
+    /// The node itself when it is split (else it is `chosen[0]`); a split tile root has none
+    /// (nothing merges it, see [`root`]).
     own: Option<Node>,
     cost: f64,
     chosen: Vec<Node>,
@@ -343,6 +336,9 @@ fn subtree(
         }
     }
     let p = rows.len();
+    if rect == tile.rect && p > merge_min && !children.is_empty() {
+        return root(rect, rows, x, children, ctx, stats);
+    }
     let nd = if p > merge_min && !children.is_empty() {
         let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
         merged(rect, rows, x, &refs, ctx, rect == tile.rect)?
@@ -394,6 +390,67 @@ fn subtree(
             chosen: vec![nd],
         }))
     }
+}
+
+/// Stacks the merged children's coefficients `W_j` into `Z` (see [`merged`]).
+fn stacked(children: &[&Node], big_n: usize) -> faer::Mat<f64> {
+    let kz: usize = children.iter().map(|c| c.w.nrows()).sum();
+    let mut z = faer::Mat::<f64>::zeros(kz, big_n);
+    let mut off = 0;
+    for c in children {
+        z.as_mut()
+            .subrows_mut(off, c.w.nrows())
+            .copy_from(c.w.as_ref());
+        off += c.w.nrows();
+    }
+    z
+}
+
+/// A tile's root, merged from its children. It has no parent, so its vectors serve only if
+/// it stays whole: the split is decided on its spectrum's values alone ([`energies`] of `Z`,
+/// with the tails [`merged`] would give: `Σ_{k ≥ n} σ_k² + (‖X‖² − ‖Z‖²)`), and it is
+/// factored with vectors only when it is kept (the default scene keeps none of its roots:
+/// 2.5 of the tile pass's 9.5 thread-seconds went to factoring them).
+fn root(
+    rect: Rect,
+    rows: Vec<usize>,
+    x: faer::Mat<f64>,
+    children: Vec<Sub>,
+    ctx: &BlockCtx<'_>,
+    stats: &mut TreeStats,
+) -> Result<Option<Sub>, CompressError> {
+    let p = rows.len();
+    let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
+    let z = stacked(&refs, x.ncols());
+    let resid = (x.squared_norm_l2() - z.squared_norm_l2()).max(0.0);
+    let tails = energy_tails(&energies(z.as_ref())?, resid);
+    let n = smallest_n(&tails, ctx.tau * p as f64);
+    let c = cost(n, p, ctx.n_global);
+    let nj: Vec<usize> = refs
+        .iter()
+        .map(|node| node.spec.smallest_n(ctx.tau * node.rows.len() as f64))
+        .collect();
+    stats.splits_tried += 1;
+    if let Some(m) = mu(n, &nj) {
+        stats.mu_sum += m;
+        stats.mu_count += 1;
+    }
+    let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
+    if c - c_split > 0.0 {
+        stats.splits_taken += 1;
+        let chosen = children.into_iter().flat_map(|ch| ch.chosen).collect();
+        return Ok(Some(Sub {
+            own: None,
+            cost: c_split,
+            chosen,
+        }));
+    }
+    let nd = merged(rect, rows, x, &refs, ctx, true)?;
+    Ok(Some(Sub {
+        own: None,
+        cost: c,
+        chosen: vec![nd],
+    }))
 }
 
 /// Fixed `b × b` blocks aligned to the image origin, within one tile (whose side is a
