@@ -371,6 +371,49 @@ mod tests {
         )
     }
 
+    /// The values-only spectrum (tile roots' split decisions, the μ patches) against the thin
+    /// SVD: every squared singular value to 1e-12 of the block's energy, tall and wide, at
+    /// entries spanning 10¹⁰ and rank one (the zero energies clamped to 0, never negative),
+    /// and an all-zero block; `dimension` then picks the SVD's n at every budget.
+    #[test]
+    fn energies_match_the_svd() -> anyhow::Result<()> {
+        let tall = decaying(300, 80, 0.8);
+        let wide = tall.transpose().to_owned();
+        let spanning = Mat::from_fn(120, 60, |i, j| {
+            tall[(i, j)] * 10f64.powi((i % 11) as i32 - 5)
+        });
+        let rank_one = Mat::from_fn(90, 40, |i, j| (1.0 + i as f64) * (2.0 + (j % 7) as f64));
+        for (name, x) in [
+            ("tall", &tall),
+            ("wide", &wide),
+            ("spanning", &spanning),
+            ("rank one", &rank_one),
+        ] {
+            let svd = factor(x.as_ref(), FactorPath::Svd)?;
+            let e = energies(x.as_ref())?;
+            let energy = svd.energy();
+            assert_eq!(e.len(), svd.sigma.len(), "{name}");
+            for (k, (&l, &s)) in e.iter().zip(&svd.sigma).enumerate() {
+                assert!(l >= 0.0, "{name}: λ{k} = {l}");
+                assert!(
+                    (l - s * s).abs() <= 1e-12 * energy,
+                    "{name}: λ{k} = {l} against {}",
+                    s * s
+                );
+            }
+            for frac in [0.5, 1e-2, 1e-4, 1e-6] {
+                let floor = frac * energy;
+                assert_eq!(
+                    dimension(x.as_ref(), FactorPath::Auto, floor)?,
+                    svd.smallest_n(floor),
+                    "{name} at {frac}"
+                );
+            }
+        }
+        assert_eq!(energies(Mat::<f64>::zeros(5, 3).as_ref())?, vec![0.0; 3]);
+        Ok(())
+    }
+
     /// The column-Gram route gives the thin SVD's singular values and exact tails, vectors
     /// orthonormal to 1e-8 down to where it stops, a last tail within the floor, and the full
     /// spectrum (the SVD's) when the floor asks for vectors it does not trust.
