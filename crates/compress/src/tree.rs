@@ -362,21 +362,7 @@ fn subtree(
             chosen: vec![nd],
         }));
     }
-    let nj: Vec<usize> = children
-        .iter()
-        .map(|ch| {
-            let node = ch.node();
-            node.spec.smallest_n(ctx.tau * node.rows.len() as f64)
-        })
-        .collect();
-    stats.splits_tried += 1;
-    if let Some(m) = mu(n, &nj) {
-        stats.mu_sum += m;
-        stats.mu_count += 1;
-    }
-    let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
-    if c - c_split > 0.0 {
-        stats.splits_taken += 1;
+    if let Some(c_split) = split_cost(n, c, &children, ctx, stats) {
         let chosen = children.into_iter().flat_map(|ch| ch.chosen).collect();
         Ok(Some(Sub {
             own: Some(nd),
@@ -390,6 +376,34 @@ fn subtree(
             chosen: vec![nd],
         }))
     }
+}
+
+/// The cost of `children`'s best subdivisions when splitting a block of `n` vectors and cost
+/// `c` into them pays (`c − c′ > 0`), else `None`; counts the split and its μ (eq. 21).
+fn split_cost(
+    n: usize,
+    c: f64,
+    children: &[Sub],
+    ctx: &BlockCtx<'_>,
+    stats: &mut TreeStats,
+) -> Option<f64> {
+    let nj: Vec<usize> = children
+        .iter()
+        .map(|ch| {
+            let node = ch.node();
+            node.spec.smallest_n(ctx.tau * node.rows.len() as f64)
+        })
+        .collect();
+    stats.splits_tried += 1;
+    if let Some(m) = mu(n, &nj) {
+        stats.mu_sum += m;
+        stats.mu_count += 1;
+    }
+    let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
+    (c - c_split > 0.0).then(|| {
+        stats.splits_taken += 1;
+        c_split
+    })
 }
 
 /// Stacks the merged children's coefficients `W_j` into `Z` (see [`merged`]).
@@ -426,18 +440,7 @@ fn root(
     let tails = energy_tails(&energies(z.as_ref())?, resid);
     let n = smallest_n(&tails, ctx.tau * p as f64);
     let c = cost(n, p, ctx.n_global);
-    let nj: Vec<usize> = refs
-        .iter()
-        .map(|node| node.spec.smallest_n(ctx.tau * node.rows.len() as f64))
-        .collect();
-    stats.splits_tried += 1;
-    if let Some(m) = mu(n, &nj) {
-        stats.mu_sum += m;
-        stats.mu_count += 1;
-    }
-    let c_split: f64 = children.iter().map(|ch| ch.cost).sum();
-    if c - c_split > 0.0 {
-        stats.splits_taken += 1;
+    if let Some(c_split) = split_cost(n, c, &children, ctx, stats) {
         let chosen = children.into_iter().flat_map(|ch| ch.chosen).collect();
         return Ok(Some(Sub {
             own: None,
