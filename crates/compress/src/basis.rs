@@ -1028,12 +1028,13 @@ fn positions(support: &[usize], l: usize) -> Vec<usize> {
 }
 
 /// The held-out rows of one kept batch as f64 on the lights of a support (`pos` from
-/// [`positions`]), transposed (`support × rows`). Entries off the support are dropped: the support is either every lit
-/// light or the lights where the basis has non-zero rows (a lit light whose components all
-/// round to zero in f32 is not on it), and `H V = H[:, s] V[s, :]` either way.
+/// [`positions`]), transposed (`support × rows`). Entries off the support are dropped: the
+/// support is either every lit light or the lights where the basis has non-zero rows (a lit
+/// light whose components all round to zero in f32 is not on it), and `H V = H[:, s] V[s, :]`
+/// either way.
 fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
     let nc = k.cols.len();
-    // Transposed (`a × h`, one column per held-out row) so that the rows fill in parallel.
+    // One column per held-out row, so that the rows fill in parallel.
     let mut ht = Mat::<f64>::zeros(a, k.hold.len());
     ht.as_mut()
         .par_col_iter_mut()
