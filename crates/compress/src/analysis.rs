@@ -6,10 +6,10 @@
 
 use std::f64::consts::PI;
 
-use faer::{Mat, Side};
+use faer::Mat;
 use serde::Serialize;
 
-use crate::linalg::matmul;
+use crate::linalg::{descending_eigenvalues, matmul};
 use crate::params::loglog_slope;
 use crate::rows::{Rect, active_in, fetch_rows};
 use crate::{CompressError, CompressSettings, Method, TransportSource, compress};
@@ -50,16 +50,6 @@ pub fn dimensionality(eigenvalues: &[f64], energy: f64) -> usize {
     eigenvalues.len()
 }
 
-fn descending_eigenvalues(m: &Mat<f64>) -> Result<Vec<f64>, CompressError> {
-    let mut ev =
-        m.self_adjoint_eigenvalues(Side::Lower)
-            .map_err(|_| CompressError::Factorization {
-                what: "analysis eigenvalues",
-            })?;
-    ev.reverse();
-    Ok(ev)
-}
-
 /// Dimensionality of the raw transport rows of square patches of the given sides centred on
 /// `centre = (x, y)` (clipped to the image, active pixels only), paper Fig. 7 (which uses
 /// `energy = 0.9995`).
@@ -96,7 +86,10 @@ pub fn dimensionality_vs_area(
         let rows = fetch_rows(source, &pixels)?;
         let t = Mat::from_fn(pixels.len(), l, |i, j| rows[i * l + j] as f64);
         let g = matmul(t.as_ref(), t.as_ref().transpose());
-        let n = dimensionality(&descending_eigenvalues(&g)?, energy);
+        let n = dimensionality(
+            &descending_eigenvalues(g.as_ref(), "analysis eigenvalues")?,
+            energy,
+        );
         points.push(DimPoint {
             size: side as f64,
             area: pixels.len(),
@@ -255,7 +248,7 @@ pub fn flatland_spectrum(
     let delta = 2.0 * beta / p as f64;
     let g: Vec<f64> = (0..p).map(|k| lobe.g(k as f64 * delta)).collect();
     let m = Mat::from_fn(p, p, |i, j| g[i.abs_diff(j)]);
-    let eigenvalues = descending_eigenvalues(&m)?;
+    let eigenvalues = descending_eigenvalues(m.as_ref(), "analysis eigenvalues")?;
     let mut dft: Vec<f64> = (0..p)
         .map(|r| {
             g[0] + 2.0

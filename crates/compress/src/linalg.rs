@@ -78,11 +78,8 @@ pub fn smallest_n(tails: &[f64], budget: f64) -> usize {
 
 /// Suffix sums of squares: `tails[n] = Σ_{k ≥ n} σ_k²`, accumulated from the small end.
 pub fn tails_of(sigma: &[f64]) -> Vec<f64> {
-    let mut tails = vec![0.0; sigma.len() + 1];
-    for k in (0..sigma.len()).rev() {
-        tails[k] = tails[k + 1] + sigma[k] * sigma[k];
-    }
-    tails
+    let energies: Vec<f64> = sigma.iter().map(|s| s * s).collect();
+    energy_tails(&energies, 0.0)
 }
 
 /// Tasks that faer splits each parallel product and factorisation into: a constant, not the
@@ -285,16 +282,23 @@ pub(crate) fn energies(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
     } else {
         matmul(xs.as_ref().transpose(), xs.as_ref())
     };
-    let mut lambda =
-        g.self_adjoint_eigenvalues(Side::Lower)
-            .map_err(|_| CompressError::Factorization {
-                what: "Gram eigenvalues",
-            })?;
-    lambda.reverse();
-    Ok(lambda
+    Ok(descending_eigenvalues(g.as_ref(), "Gram eigenvalues")?
         .into_iter()
         .map(|l| l.max(0.0) * scale * scale)
         .collect())
+}
+
+/// The eigenvalues of the symmetric `m` (its lower triangle), descending; `what` names the
+/// factorisation in the error.
+pub(crate) fn descending_eigenvalues(
+    m: MatRef<'_, f64>,
+    what: &'static str,
+) -> Result<Vec<f64>, CompressError> {
+    let mut ev = m
+        .self_adjoint_eigenvalues(Side::Lower)
+        .map_err(|_| CompressError::Factorization { what })?;
+    ev.reverse();
+    Ok(ev)
 }
 
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
