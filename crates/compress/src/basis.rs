@@ -141,10 +141,10 @@ const BATCH: usize = 2048;
 
 /// Power steps of a cold / warm-started subspace iteration. Two warm steps with `b ≈ 1.25 N`
 /// columns find as good a basis as one step with twice the columns (the same N on the default
-/// scene) for two thirds of the products. The steps stay f64: in f32 the directions whose
-/// eigenvalues are below ~1e-7 of the largest are lost in rounding after one product, and the
-/// basis then needs more vectors (tried: the 4096-row attempt no longer met the energy with
-/// 819 columns).
+/// scene) for two thirds of the products. The steps' products run in f32, the Rayleigh–Ritz
+/// one in f64 (see [`F32_LAST_STEP_MIN_BUDGET`]); with that one in f32 too, the directions
+/// whose eigenvalues are below ~1e-7 of the largest are lost in rounding and the basis needs
+/// more vectors (tried: the 4096-row attempt no longer met the energy with 819 columns).
 const ITERS_COLD: usize = 2;
 const ITERS_WARM: usize = 2;
 
@@ -600,6 +600,14 @@ impl BasisCache {
         let support = self.support();
         let a = support.len().max(1);
         let op = self.operator(&support);
+        // The f32 copy for the power steps (where the operator is the fitted rows' Gram alone:
+        // with `cv`), and how many of them run in f32 (see `F32_LAST_STEP_MIN_BUDGET`).
+        let op32 = op.as_ref().filter(|_| cv).map(|o| Op32::new(o.as_ref()));
+        let fast_steps = if 1.0 - energy >= F32_LAST_STEP_MIN_BUDGET {
+            usize::MAX
+        } else {
+            1
+        };
         let cap = a.min(rows_in_op).max(1);
         let norm2_all = self.norm2_fit + self.norm2_hold;
         // Warm start: room for N to grow with the sample (by the growth of the last doubling),
@@ -627,7 +635,10 @@ impl BasisCache {
             // `global_basis` only fits a sample with a non-zero entry, so some light is lit.
             debug_assert!(!support.is_empty());
             let (va, lambda) = ritz(
-                |q| self.apply(op.as_ref(), &support, q, !cv),
+                |q, step| match (&op32, step) {
+                    (Some(o), Some(k)) if k < fast_steps => o.apply(q),
+                    _ => self.apply(op.as_ref(), &support, q, !cv),
+                },
                 a,
                 b,
                 warm.as_ref().map(|w| w.as_ref()),
@@ -707,6 +718,72 @@ impl BasisCache {
             _ => WARM_GROWTH,
         }
     }
+}
+
+/// The subspace iteration's power steps run in f32 ([`Op32`], twice the f64 rate) and its
+/// Rayleigh–Ritz product in f64, so the Ritz values are the exact energies the computed
+/// vectors capture (lower bounds of the true ones) whatever the steps' rounding; that only
+/// decides how good the subspace is. The first step in f32 costs nothing measurable (the
+/// energies agree with the f64 route's to 10⁻¹²), the last one loses the directions whose
+/// eigenvalues are below ~10⁻⁶ of the largest: up to 10⁻⁸ of the total energy in the unit
+/// test. So every step runs in f32 only where the energy left to the tail, `1 − energy`, is at
+/// least this (10⁻⁸ is then below 10⁻⁴ of it; the default tolerance 0.05 leaves 1.25·10⁻³),
+/// else only the first. On the default scene at 256², R = 32 both give the same N at every
+/// sample size, and the same model cost.
+const F32_LAST_STEP_MIN_BUDGET: f64 = 1e-4;
+
+/// A symmetric non-negative operator in f32 for the power steps of the subspace iteration,
+/// scaled by a power of two to a largest entry in [½, 1) with entries below 2⁻⁶⁰ of it set to
+/// zero, so that with the unit columns of a power step every product is a normal f32.
+struct Op32 {
+    a: Mat<f32>,
+    unscale: f64,
+}
+
+impl Op32 {
+    fn new(a: MatRef<'_, f64>) -> Op32 {
+        let big = a.norm_max();
+        let exponent = if big > 0.0 {
+            (big.log2().floor() as i32 + 1).clamp(-1000, 1000)
+        } else {
+            0
+        };
+        let scale = 2f64.powi(-exponent);
+        let floor = 2f64.powi(-60);
+        let m = Mat::from_fn(a.nrows(), a.ncols(), |i, j| {
+            let v = a[(i, j)] * scale;
+            if v.abs() < floor { 0.0 } else { v as f32 }
+        });
+        Op32 {
+            a: m,
+            unscale: 2f64.powi(exponent),
+        }
+    }
+
+    /// `A q` with `q`'s columns scaled to unit length and back (the span is what a power step
+    /// keeps; the scaling keeps the f32 products normal).
+    fn apply(&self, q: MatRef<'_, f64>) -> Mat<f64> {
+        let floor = 2f64.powi(-60);
+        let norms: Vec<f64> = (0..q.ncols()).map(|j| q.col(j).norm_l2()).collect();
+        let q32 = Mat::from_fn(q.nrows(), q.ncols(), |i, j| {
+            let v = if norms[j] > 0.0 {
+                q[(i, j)] / norms[j]
+            } else {
+                0.0
+            };
+            if v.abs() < floor { 0.0 } else { v as f32 }
+        });
+        let y = matmul32(self.a.as_ref(), q32.as_ref());
+        Mat::from_fn(y.nrows(), y.ncols(), |i, j| {
+            y[(i, j)] as f64 * self.unscale * norms[j]
+        })
+    }
+}
+
+fn matmul32(a: MatRef<'_, f32>, b: MatRef<'_, f32>) -> Mat<f32> {
+    let mut c = Mat::<f32>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(c.as_mut(), Accum::Replace, a, b, 1.0, par());
+    c
 }
 
 /// `y += Fᵀ (F q)`.
@@ -799,7 +876,7 @@ fn add_gram_f32(g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64, at: 
 /// the first `k` Ritz values is the energy the first `k` vectors capture exactly (and at most
 /// the true top-`k` eigenvalue sum).
 pub(crate) fn ritz(
-    apply: impl Fn(MatRef<'_, f64>) -> Mat<f64>,
+    apply: impl Fn(MatRef<'_, f64>, Option<usize>) -> Mat<f64>,
     l: usize,
     b: usize,
     warm: Option<MatRef<'_, f64>>,
@@ -837,14 +914,14 @@ pub(crate) fn ritz(
         q
     };
     for k in 0..iters {
-        let y = apply(q.as_ref());
+        let y = apply(q.as_ref(), Some(k));
         q = if k + 1 == iters {
             orthonormalise(y.as_ref())
         } else {
             condition(y.as_ref())
         };
     }
-    let z = apply(q.as_ref());
+    let z = apply(q.as_ref(), None);
     let small = matmul(q.as_ref().transpose(), z.as_ref());
     let small = Mat::from_fn(b, b, |i, j| 0.5 * (small[(i, j)] + small[(j, i)]));
     let evd = small
@@ -1243,6 +1320,73 @@ mod tests {
             matmul(u.as_ref(), s.as_ref()).as_ref(),
             v.as_ref().transpose(),
         )
+    }
+
+    /// The subspace iteration with its power steps in f32 ([`Op32`]) against the same
+    /// iteration in f64 and the exact eigenvalues, on the Gram of non-negative rows (transport)
+    /// whose spectrum falls over 10¹⁰, at scales 1, 10⁻³⁰ and 10³⁰, with fewer columns than
+    /// the rank (so that convergence matters): with the first step in f32 the leading
+    /// energies the Ritz vectors capture stay within 10⁻¹¹ of the total of the f64 route's,
+    /// with both steps within 10⁻⁸ (the bound [`F32_LAST_STEP_MIN_BUDGET`] relies on); every
+    /// route's are at most the exact ones (a Rayleigh–Ritz step on any subspace gives lower
+    /// bounds), and the counts for an energy fraction are the same.
+    #[test]
+    fn f32_power_steps_find_the_f64_ritz_values() -> Result<(), CompressError> {
+        let (rows, l, b, k) = (900, 300, 90, 200);
+        let mut rng = Pcg64::seed_from_u64(11);
+        // Rows mixing `k` non-negative light patterns with random weights whose scale falls
+        // geometrically to 10⁻⁵ (eigenvalues to about 10⁻¹⁰ of the largest).
+        let pat = Mat::from_fn(k, l, |_, _| rng.random_range(0.0..1.0f64).powi(3));
+        let coef = Mat::from_fn(rows, k, |_, j| {
+            rng.random_range(0.0..1.0f64) * 10f64.powf(-5.0 * j as f64 / (k - 1) as f64)
+        });
+        let f = matmul(coef.as_ref(), pat.as_ref());
+        let exact = {
+            let g = matmul(f.as_ref().transpose(), f.as_ref());
+            crate::linalg::descending_eigenvalues(g.as_ref(), "test")?
+        };
+        for scale in [1.0, 1e-30, 1e30] {
+            let g = matmul(f.as_ref().transpose(), f.as_ref()) * faer::Scale(scale * scale);
+            let g32 = Op32::new(g.as_ref());
+            let mut routes = Vec::new();
+            for fast_steps in [0, 1, 2] {
+                let mut rng = Pcg64::seed_from_u64(5);
+                let (_, lambda) = ritz(
+                    |q, step| match step {
+                        Some(k) if k < fast_steps => g32.apply(q),
+                        _ => matmul(g.as_ref(), q),
+                    },
+                    l,
+                    b,
+                    None,
+                    2,
+                    &mut rng,
+                )?;
+                routes.push(lambda);
+            }
+            let total: f64 = exact.iter().sum::<f64>() * scale * scale;
+            for n in [10, 30, 60] {
+                let ex: f64 = exact[..n].iter().sum::<f64>() * scale * scale;
+                let e: Vec<f64> = routes.iter().map(|r| r[..n].iter().sum()).collect();
+                for (i, bound) in [(1, 1e-11), (2, 1e-8)] {
+                    assert!(
+                        (e[0] - e[i]).abs() <= bound * total,
+                        "scale {scale:e}, n {n}, {i} f32 steps: {:e} against {:e}",
+                        e[i],
+                        e[0]
+                    );
+                }
+                assert!(e.iter().all(|&e| e <= ex * (1.0 + 1e-12)));
+            }
+            for energy in [0.99, 1.0 - 1e-4, 1.0 - 1e-6] {
+                let n: Vec<_> = routes
+                    .iter()
+                    .map(|r| count_for_energy(r, total, energy, false))
+                    .collect();
+                assert!(n[0].is_some() && n[1] == n[0] && n[2] == n[0], "{n:?}");
+            }
+        }
+        Ok(())
     }
 
     /// The f32 Gram products against the f64 Gram of the same f32 rows: non-negative rows
