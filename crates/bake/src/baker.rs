@@ -382,7 +382,7 @@ impl Baker {
         self.counters.total_rays.load(Ordering::Relaxed)
     }
 
-    /// Phong lobe evaluations so far.
+    /// Phong lobe evaluations so far (lights inside the lobe's cutoff, [`crate::material::Shading::lobe_cutoff`]).
     pub fn phong_evaluations(&self) -> u64 {
         self.counters.phong.load(Ordering::Relaxed)
     }
@@ -488,13 +488,20 @@ impl Baker {
         let t1 = Instant::now();
         let sh = x.shading;
         let kd = sh.kd * INV_PI;
+        let cut = Shading::lobe_cutoff(sh.s);
         for (j, r) in row.iter_mut().enumerate() {
             let mut acc = 0.0;
             for i in j * per..(j + 1) * per {
                 if vis[i] {
                     let d = lights.dirs[i];
-                    local.phong += 1;
-                    let f = kd + sh.ks * Shading::phong(sh.s, x.refl.dot(d));
+                    let cr = x.refl.dot(d);
+                    let lobe = if cr > cut {
+                        local.phong += 1;
+                        sh.ks * Shading::phong(sh.s, cr)
+                    } else {
+                        0.0
+                    };
+                    let f = kd + lobe;
                     acc += f * x.n.dot(d) * lights.omegas[i];
                 }
             }

@@ -263,6 +263,16 @@ impl Shading {
         }
     }
 
+    /// The cosine `c` below which the lobe `cos^s` is under 2⁻¹⁰⁰ of its peak: `2^(−100/s)`
+    /// (0 for `s ≤ 0`). The direct pass reads the lobe as zero there: that skips the `powf`
+    /// of every light outside the lobe (most of them for a sharp one), and keeps `cos^s`
+    /// from underflowing to the subnormal values that slow f32 products down (a lobe of
+    /// `s = 415` reaches 10⁻⁴⁵); what is dropped is below 10⁻³⁰ of the lobe's peak.
+    #[inline]
+    pub fn lobe_cutoff(s: f32) -> f32 {
+        if s > 0.0 { (-100.0 / s).exp2() } else { 0.0 }
+    }
+
     /// The normalised Phong lobe `(s + 2)/(2π) · max(0, cos)^s` for `cos = ω·ρ`.
     #[inline]
     pub fn phong(s: f32, cos: f32) -> f32 {

@@ -229,6 +229,42 @@ fn phong_lobe_at_normal_incidence_integrates_to_its_weight() -> anyhow::Result<(
     Ok(())
 }
 
+/// A sharp metal lobe (s = 2/0.3⁴ − 2 ≈ 245, held to the R = 16 cube's (2R/π)² ≈ 104) under
+/// an open sky: the row holds no subnormal entry (the lobe is read as zero below 2⁻¹⁰⁰ of its
+/// peak, `Shading::lobe_cutoff`, where `cos^s` would underflow through the subnormal range),
+/// `powf` runs only for the lights inside the cutoff, and the row still integrates the lobe
+/// as the f64 quadrature of the whole lobe does.
+#[test]
+fn a_sharp_lobe_leaves_no_subnormal_entries() -> anyhow::Result<()> {
+    let mut scene = Scene::new();
+    ground(
+        &mut scene,
+        1000.0,
+        Material::metal_rough([1.0, 1.0, 1.0], 1.0, 0.3),
+    );
+    let settings = looking(Vec3::new(0.0, 2.0, 0.0), Vec3::ZERO, 1, 1, 16, 10.0);
+    let baker = Baker::new(&scene, &settings)?;
+    assert!(baker.plan().glossy.on, "{}", baker.plan());
+    let row = all_rows(&baker);
+    let subnormal = row.iter().filter(|v| v.is_subnormal()).count();
+    assert_eq!(subnormal, 0, "{subnormal} subnormal entries");
+    let above = row.iter().filter(|&&v| v > 0.0).count();
+    let lit = baker.cubemap().lights() / 2;
+    assert!(
+        baker.phong_evaluations() > 0 && (baker.phong_evaluations() as usize) < lit,
+        "{} lobe evaluations for {lit} lights above the horizon ({above} non-zero)",
+        baker.phong_evaluations()
+    );
+    let s = (2.0 / 0.3f64.powi(4) - 2.0).min((2.0 * 16.0 / PI).powi(2));
+    let sum: f64 = row.iter().map(|&v| v as f64).sum();
+    let q = quadrature(&baker, |d| {
+        let c = d.y.max(0.0);
+        (s + 2.0) / (2.0 * PI) * c.powf(s) * c
+    });
+    assert!((sum - q).abs() < 1e-4 * q, "bake {sum} vs quadrature {q}");
+    Ok(())
+}
+
 /// The sharpest lobe the issue asks for: s = 10⁴ (roughness 0.1189), on a cube fine enough to
 /// keep it (R = 160: s_max = (2R/π)² ≈ 1.04·10⁴). The f32 bake must match the f64 quadrature of
 /// the same lobe, and integrate to 1 up to the midpoint error — no overflow of (s+2)/(2π), no
