@@ -52,7 +52,7 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::linalg::{matmul, par};
+use crate::linalg::{gather_rows, matmul, par};
 use crate::rows::fetch_rows;
 
 use crate::{CompressError, TransportSource};
@@ -1181,11 +1181,6 @@ impl TransportSource for CachedRows<'_> {
 /// The columns `cols` of `m`.
 pub(crate) fn gather_cols(m: MatRef<'_, f64>, cols: &[usize]) -> Mat<f64> {
     Mat::from_fn(m.nrows(), cols.len(), |i, j| m[(i, cols[j])])
-}
-
-/// The rows `rows` of `m`.
-pub(crate) fn gather_rows(m: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
-    Mat::from_fn(rows.len(), m.ncols(), |i, j| m[(rows[i], j)])
 }
 
 /// An `l`-row matrix with row `rows[i]` = row `i` of `m` and zeros elsewhere.

@@ -142,7 +142,7 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let p = x.nrows();
     // Scale to unit max entry so the Gram matrix neither overflows nor underflows.
     let scale = x.norm_max();
-    let xs = Mat::from_fn(p, x.ncols(), |i, j| x[(i, j)] / scale);
+    let xs = divided(x, scale);
     let g = matmul(xs.as_ref(), xs.as_ref().transpose());
     let evd = g
         .self_adjoint_eigen(Side::Lower)
@@ -162,7 +162,7 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     }
     let norms: Vec<f64> = sq.iter().map(|&s2| s2.sqrt() * scale).collect();
     let order = descending(&norms);
-    let u = Mat::from_fn(p, p, |i, j| vecs[(i, order[j])]);
+    let u = columns(vecs, &order);
     let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
     let tails = tails_of(&sigma);
     Ok(Spectrum { u, sigma, tails })
@@ -209,7 +209,7 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
         return factor(x, FactorPath::Auto);
     }
     let scale = x.norm_max();
-    let xs = Mat::from_fn(p, n, |i, j| x[(i, j)] / scale);
+    let xs = divided(x, scale);
     let g = matmul(xs.as_ref().transpose(), xs.as_ref());
     let evd = g
         .self_adjoint_eigen(Side::Lower)
@@ -228,10 +228,17 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
     if tails[kept] > floor {
         return factor(x, FactorPath::Auto);
     }
-    let u = Mat::from_fn(p, kept, |i, j| {
-        let k = order[j];
-        w[(i, k)] / norms[k]
-    });
+    let mut u = columns(w.as_ref(), &order[..kept]);
+    for (j, col) in u.col_iter_mut().enumerate() {
+        let norm = norms[order[j]];
+        for v in col
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut()
+        {
+            *v /= norm;
+        }
+    }
     Ok(Spectrum {
         u,
         sigma: sigma[..kept].to_vec(),
@@ -276,7 +283,7 @@ pub(crate) fn energies(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
     if p == 0 || n == 0 || scale == 0.0 {
         return Ok(vec![0.0; p.min(n)]);
     }
-    let xs = Mat::from_fn(p, n, |i, j| x[(i, j)] / scale);
+    let xs = divided(x, scale);
     let g = if p <= n {
         matmul(xs.as_ref(), xs.as_ref().transpose())
     } else {
@@ -303,7 +310,7 @@ pub(crate) fn descending_eigenvalues(
 
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let scale = x.norm_max();
-    let xs = Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)] / scale);
+    let xs = divided(x, scale);
     let (u, s) = match xs.thin_svd() {
         Ok(svd) => (svd.U().to_owned(), svd.S().column_vector().to_owned()),
         // faer's thin SVD can fail to converge on tall, numerically low-rank blocks (a real
@@ -335,9 +342,67 @@ fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), Compress
     Ok((u, svd.S().column_vector().to_owned()))
 }
 
-/// Copies rows `rows` of `x` into a new matrix.
+/// Copies rows `rows` of `x` into a new matrix, column by column (an element-wise `from_fn`
+/// with its bounds-checked indexing took 5 % of the tile pass's samples, in the quadtree's
+/// gathers alone).
 pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
-    Mat::from_fn(rows.len(), x.ncols(), |i, j| x[(rows[i], j)])
+    let mut out = Mat::<f64>::zeros(rows.len(), x.ncols());
+    for (j, col) in out.col_iter_mut().enumerate() {
+        let to = col
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut();
+        let src = x.col(j);
+        match src.try_as_col_major() {
+            Some(s) => {
+                let s = s.as_slice();
+                for (d, &r) in to.iter_mut().zip(rows) {
+                    *d = s[r];
+                }
+            }
+            None => {
+                for (d, &r) in to.iter_mut().zip(rows) {
+                    *d = src[r];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `x / scale`, element by element (the same divisions as an element-wise `from_fn`, column by
+/// column).
+pub(crate) fn divided(x: MatRef<'_, f64>, scale: f64) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(x.nrows(), x.ncols());
+    for (j, col) in out.col_iter_mut().enumerate() {
+        let to = col
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut();
+        let src = x.col(j);
+        match src.try_as_col_major() {
+            Some(s) => {
+                for (d, &v) in to.iter_mut().zip(s.as_slice()) {
+                    *d = v / scale;
+                }
+            }
+            None => {
+                for (d, v) in to.iter_mut().zip(src.iter()) {
+                    *d = *v / scale;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The columns `order[j]` of `m`, in that order.
+fn columns(m: MatRef<'_, f64>, order: &[usize]) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(m.nrows(), order.len());
+    for (j, mut col) in out.col_iter_mut().enumerate() {
+        col.copy_from(m.col(order[j]));
+    }
+    out
 }
 
 /// Row-major f32 copy of the first `k` columns of `m`.
