@@ -346,52 +346,44 @@ fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), Compress
 /// with its bounds-checked indexing took 5 % of the tile pass's samples, in the quadtree's
 /// gathers alone).
 pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
-    let mut out = Mat::<f64>::zeros(rows.len(), x.ncols());
-    for (j, col) in out.col_iter_mut().enumerate() {
-        let to = col
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut();
-        let src = x.col(j);
-        match src.try_as_col_major() {
-            Some(s) => {
-                let s = s.as_slice();
-                for (d, &r) in to.iter_mut().zip(rows) {
-                    *d = s[r];
-                }
-            }
-            None => {
-                for (d, &r) in to.iter_mut().zip(rows) {
-                    *d = src[r];
-                }
-            }
+    map_columns(x, rows.len(), |src, to| {
+        for (d, &r) in to.iter_mut().zip(rows) {
+            *d = src[r];
         }
-    }
-    out
+    })
 }
 
 /// `x / scale`, element by element (the same divisions as an element-wise `from_fn`, column by
 /// column).
 pub(crate) fn divided(x: MatRef<'_, f64>, scale: f64) -> Mat<f64> {
-    let mut out = Mat::<f64>::zeros(x.nrows(), x.ncols());
+    map_columns(x, x.nrows(), |src, to| {
+        for (d, &v) in to.iter_mut().zip(src) {
+            *d = v / scale;
+        }
+    })
+}
+
+/// A `rows × x.ncols()` matrix whose column `j` is written by `fill(column j of x, column j)`,
+/// both as contiguous slices (a strided `x` is copied first).
+fn map_columns(x: MatRef<'_, f64>, rows: usize, fill: impl Fn(&[f64], &mut [f64])) -> Mat<f64> {
+    let owned;
+    let x = match x.try_as_col_major() {
+        Some(c) => c,
+        None => {
+            owned = x.to_owned();
+            owned
+                .as_ref()
+                .try_as_col_major()
+                .expect("an owned matrix is column-major")
+        }
+    };
+    let mut out = Mat::<f64>::zeros(rows, x.ncols());
     for (j, col) in out.col_iter_mut().enumerate() {
         let to = col
             .try_as_col_major_mut()
             .expect("contiguous")
             .as_slice_mut();
-        let src = x.col(j);
-        match src.try_as_col_major() {
-            Some(s) => {
-                for (d, &v) in to.iter_mut().zip(s.as_slice()) {
-                    *d = v / scale;
-                }
-            }
-            None => {
-                for (d, v) in to.iter_mut().zip(src.iter()) {
-                    *d = *v / scale;
-                }
-            }
-        }
+        fill(x.col(j).as_slice(), to);
     }
     out
 }
