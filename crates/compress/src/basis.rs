@@ -750,10 +750,20 @@ impl Op32 {
         };
         let scale = 2f64.powi(-exponent);
         let floor = 2f64.powi(-60);
-        let m = Mat::from_fn(a.nrows(), a.ncols(), |i, j| {
-            let v = a[(i, j)] * scale;
-            if v.abs() < floor { 0.0 } else { v as f32 }
-        });
+        let mut m = Mat::<f32>::zeros(a.nrows(), a.ncols());
+        m.as_mut()
+            .par_col_iter_mut()
+            .enumerate()
+            .for_each(|(j, col)| {
+                let to = col
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
+                for (d, &v) in to.iter_mut().zip(a.col(j).iter()) {
+                    let v = v * scale;
+                    *d = if v.abs() < floor { 0.0 } else { v as f32 };
+                }
+            });
         Op32 {
             a: m,
             unscale: 2f64.powi(exponent),
@@ -765,18 +775,37 @@ impl Op32 {
     fn apply(&self, q: MatRef<'_, f64>) -> Mat<f64> {
         let floor = 2f64.powi(-60);
         let norms: Vec<f64> = (0..q.ncols()).map(|j| q.col(j).norm_l2()).collect();
-        let q32 = Mat::from_fn(q.nrows(), q.ncols(), |i, j| {
-            let v = if norms[j] > 0.0 {
-                q[(i, j)] / norms[j]
-            } else {
-                0.0
-            };
-            if v.abs() < floor { 0.0 } else { v as f32 }
-        });
+        let mut q32 = Mat::<f32>::zeros(q.nrows(), q.ncols());
+        q32.as_mut()
+            .par_col_iter_mut()
+            .enumerate()
+            .for_each(|(j, col)| {
+                let to = col
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
+                let inv = if norms[j] > 0.0 { 1.0 / norms[j] } else { 0.0 };
+                for (d, &v) in to.iter_mut().zip(q.col(j).iter()) {
+                    let v = v * inv;
+                    *d = if v.abs() < floor { 0.0 } else { v as f32 };
+                }
+            });
         let y = matmul32(self.a.as_ref(), q32.as_ref());
-        Mat::from_fn(y.nrows(), y.ncols(), |i, j| {
-            y[(i, j)] as f64 * self.unscale * norms[j]
-        })
+        let mut out = Mat::<f64>::zeros(y.nrows(), y.ncols());
+        out.as_mut()
+            .par_col_iter_mut()
+            .enumerate()
+            .for_each(|(j, col)| {
+                let to = col
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
+                let back = self.unscale * norms[j];
+                for (d, &v) in to.iter_mut().zip(y.col(j).iter()) {
+                    *d = v as f64 * back;
+                }
+            });
+        out
     }
 }
 
@@ -1186,9 +1215,13 @@ pub(crate) fn gather_cols(m: MatRef<'_, f64>, cols: &[usize]) -> Mat<f64> {
 /// An `l`-row matrix with row `rows[i]` = row `i` of `m` and zeros elsewhere.
 fn scatter_rows(m: MatRef<'_, f64>, rows: &[usize], l: usize) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(l, m.ncols());
-    for (i, &r) in rows.iter().enumerate() {
-        for j in 0..m.ncols() {
-            out[(r, j)] = m[(i, j)];
+    for (j, col) in out.col_iter_mut().enumerate() {
+        let to = col
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut();
+        for (&r, &v) in rows.iter().zip(m.col(j).iter()) {
+            to[r] = v;
         }
     }
     out
