@@ -749,21 +749,7 @@ impl Op32 {
             0
         };
         let scale = 2f64.powi(-exponent);
-        let floor = 2f64.powi(-60);
-        let mut m = Mat::<f32>::zeros(a.nrows(), a.ncols());
-        m.as_mut()
-            .par_col_iter_mut()
-            .enumerate()
-            .for_each(|(j, col)| {
-                let to = col
-                    .try_as_col_major_mut()
-                    .expect("contiguous")
-                    .as_slice_mut();
-                for (d, &v) in to.iter_mut().zip(a.col(j).iter()) {
-                    let v = v * scale;
-                    *d = if v.abs() < floor { 0.0 } else { v as f32 };
-                }
-            });
+        let m = to_f32_floored(a, |_| scale);
         Op32 {
             a: m,
             unscale: 2f64.powi(exponent),
@@ -773,40 +759,46 @@ impl Op32 {
     /// `A q` with `q`'s columns scaled to unit length and back (the span is what a power step
     /// keeps; the scaling keeps the f32 products normal).
     fn apply(&self, q: MatRef<'_, f64>) -> Mat<f64> {
-        let floor = 2f64.powi(-60);
         let norms: Vec<f64> = (0..q.ncols()).map(|j| q.col(j).norm_l2()).collect();
-        let mut q32 = Mat::<f32>::zeros(q.nrows(), q.ncols());
-        q32.as_mut()
-            .par_col_iter_mut()
-            .enumerate()
-            .for_each(|(j, col)| {
-                let to = col
-                    .try_as_col_major_mut()
-                    .expect("contiguous")
-                    .as_slice_mut();
-                let inv = if norms[j] > 0.0 { 1.0 / norms[j] } else { 0.0 };
-                for (d, &v) in to.iter_mut().zip(q.col(j).iter()) {
-                    let v = v * inv;
-                    *d = if v.abs() < floor { 0.0 } else { v as f32 };
-                }
-            });
+        let inv: Vec<f64> = norms
+            .iter()
+            .map(|&n| if n > 0.0 { 1.0 / n } else { 0.0 })
+            .collect();
+        let q32 = to_f32_floored(q, |j| inv[j]);
         let y = matmul32(self.a.as_ref(), q32.as_ref());
-        let mut out = Mat::<f64>::zeros(y.nrows(), y.ncols());
-        out.as_mut()
-            .par_col_iter_mut()
-            .enumerate()
-            .for_each(|(j, col)| {
-                let to = col
-                    .try_as_col_major_mut()
-                    .expect("contiguous")
-                    .as_slice_mut();
-                let back = self.unscale * norms[j];
-                for (d, &v) in to.iter_mut().zip(y.col(j).iter()) {
-                    *d = v as f64 * back;
-                }
-            });
-        out
+        map_cols_par(y.as_ref(), |j, v| v as f64 * (self.unscale * norms[j]))
     }
+}
+
+/// `a` with column `j` multiplied by `scale(j)`, in f32, entries below 2⁻⁶⁰ set to zero (see
+/// [`Op32`]).
+fn to_f32_floored(a: MatRef<'_, f64>, scale: impl Fn(usize) -> f64 + Sync) -> Mat<f32> {
+    let floor = 2f64.powi(-60);
+    map_cols_par(a, |j, v| {
+        let v = v * scale(j);
+        if v.abs() < floor { 0.0 } else { v as f32 }
+    })
+}
+
+/// `f(j, a[(i, j)])` for every entry, column by column in parallel.
+fn map_cols_par<S: Copy + Sync, D: faer::traits::ComplexField + Send>(
+    a: MatRef<'_, S>,
+    f: impl Fn(usize, S) -> D + Sync,
+) -> Mat<D> {
+    let mut m = Mat::<D>::zeros(a.nrows(), a.ncols());
+    m.as_mut()
+        .par_col_iter_mut()
+        .enumerate()
+        .for_each(|(j, col)| {
+            let to = col
+                .try_as_col_major_mut()
+                .expect("contiguous")
+                .as_slice_mut();
+            for (d, &v) in to.iter_mut().zip(a.col(j).iter()) {
+                *d = f(j, v);
+            }
+        });
+    m
 }
 
 fn matmul32(a: MatRef<'_, f32>, b: MatRef<'_, f32>) -> Mat<f32> {
