@@ -52,7 +52,7 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::linalg::{gather_rows, matmul, par};
+use crate::linalg::{gather_rows, map_columns, matmul, par};
 use crate::rows::fetch_rows;
 
 use crate::{CompressError, TransportSource};
@@ -766,7 +766,12 @@ impl Op32 {
             .collect();
         let q32 = to_f32_floored(q, |j| inv[j]);
         let y = matmul32(self.a.as_ref(), q32.as_ref());
-        map_cols_par(y.as_ref(), |j, v| v as f64 * (self.unscale * norms[j]))
+        map_columns(y.as_ref(), y.nrows(), true, |j, src, to| {
+            let back = self.unscale * norms[j];
+            for (d, &v) in to.iter_mut().zip(src) {
+                *d = v as f64 * back;
+            }
+        })
     }
 }
 
@@ -774,31 +779,13 @@ impl Op32 {
 /// [`Op32`]).
 fn to_f32_floored(a: MatRef<'_, f64>, scale: impl Fn(usize) -> f64 + Sync) -> Mat<f32> {
     let floor = 2f64.powi(-60);
-    map_cols_par(a, |j, v| {
-        let v = v * scale(j);
-        if v.abs() < floor { 0.0 } else { v as f32 }
+    map_columns(a, a.nrows(), true, |j, src, to| {
+        let s = scale(j);
+        for (d, &v) in to.iter_mut().zip(src) {
+            let v = v * s;
+            *d = if v.abs() < floor { 0.0 } else { v as f32 };
+        }
     })
-}
-
-/// `f(j, a[(i, j)])` for every entry, column by column in parallel.
-fn map_cols_par<S: Copy + Sync, D: faer::traits::ComplexField + Send>(
-    a: MatRef<'_, S>,
-    f: impl Fn(usize, S) -> D + Sync,
-) -> Mat<D> {
-    let mut m = Mat::<D>::zeros(a.nrows(), a.ncols());
-    m.as_mut()
-        .par_col_iter_mut()
-        .enumerate()
-        .for_each(|(j, col)| {
-            let to = col
-                .try_as_col_major_mut()
-                .expect("contiguous")
-                .as_slice_mut();
-            for (d, &v) in to.iter_mut().zip(a.col(j).iter()) {
-                *d = f(j, v);
-            }
-        });
-    m
 }
 
 fn matmul32(a: MatRef<'_, f32>, b: MatRef<'_, f32>) -> Mat<f32> {

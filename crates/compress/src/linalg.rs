@@ -342,11 +342,11 @@ fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), Compress
     Ok((u, svd.S().column_vector().to_owned()))
 }
 
-/// Copies rows `rows` of `x` into a new matrix, column by column (an element-wise `from_fn`
-/// with its bounds-checked indexing took 5 % of the tile pass's samples, in the quadtree's
-/// gathers alone).
+/// Copies rows `rows` of `x` into a new matrix, column by column (element-wise `from_fn`
+/// copies, with their bounds-checked indexing, took 6 % of the tile pass's samples, the
+/// quadtree's row gathers 3.5 %).
 pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
-    map_columns(x, rows.len(), |src, to| {
+    map_columns(x, rows.len(), false, |_, src, to| {
         for (d, &r) in to.iter_mut().zip(rows) {
             *d = src[r];
         }
@@ -356,16 +356,26 @@ pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
 /// `x / scale`, element by element (the same divisions as an element-wise `from_fn`, column by
 /// column).
 pub(crate) fn divided(x: MatRef<'_, f64>, scale: f64) -> Mat<f64> {
-    map_columns(x, x.nrows(), |src, to| {
+    map_columns(x, x.nrows(), false, |_, src, to| {
         for (d, &v) in to.iter_mut().zip(src) {
             *d = v / scale;
         }
     })
 }
 
-/// A `rows × x.ncols()` matrix whose column `j` is written by `fill(column j of x, column j)`,
-/// both as contiguous slices (a strided `x` is copied first).
-fn map_columns(x: MatRef<'_, f64>, rows: usize, fill: impl Fn(&[f64], &mut [f64])) -> Mat<f64> {
+/// A `rows × x.ncols()` matrix whose column `j` is written by `fill(j, column j of x, column
+/// j)`, both as contiguous slices (a strided `x` is copied first); the columns in parallel
+/// with `parallel` (for large matrices outside the tile pass's parallel tiles).
+pub(crate) fn map_columns<S, D>(
+    x: MatRef<'_, S>,
+    rows: usize,
+    parallel: bool,
+    fill: impl Fn(usize, &[S], &mut [D]) + Sync,
+) -> Mat<D>
+where
+    S: faer::traits::ComplexField + Sync,
+    D: faer::traits::ComplexField + Send,
+{
     let owned;
     let x = match x.try_as_col_major() {
         Some(c) => c,
@@ -377,13 +387,19 @@ fn map_columns(x: MatRef<'_, f64>, rows: usize, fill: impl Fn(&[f64], &mut [f64]
                 .expect("an owned matrix is column-major")
         }
     };
-    let mut out = Mat::<f64>::zeros(rows, x.ncols());
-    for (j, col) in out.col_iter_mut().enumerate() {
+    let mut out = Mat::<D>::zeros(rows, x.ncols());
+    let write = |(j, col): (usize, faer::ColMut<'_, D>)| {
         let to = col
             .try_as_col_major_mut()
             .expect("contiguous")
             .as_slice_mut();
-        fill(x.col(j).as_slice(), to);
+        fill(j, x.col(j).as_slice(), to);
+    };
+    if parallel {
+        use rayon::prelude::*;
+        out.as_mut().par_col_iter_mut().enumerate().for_each(write);
+    } else {
+        out.col_iter_mut().enumerate().for_each(write);
     }
     out
 }
