@@ -212,6 +212,10 @@ pub(crate) struct BasisCache {
     /// The last Ritz basis (warm start) and the N chosen with it.
     warm: Option<(Mat<f64>, usize)>,
     history: Vec<[usize; 2]>,
+    /// The f32 partial Gram of [`add_gram_f32`], kept between batches: a fresh `a²` f32
+    /// matrix per batch (51 MB on the default scene, 16 batches) is allocated, zeroed and
+    /// faulted in each time.
+    gram_scratch: Vec<f32>,
     /// Time split.
     pub seconds: BasisSeconds,
     /// Work split.
@@ -246,6 +250,7 @@ impl BasisCache {
             lit: vec![false; lights],
             warm: None,
             history: Vec::new(),
+            gram_scratch: Vec::new(),
             seconds: BasisSeconds::default(),
             flops: BasisFlops::default(),
         }
@@ -442,7 +447,7 @@ impl BasisCache {
                     None => (0..a).collect(),
                 };
                 let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
-                add_gram_f32(g.as_mut(), fa, unscale, &at);
+                add_gram_f32(g.as_mut(), fa, unscale, &at, &mut self.gram_scratch);
                 self.flops.gram += (fit_idx.len() * a * a) as f64;
             }
             Fit::Gram(_) => {}
@@ -817,8 +822,15 @@ const GRAM_F32_ROWS: usize = 512;
 /// term of an entry has the entry's sign and each partial sum is accurate to about
 /// `√512 · 2⁻²⁴ ≈ 1.4·10⁻⁶` of the entry itself (of the largest entry for signed rows). `f`
 /// must be scaled so that its products neither overflow nor leave the normal range (see
-/// `add_rows`).
-fn add_gram_f32(g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64, at: &[usize]) {
+/// `add_rows`). `scratch` holds the partial products (grown to `w²` as needed; its contents
+/// do not matter).
+fn add_gram_f32(
+    g: faer::MatMut<'_, f64>,
+    f: MatRef<'_, f32>,
+    unscale: f64,
+    at: &[usize],
+    scratch: &mut Vec<f32>,
+) {
     let w = f.ncols();
     debug_assert_eq!(at.len(), w);
     debug_assert!(at.windows(2).all(|p| p[0] < p[1]));
@@ -828,7 +840,11 @@ fn add_gram_f32(g: faer::MatMut<'_, f64>, f: MatRef<'_, f32>, unscale: f64, at: 
     }
     // Whether `at` is a run of consecutive positions (the batch reaches every lit light).
     let run = at.last().is_none_or(|&last| last + 1 - at[0] == w);
-    let mut part = Mat::<f32>::zeros(w, w);
+    if scratch.len() < w * w {
+        scratch.resize(w * w, 0.0);
+    }
+    // Only the lower triangle is written (every entry of it) and read.
+    let mut part = faer::MatMut::from_column_major_slice_mut(&mut scratch[..w * w], w, w);
     let mut g = g;
     let mut r = 0;
     while r < f.nrows() {
@@ -1428,7 +1444,9 @@ mod tests {
                 (w, (0..w).collect())
             };
             let mut g = Mat::<f64>::from_fn(size, size, |i, j| if i < j { 7.0 } else { 0.0 });
-            add_gram_f32(g.as_mut(), f32m, 1.0, &at);
+            // Stale contents (NaN) must not matter: only the lower triangle is read, once written.
+            let mut scratch = vec![f32::NAN; w * w + 3];
+            add_gram_f32(g.as_mut(), f32m, 1.0, &at, &mut scratch);
             for c in 0..size {
                 for i in 0..size {
                     if i < c {
