@@ -67,7 +67,8 @@ pub(crate) struct GlobalBasis {
     pub sample: Vec<u32>,
     /// `(P / s) Σ_sample ‖t‖²`: the estimate of `‖T‖²_F`.
     pub norm2_est: f64,
-    /// The global loss estimate: on the held-out rows, or in-sample (optimistic).
+    /// The global loss estimate: on the held-out rows, or in-sample (optimistic); NaN where
+    /// [`global_basis`] was told the basis does not need one.
     pub loss2_est: f64,
     /// `[sample rows, N]` for every sample size evaluated (0: no N met the target).
     pub n_by_sample: Vec<[usize; 2]>,
@@ -984,7 +985,9 @@ fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> 
 
 /// Fits the global basis to the cached sample grown to `sample_rows` active pixels (see the
 /// module doc for the route and the choice of N). `progress(rows, of)` is told the sample
-/// rows fetched so far and those of the sample being reached.
+/// rows fetched so far and those of the sample being reached. The global loss is estimated
+/// only where `wants_loss` says the basis needs it (`loss2_est` is NaN otherwise): a sample
+/// that will be grown for N's stability is not used for anything else.
 pub(crate) fn global_basis(
     cache: &mut BasisCache,
     source: &dyn TransportSource,
@@ -992,6 +995,7 @@ pub(crate) fn global_basis(
     energy: f64,
     held_out: bool,
     progress: &dyn Fn(usize, usize),
+    wants_loss: &dyn Fn(&GlobalBasis) -> bool,
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
     let p = cache.active.len();
@@ -1039,33 +1043,35 @@ pub(crate) fn global_basis(
     let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
     let gram = matmul(v.as_ref().transpose(), v.as_ref());
 
-    // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
-    // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
-    let t0 = Instant::now();
     let s = cache.sample.len();
     let norm2_all = cache.norm2_fit + cache.norm2_hold;
-    let norm2_est = norm2_all * p as f64 / s as f64;
     let (support, v_support) = GlobalBasis::support_of(v.as_ref());
-    let loss2_est = if cv {
-        let x = cache.hold_times(&support, v_support.as_ref());
-        let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), gram.as_ref());
-        loss2 * p as f64 / cache.hold_rows as f64
-    } else {
-        in_sample_loss2(cache, v.as_ref(), gram.as_ref()) * p as f64 / s as f64
-    };
-    cache.seconds.choose += t0.elapsed().as_secs_f64();
-
-    Ok(GlobalBasis {
+    let mut basis = GlobalBasis {
         v,
         gram,
         sample: cache.sample.clone(),
-        norm2_est,
-        loss2_est,
+        norm2_est: norm2_all * p as f64 / s as f64,
+        loss2_est: f64::NAN,
         n_by_sample: cache.history.clone(),
         held_out: cv,
         support,
         v_support,
-    })
+    };
+    // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
+    // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
+    if wants_loss(&basis) {
+        let t0 = Instant::now();
+        let b = &basis;
+        basis.loss2_est = if cv {
+            let x = cache.hold_times(&b.support, b.v_support.as_ref());
+            let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), b.gram.as_ref());
+            loss2 * p as f64 / cache.hold_rows as f64
+        } else {
+            in_sample_loss2(cache, b.v.as_ref(), b.gram.as_ref()) * p as f64 / s as f64
+        };
+        cache.seconds.choose += t0.elapsed().as_secs_f64();
+    }
+    Ok(basis)
 }
 
 /// `Σ_sampled ‖t (I − V Vᵀ)‖²` for any `V` with Gram `G = VᵀV`, from the cached fit and
@@ -1538,7 +1544,8 @@ mod tests {
         let fit = |cap: usize| {
             let mut c = BasisCache::new(&active, l, 5);
             c.row_cache_max = cap;
-            let b = global_basis(&mut c, &src, 2200, 0.999, true, &|_, _| {}).expect("basis");
+            let b = global_basis(&mut c, &src, 2200, 0.999, true, &|_, _| {}, &|_| true)
+                .expect("basis");
             (c, b)
         };
         let (all, b_all) = fit(usize::MAX);

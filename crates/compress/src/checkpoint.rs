@@ -583,7 +583,13 @@ pub(crate) struct Attempt<'a> {
 }
 
 impl<'a> Attempt<'a> {
-    pub(crate) fn load_basis(&self, lights: usize) -> Option<GlobalBasis> {
+    /// The saved basis, or `None` (fit it again) where there is none, it is damaged, or it
+    /// has no loss estimate and `wants_loss` says it needs one.
+    pub(crate) fn load_basis(
+        &self,
+        lights: usize,
+        wants_loss: &dyn Fn(&GlobalBasis) -> bool,
+    ) -> Option<GlobalBasis> {
         let path = self.dir.join("basis.bin");
         let b = self.ck.load(&path, KIND_BASIS, |d| {
             let v = d.mat()?;
@@ -600,7 +606,7 @@ impl<'a> Attempt<'a> {
             ensure(v.nrows() == lights && n > 0, "basis shape")?;
             ensure(gram.nrows() == n && gram.ncols() == n, "Gram shape")?;
             let (support, v_support) = GlobalBasis::support_of(v.as_ref());
-            Ok(GlobalBasis {
+            let b = GlobalBasis {
                 v,
                 gram,
                 sample,
@@ -610,7 +616,9 @@ impl<'a> Attempt<'a> {
                 held_out,
                 support,
                 v_support,
-            })
+            };
+            ensure(!b.loss2_est.is_nan() || !wants_loss(&b), "no loss estimate")?;
+            Ok(b)
         })?;
         self.ck.lock().basis_reused += 1;
         self.ck

@@ -240,7 +240,14 @@ fn compress_once(
         total: settings.sample_rows.min(big_p),
     });
     let t0 = Instant::now();
-    let basis = match saved.as_ref().and_then(|a| a.load_basis(l)) {
+    // A basis whose sample is grown for N's stability (checked below) needs no loss estimate.
+    let grows = |b: &GlobalBasis| {
+        b.held_out
+            && b.sample.len() < STABLE_SAMPLE_MAX
+            && !n_is_stable(&b.n_by_sample, settings.n_stable)
+    };
+    let wants_loss = |b: &GlobalBasis| !grows(b);
+    let basis = match saved.as_ref().and_then(|a| a.load_basis(l, &wants_loss)) {
         Some(b) => b,
         None => {
             let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
@@ -263,6 +270,7 @@ fn compress_once(
                     energy,
                     settings.energy.is_none(),
                     &rows_done,
+                    &|_| false,
                 )?;
             }
             let b = global_basis(
@@ -272,6 +280,7 @@ fn compress_once(
                 energy,
                 settings.energy.is_none(),
                 &rows_done,
+                &wants_loss,
             )?;
             if let Some(a) = &saved {
                 a.save_basis(&b);
@@ -307,6 +316,14 @@ fn compress_once(
         done: basis.sample.len(),
         total: basis.sample.len(),
     });
+    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
+    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
+    // also before the expensive pass. The held-out flag says the sample is not every row.
+    // (Checked before the budget, which would only ask for the same larger sample: a too
+    // small budget retries with a doubled sample too, whenever rows are held out.)
+    if grows(&basis) {
+        return Ok(None);
+    }
     let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
     if settings.energy.is_some() && budget_est < -1e-12 * basis.norm2_est {
         return Err(no_budget(
@@ -323,15 +340,6 @@ fn compress_once(
             basis.norm2_est,
             settings.tolerance,
         ));
-    }
-    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
-    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
-    // also before the expensive pass. The held-out flag says the sample is not every row.
-    if basis.held_out
-        && basis.sample.len() < STABLE_SAMPLE_MAX
-        && !n_is_stable(&basis.n_by_sample, settings.n_stable)
-    {
-        return Ok(None);
     }
     let tau_est = budget_est.max(0.0) / big_p as f64;
     let timers = Timers::default();
