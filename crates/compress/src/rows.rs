@@ -143,25 +143,24 @@ pub(crate) fn project(
         let support = &basis.support;
         let runs = lit_runs(&rows, l, chunk.len(), support);
         let width: usize = runs.iter().map(|r| r.1 - r.0).sum();
-        let mut t = Mat::<f64>::zeros(chunk.len(), width);
-        let mut off = 0;
-        for &(a, b) in &runs {
-            for k in a..b {
-                let j = support[k];
-                let col = t.col_mut(off + k - a);
-                for (i, v) in col.iter_mut().enumerate() {
-                    *v = rows[i * l + j] as f64;
-                }
-            }
-            off += b - a;
+        // Row-major, row by row: the reads go along each fetched row (a column-major copy
+        // reads `rows` with a stride of `l`).
+        let lit: Vec<usize> = runs
+            .iter()
+            .flat_map(|&(a, b)| support[a..b].iter().copied())
+            .collect();
+        let mut t_data = Vec::with_capacity(chunk.len() * width);
+        for row in rows.chunks_exact(l).take(chunk.len()) {
+            t_data.extend(lit.iter().map(|&j| row[j] as f64));
         }
+        let t = MatRef::from_row_major_slice(&t_data, chunk.len(), width);
         let mut xc = x.as_mut().subrows_mut(c * CHUNK, chunk.len());
         let mut off = 0;
         for &(a, b) in &runs {
             faer::linalg::matmul::matmul(
                 xc.as_mut(),
                 Accum::Add,
-                t.as_ref().subcols(off, b - a),
+                t.subcols(off, b - a),
                 basis.v_support.as_ref().subrows(a, b - a),
                 1.0,
                 par(),
