@@ -213,9 +213,10 @@ pub(crate) struct BasisCache {
     /// The last Ritz basis (warm start) and the N chosen with it.
     warm: Option<(Mat<f64>, usize)>,
     history: Vec<[usize; 2]>,
-    /// The f32 partial Gram of [`add_gram_f32`], kept between batches: a fresh `a²` f32
-    /// matrix per batch (51 MB on the default scene, 16 batches) is allocated, zeroed and
-    /// faulted in each time.
+    /// The f32 partial Gram of [`add_gram_f32`], kept between the batches of one growth of
+    /// the sample (a fresh `a²` f32 matrix per batch, 51 MB on the default scene, was
+    /// allocated, zeroed and faulted in 16 times); freed before each eigen problem, whose
+    /// operator copies would otherwise sit beside it at the peak.
     gram_scratch: Vec<f32>,
     /// Time split.
     pub seconds: BasisSeconds,
@@ -597,6 +598,7 @@ impl BasisCache {
     /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
     /// Returns the basis (`l × N`, orthonormal) and `N`.
     fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
+        self.gram_scratch = Vec::new();
         let l = self.lights;
         let rows_in_op = if cv {
             self.fit_rows
