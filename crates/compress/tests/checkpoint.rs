@@ -365,3 +365,47 @@ fn a_failed_save_stops_saving_but_not_the_run() {
     let e = st.write_error.expect("the failure is reported");
     assert!(e.contains("basis.bin"), "{e}");
 }
+
+#[test]
+fn a_resume_from_a_sample_grown_for_n_stability_matches() {
+    // At 64 rows (held out: a fifth) N moves by more than 10 % with the doubling, so the first
+    // attempts are grown for N's stability; their saved bases carry no loss estimate, which a
+    // resume must not need.
+    let src = scene(48, 48, 4);
+    let s = CompressSettings {
+        sample_rows: 64,
+        tile: 16,
+        ..Default::default()
+    };
+    let (m, r) = compress(&src, &s, &|_| {}).unwrap();
+    let ns = &r.n_by_sample;
+    assert!(
+        ns.len() >= 2 && ns[0][0] >= 64 && ns[1][1].abs_diff(ns[0][1]) * 10 > ns[0][1],
+        "the test needs a retry for N's stability: {ns:?}"
+    );
+    let want = m.to_bytes();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("n");
+    let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), false).unwrap();
+    same(&run(&src, &s, &ck).unwrap(), &want, "checkpointed");
+    let mut attempts: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    attempts.sort_by_key(|p| {
+        p.file_name().unwrap().to_string_lossy()[1..]
+            .parse::<usize>()
+            .unwrap()
+    });
+    assert_eq!(attempts.len(), r.sample_retries + 1);
+    // Killed after the first attempt's basis was saved.
+    for a in &attempts[1..] {
+        std::fs::remove_dir_all(a).unwrap();
+    }
+    let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), true).unwrap();
+    same(&run(&src, &s, &ck).unwrap(), &want, "resumed");
+    let st = ck.stats();
+    assert_eq!(st.basis_reused, 1);
+    assert!(st.damaged.is_empty(), "{:?}", st.damaged);
+}
