@@ -1169,6 +1169,28 @@ fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
 pub(crate) struct CachedRows<'a> {
     pub inner: &'a dyn TransportSource,
     pub cache: Option<&'a BasisCache>,
+    pub stash: RowStash,
+}
+
+/// Unsampled rows traced for the μ estimate (its patches around sample points: ~1000 rows of
+/// the default scene), kept until the pass over the tiles asks for them once more, so that they
+/// are traced once. While `keeping`, traced rows are kept and kept ones are copied; after it,
+/// a kept row is handed out once and dropped.
+#[derive(Default)]
+pub(crate) struct RowStash {
+    rows: std::sync::Mutex<HashMap<u32, Vec<f32>>>,
+    keeping: std::sync::atomic::AtomicBool,
+}
+
+impl RowStash {
+    /// Starts or stops keeping traced rows.
+    pub(crate) fn keep(&self, on: bool) {
+        self.keeping.store(on, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn rows(&self) -> std::sync::MutexGuard<'_, HashMap<u32, Vec<f32>>> {
+        self.rows.lock().unwrap_or_else(|e| e.into_inner())
+    }
 }
 
 impl TransportSource for CachedRows<'_> {
@@ -1195,15 +1217,47 @@ impl TransportSource for CachedRows<'_> {
                 missing.push(k);
             }
         }
-        if missing.len() == pixels.len() {
-            return self.inner.rows(pixels, out);
+        let keeping = self
+            .stash
+            .keeping
+            .load(std::sync::atomic::Ordering::Relaxed);
+        {
+            let mut kept = self.stash.rows();
+            if !kept.is_empty() {
+                missing.retain(|&k| {
+                    let p = pixels[k];
+                    let row = if keeping {
+                        kept.get(&p).cloned()
+                    } else {
+                        kept.remove(&p)
+                    };
+                    match row {
+                        Some(r) => {
+                            out[k * l..(k + 1) * l].copy_from_slice(&r);
+                            false
+                        }
+                        None => true,
+                    }
+                });
+            }
         }
-        if !missing.is_empty() {
-            let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
+        if missing.len() == pixels.len() {
+            self.inner.rows(pixels, out)?;
+        } else {
             let mut buf = vec![0.0f32; wanted.len() * l];
             self.inner.rows(&wanted, &mut buf)?;
             for (m, &k) in missing.iter().enumerate() {
                 out[k * l..(k + 1) * l].copy_from_slice(&buf[m * l..(m + 1) * l]);
+            }
+        }
+        if keeping {
+            let mut kept = self.stash.rows();
+            for &k in &missing {
+                kept.insert(pixels[k], out[k * l..(k + 1) * l].to_vec());
             }
         }
         Ok(())

@@ -33,6 +33,8 @@ const WORKSPACE: f64 = 3e6;
 ///   every tile, at most `2 P N` f32;
 /// - global PCA and CPCA: every projected row twice while they are gathered, then the
 ///   clustering's or the factorisation's copies and factors, `12 P N` in all (measured);
+/// - the μ estimate's patch rows that the sample did not hold (`l` f32 each, at most
+///   `mu_centres` patches of `min(tile, 32)²` pixels), kept until the pass reads them;
 /// - the model (`l N + 2 P N` f32 at most), written once the leaves are freed.
 pub fn memory_estimate(
     settings: &CompressSettings,
@@ -103,6 +105,9 @@ pub fn memory_estimate_for(
         }
     };
     let model = 4.0 * (l * n + 2.0 * p * n) + 8.0 * p;
-    let peak = cache + basis + fitting.max(pass + model);
+    // The μ estimate's unsampled patch rows, kept (f32) until the pass has read them.
+    let side = settings.tile.clamp(2, 32) as f64;
+    let stash = 4.0 * l * (settings.mu_centres as f64 * side * side).min(p);
+    let peak = cache + basis + fitting.max(pass + stash + model);
     peak.ceil() as u64
 }

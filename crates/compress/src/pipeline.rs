@@ -347,6 +347,7 @@ fn compress_once(
     let source = &CachedRows {
         inner: source,
         cache: cache.as_ref(),
+        stash: Default::default(),
     };
 
     // 2. μ estimate (§5.1).
@@ -370,7 +371,11 @@ fn compress_once(
         report.estimate = match saved.as_ref().and_then(|a| a.load_mu()) {
             Some(m) => m,
             None => {
-                let m = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers)?;
+                // The patches' unsampled rows are kept for the pass over the tiles.
+                source.stash.keep(true);
+                let m = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers);
+                source.stash.keep(false);
+                let m = m?;
                 if let Some(a) = &saved {
                     a.save_mu(&m);
                 }

@@ -200,20 +200,32 @@ fn meets_tolerance_exactly(src: &DenseSource, m: &compress::Model, r: &compress:
     );
 }
 
-/// The rows the global basis sampled are kept and served to the pass over the tiles, so the
-/// source (the bake, in the app) traces every active row exactly once.
+/// The rows the global basis sampled are kept and served to the pass over the tiles, and so
+/// are the unsampled rows the μ estimate's patches traced, so the source (the bake, in the
+/// app) traces every active row exactly once.
 #[test]
 fn every_row_is_fetched_once() -> anyhow::Result<()> {
     let src = common::structured(48, 48, 4, 40.0);
-    for sample_rows in [512, 4096] {
+    for (sample_rows, mu_centres, method) in [
+        (512, 0, Method::Blocks(8)),
+        (4096, 0, Method::Blocks(8)),
+        (512, 4, Method::Adaptive),
+        (512, 4, Method::Global),
+    ] {
         let counting = common::Counting::new(&src);
-        let (m, _) = compress(&counting, &settings(sample_rows, f64::INFINITY), &|_| {})?;
+        let s = CompressSettings {
+            mu_centres,
+            method,
+            ..settings(sample_rows, f64::INFINITY)
+        };
+        let (m, r) = compress(&counting, &s, &|_| {})?;
+        assert_eq!(r.sample_rows, sample_rows.min(48 * 48));
         let fetched = counting.fetched.into_inner().unwrap();
         for (p, &k) in fetched.iter().enumerate() {
             let want = u32::from(src.active(p));
             assert_eq!(
                 k, want,
-                "pixel {p} fetched {k} times (sample {sample_rows})"
+                "pixel {p} fetched {k} times (sample {sample_rows}, {mu_centres} μ centres, {method})"
             );
         }
         assert!(common::measured_error(&src, &m) <= 0.05 * (1.0 + 1e-6));
