@@ -82,6 +82,26 @@ fn same(got: &[u8], want: &[u8], what: &str) {
     }
 }
 
+/// Deletes every attempt directory (`s<rows>`) of the checkpoint `dir` but the first (the
+/// smallest sample), after checking there are `attempts` of them; returns the first.
+fn keep_only_first_attempt(dir: &Path, attempts: usize) -> PathBuf {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort_by_key(|p| {
+        p.file_name().unwrap().to_string_lossy()[1..]
+            .parse::<usize>()
+            .unwrap()
+    });
+    assert_eq!(dirs.len(), attempts);
+    for a in &dirs[1..] {
+        std::fs::remove_dir_all(a).unwrap();
+    }
+    dirs.swap_remove(0)
+}
+
 fn tile_files(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -320,21 +340,8 @@ fn a_resume_after_sample_retries_matches() {
     // Killed after the first attempt's basis was saved: every later file is lost, so the
     // resumed run loads the first basis and must fit the next one as an uninterrupted run
     // does (from a basis cache that has seen the first sample).
-    let mut attempts: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.is_dir())
-        .collect();
-    attempts.sort_by_key(|p| {
-        p.file_name().unwrap().to_string_lossy()[1..]
-            .parse::<usize>()
-            .unwrap()
-    });
-    assert_eq!(attempts.len(), r.sample_retries + 1);
-    for a in &attempts[1..] {
-        std::fs::remove_dir_all(a).unwrap();
-    }
-    for e in std::fs::read_dir(&attempts[0]).unwrap() {
+    let first = keep_only_first_attempt(&dir, r.sample_retries + 1);
+    for e in std::fs::read_dir(&first).unwrap() {
         let p = e.unwrap().path();
         if p.file_name().unwrap() != "basis.bin" {
             if p.is_dir() {
@@ -388,21 +395,8 @@ fn a_resume_from_a_sample_grown_for_n_stability_matches() {
     let dir = tmp.path().join("n");
     let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), false).unwrap();
     same(&run(&src, &s, &ck).unwrap(), &want, "checkpointed");
-    let mut attempts: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.is_dir())
-        .collect();
-    attempts.sort_by_key(|p| {
-        p.file_name().unwrap().to_string_lossy()[1..]
-            .parse::<usize>()
-            .unwrap()
-    });
-    assert_eq!(attempts.len(), r.sample_retries + 1);
     // Killed after the first attempt's basis was saved.
-    for a in &attempts[1..] {
-        std::fs::remove_dir_all(a).unwrap();
-    }
+    keep_only_first_attempt(&dir, r.sample_retries + 1);
     let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), true).unwrap();
     same(&run(&src, &s, &ck).unwrap(), &want, "resumed");
     let st = ck.stats();
