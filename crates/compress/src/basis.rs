@@ -1172,8 +1172,8 @@ pub(crate) struct CachedRows<'a> {
     pub stash: RowStash,
 }
 
-/// Unsampled rows traced for the μ estimate (its patches around sample points: ~1000 rows of
-/// the default scene), kept until the pass over the tiles asks for them once more, so that they
+/// Unsampled rows traced for the μ estimate (its patches around sample points: about 760
+/// rows of the default scene), kept until the pass over the tiles asks for them once more, so that they
 /// are traced once. While `keeping`, traced rows are kept and kept ones are copied; after it,
 /// a kept row is handed out once and dropped.
 #[derive(Default)]
@@ -1244,10 +1244,10 @@ impl TransportSource for CachedRows<'_> {
         if missing.is_empty() {
             return Ok(());
         }
-        let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
         if missing.len() == pixels.len() {
             self.inner.rows(pixels, out)?;
         } else {
+            let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
             let mut buf = vec![0.0f32; wanted.len() * l];
             self.inner.rows(&wanted, &mut buf)?;
             for (m, &k) in missing.iter().enumerate() {
