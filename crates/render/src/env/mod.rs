@@ -289,8 +289,14 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                     },
                 )
                 .first_valid_layer();
-            let image = CheckedLayer(image)
-                .all_attributes()
+            let image = CheckedLayer(image).all_attributes();
+            // Under `cargo fuzz` the blocks are decompressed on the calling thread: libFuzzer
+            // needs a deterministic target, and exr's parallel decompression makes the
+            // coverage of one input depend on thread timing (which block fails first, what the
+            // pool and its channels did), ±5 edges for the same corpus run twice.
+            #[cfg(fuzzing)]
+            let image = image.non_parallel();
+            let image = image
                 .from_buffered(std::io::Cursor::new(bytes))
                 .map_err(|e| read_err(e.to_string()))?;
             image.layer_data.channel_data.pixels
