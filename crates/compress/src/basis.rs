@@ -1172,7 +1172,7 @@ pub(crate) struct CachedRows<'a> {
     pub stash: RowStash,
 }
 
-/// Unsampled rows traced for the μ estimate (its patches around sample points: about 760
+/// Unsampled rows traced for the μ estimate (its patches around sample points: ≈ 760
 /// rows of the default scene), kept until the pass over the tiles asks for them once more, so that they
 /// are traced once. While `keeping`, traced rows are kept and kept ones are copied; after it,
 /// a kept row is handed out once and dropped.
