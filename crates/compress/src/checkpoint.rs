@@ -13,6 +13,7 @@
 //! ```text
 //! manifest.json                     what the work was made from (Fingerprint + compress inputs)
 //! s{rows}/basis.bin                 the global basis fitted to a sample of {rows} rows
+//! s{rows}/stop.bin                  or, where that sample grew, only why (N moved, no budget)
 //! s{rows}/mu.bin                    the §5.1 μ estimate
 //! s{rows}/leaves-{τ}-{τkeep}/t{i}.bin  tile i of a streamed pass (leaves, sums, quadtree stats)
 //! s{rows}/projected/t{i}.bin        tile i projected (`X = T V_g`), for the clustering methods
@@ -36,13 +37,13 @@ use faer::Mat;
 use crate::basis::GlobalBasis;
 use crate::leaf::Leaf;
 use crate::params::MuEstimate;
-use crate::pipeline::Sums;
+use crate::pipeline::{Stop, Sums};
 use crate::rows::{Rect, TileData};
 use crate::tree::TreeStats;
 use crate::{CompressSettings, TransportSource};
 
 /// Version of the checkpoint files; a resume refuses other versions through the manifest.
-const FORMAT: u32 = 1;
+const FORMAT: u32 = 2;
 const MAGIC: [u8; 8] = *b"RLCKPT\0\x01";
 const MANIFEST: &str = "manifest.json";
 
@@ -50,6 +51,7 @@ const KIND_BASIS: u32 = 1;
 const KIND_MU: u32 = 2;
 const KIND_LEAVES: u32 = 3;
 const KIND_PROJECTED: u32 = 4;
+const KIND_STOP: u32 = 5;
 
 /// Errors opening or removing a checkpoint directory (saving and loading inside a run never
 /// fail the run: see [`CheckpointStats`]).
@@ -150,7 +152,8 @@ fn fnv1a(data: &[u8]) -> u64 {
 /// What a checkpoint saved and reused during a run.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct CheckpointStats {
-    /// Global bases loaded instead of fitted (one per sample size tried).
+    /// Attempts (one per sample size tried) whose global basis, or for an attempt whose
+    /// sample grew its verdict, was loaded instead of fitted.
     pub basis_reused: usize,
     /// μ estimates loaded instead of measured.
     pub mu_reused: usize,
@@ -483,6 +486,25 @@ impl Enc {
     fn rect(&mut self, r: Rect) {
         [r.x0, r.y0, r.w, r.h].iter().for_each(|&x| self.u32(x));
     }
+    /// A matrix of f32 values held in f64 (debug builds check that none is rounded).
+    fn mat32(&mut self, m: &Mat<f64>) {
+        self.usize(m.nrows());
+        self.usize(m.ncols());
+        for j in 0..m.ncols() {
+            for i in 0..m.nrows() {
+                let x = m[(i, j)];
+                debug_assert_eq!(x as f32 as f64, x, "an entry is not an f32 value");
+                self.u32((x as f32).to_bits());
+            }
+        }
+    }
+    fn history(&mut self, h: &[[usize; 2]]) {
+        self.usize(h.len());
+        for &[a, b] in h {
+            self.usize(a);
+            self.usize(b);
+        }
+    }
     fn mat(&mut self, m: &Mat<f64>) {
         self.usize(m.nrows());
         self.usize(m.ncols());
@@ -559,6 +581,22 @@ impl Dec<'_> {
             h: self.u32()?,
         })
     }
+    fn mat32(&mut self) -> Result<Mat<f64>, String> {
+        let r = self.usize()?;
+        let c = self.usize()?;
+        let n = r.checked_mul(c).ok_or("matrix size overflows")?;
+        if n.saturating_mul(4) > self.buf.len() - self.pos {
+            return Err(format!("{r}×{c} matrix exceeds the file"));
+        }
+        let data: Vec<f32> = (0..n)
+            .map(|_| self.u32().map(f32::from_bits))
+            .collect::<Result<_, _>>()?;
+        Ok(Mat::from_fn(r, c, |i, j| data[j * r + i] as f64))
+    }
+    fn history(&mut self) -> Result<Vec<[usize; 2]>, String> {
+        let k = self.len(16)?;
+        (0..k).map(|_| Ok([self.usize()?, self.usize()?])).collect()
+    }
     fn mat(&mut self) -> Result<Mat<f64>, String> {
         let r = self.usize()?;
         let c = self.usize()?;
@@ -583,30 +621,23 @@ pub(crate) struct Attempt<'a> {
 }
 
 impl<'a> Attempt<'a> {
-    /// The saved basis, or `None` (fit it again) where there is none, it is damaged, or it
-    /// has no loss estimate and `wants_loss` says it needs one.
-    pub(crate) fn load_basis(
-        &self,
-        lights: usize,
-        wants_loss: &dyn Fn(&GlobalBasis) -> bool,
-    ) -> Option<GlobalBasis> {
+    /// The saved basis, or `None` (fit it again) where there is none or it is damaged.
+    pub(crate) fn load_basis(&self, lights: usize) -> Option<GlobalBasis> {
         let path = self.dir.join("basis.bin");
         let b = self.ck.load(&path, KIND_BASIS, |d| {
-            let v = d.mat()?;
+            let v = d.mat32()?;
             let gram = d.mat()?;
             let sample = d.u32s()?;
             let norm2_est = d.f64()?;
             let loss2_est = d.f64()?;
-            let k = d.len(16)?;
-            let n_by_sample = (0..k)
-                .map(|_| Ok([d.usize()?, d.usize()?]))
-                .collect::<Result<Vec<_>, String>>()?;
+            let n_by_sample = d.history()?;
             let held_out = d.u32()? != 0;
             let n = v.ncols();
             ensure(v.nrows() == lights && n > 0, "basis shape")?;
             ensure(gram.nrows() == n && gram.ncols() == n, "Gram shape")?;
+            ensure(!loss2_est.is_nan(), "no loss estimate")?;
             let (support, v_support) = GlobalBasis::support_of(v.as_ref());
-            let b = GlobalBasis {
+            Ok(GlobalBasis {
                 v,
                 gram,
                 sample,
@@ -616,19 +647,14 @@ impl<'a> Attempt<'a> {
                 held_out,
                 support,
                 v_support,
-            };
-            ensure(!b.loss2_est.is_nan() || !wants_loss(&b), "no loss estimate")?;
-            Ok(b)
+            })
         })?;
-        self.ck.lock().basis_reused += 1;
-        self.ck
-            .replay
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(self.sample_rows);
+        self.reused();
         Some(b)
     }
 
+    /// Saves the basis of an attempt that goes on to the pass over the tiles. `V` is stored
+    /// in f32, losslessly: its entries are the f32 values the model stores.
     pub(crate) fn save_basis(&self, b: &GlobalBasis) {
         let GlobalBasis {
             v,
@@ -642,18 +668,55 @@ impl<'a> Attempt<'a> {
             v_support: _,
         } = b;
         let mut e = Enc::default();
-        e.mat(v);
+        e.mat32(v);
         e.mat(gram);
         e.u32s(sample);
         e.f64(*norm2_est);
         e.f64(*loss2_est);
-        e.usize(n_by_sample.len());
-        for &[a, b] in n_by_sample {
-            e.usize(a);
-            e.usize(b);
-        }
+        e.history(n_by_sample);
         e.u32(u32::from(*held_out));
         self.ck.save(&self.dir.join("basis.bin"), KIND_BASIS, e);
+    }
+
+    /// The saved verdict of an attempt that stopped before the pass, or `None`.
+    pub(crate) fn load_stop(&self) -> Option<Stop> {
+        let path = self.dir.join("stop.bin");
+        let stop = self.ck.load(&path, KIND_STOP, |d| match d.u32()? {
+            0 => Ok(Stop::Grow),
+            1 => {
+                let loss2 = d.f64()?;
+                let norm2 = d.f64()?;
+                ensure(loss2.is_finite() && norm2.is_finite(), "non-finite loss")?;
+                Ok(Stop::NoBudget { loss2, norm2 })
+            }
+            k => Err(format!("unknown verdict {k}")),
+        })?;
+        self.reused();
+        Some(stop)
+    }
+
+    /// Saves why this attempt stopped before the pass (its basis is not needed again).
+    pub(crate) fn save_stop(&self, stop: Stop) {
+        let mut e = Enc::default();
+        match stop {
+            Stop::Grow => e.u32(0),
+            Stop::NoBudget { loss2, norm2 } => {
+                e.u32(1);
+                e.f64(loss2);
+                e.f64(norm2);
+            }
+        }
+        self.ck.save(&self.dir.join("stop.bin"), KIND_STOP, e);
+    }
+
+    /// Counts a loaded attempt, whose sample the run's basis cache has then not seen.
+    fn reused(&self) {
+        self.ck.lock().basis_reused += 1;
+        self.ck
+            .replay
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(self.sample_rows);
     }
 
     pub(crate) fn load_mu(&self) -> Option<MuEstimate> {

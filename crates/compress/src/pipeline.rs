@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::basis::{BasisCache, BasisSeconds, CachedRows, GlobalBasis, global_basis};
-use crate::checkpoint::{Checkpoint, TileResult, Tiles};
+use crate::checkpoint::{Attempt, Checkpoint, TileResult, Tiles};
 use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
 use crate::linalg::FactorPath;
 use crate::params::{MuEstimate, estimate_mu};
@@ -247,8 +247,12 @@ fn compress_once(
             && !n_is_stable(&b.n_by_sample, settings.n_stable)
     };
     let wants_loss = |b: &GlobalBasis| !grows(b);
-    let basis = match saved.as_ref().and_then(|a| a.load_basis(l, &wants_loss)) {
-        Some(b) => b,
+    // An attempt saved as stopped (its sample grew) needs nothing more than its verdict.
+    if let Some(stop) = saved.as_ref().and_then(Attempt::load_stop) {
+        return stop.into_result(settings.tolerance);
+    }
+    let (basis, fitted) = match saved.as_ref().and_then(|a| a.load_basis(l)) {
+        Some(b) => (b, false),
         None => {
             let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
             // The bar counts sample rows fetched out of the sample being reached (it grows
@@ -282,12 +286,21 @@ fn compress_once(
                 &rows_done,
                 &wants_loss,
             )?;
-            if let Some(a) = &saved {
-                a.save_basis(&b);
-            }
-            b
+            (b, true)
         }
     };
+    let stop = stop_of(&basis, settings, eps2, grows(&basis));
+    if fitted && let Some(a) = &saved {
+        // A stopped attempt keeps only its verdict: its basis (36 MB at the default scene's
+        // N) is never read again, as a resume skips straight to the next sample.
+        match stop {
+            Some(s) => a.save_stop(s),
+            None => a.save_basis(&basis),
+        }
+    }
+    if let Some(s) = stop {
+        return s.into_result(settings.tolerance);
+    }
     let n_global = basis.n();
     let mut report = CompressReport {
         method: settings.method.to_string(),
@@ -316,31 +329,7 @@ fn compress_once(
         done: basis.sample.len(),
         total: basis.sample.len(),
     });
-    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
-    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
-    // also before the expensive pass. The held-out flag says the sample is not every row.
-    // (Checked before the budget, which would only ask for the same larger sample: a too
-    // small budget retries with a doubled sample too, whenever rows are held out.)
-    if grows(&basis) {
-        return Ok(None);
-    }
     let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
-    if settings.energy.is_some() && budget_est < -1e-12 * basis.norm2_est {
-        return Err(no_budget(
-            basis.loss2_est,
-            basis.norm2_est,
-            settings.tolerance,
-        ));
-    }
-    // Default energy: when the held-out rows say the basis leaves under a tenth of the budget
-    // to the blocks, fit a larger sample before the expensive pass (see `compress`).
-    if basis.held_out && budget_est < 0.1 * eps2 * basis.norm2_est {
-        return Err(no_budget(
-            basis.loss2_est,
-            basis.norm2_est,
-            settings.tolerance,
-        ));
-    }
     let tau_est = budget_est.max(0.0) / big_p as f64;
     let timers = Timers::default();
     // From here on, the rows the sample fetched come from the cache, the others from `source`.
@@ -594,6 +583,59 @@ fn n_is_stable(history: &[[usize; 2]], tol: f64) -> bool {
         }
         _ => false,
     }
+}
+
+/// Why an attempt ends before its pass over the tiles; a checkpoint keeps only this of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Stop {
+    /// N moved by more than [`N_STABLE`] with the last doubling: a larger sample.
+    Grow,
+    /// The (estimated) global loss `loss2` of `‖T‖² ≈ norm2` leaves the blocks too little of
+    /// the budget: a larger sample with the default energy, else the error.
+    NoBudget {
+        /// Estimated squared global loss.
+        loss2: f64,
+        /// Estimated `‖T‖²`.
+        norm2: f64,
+    },
+}
+
+impl Stop {
+    fn into_result<T>(self, tolerance: f64) -> Result<Option<T>, CompressError> {
+        match self {
+            Stop::Grow => Ok(None),
+            Stop::NoBudget { loss2, norm2 } => Err(no_budget(loss2, norm2, tolerance)),
+        }
+    }
+}
+
+/// Whether the attempt with `basis` stops before the pass (`grows`: the sample grows for N's
+/// stability).
+fn stop_of(
+    basis: &GlobalBasis,
+    settings: &CompressSettings,
+    eps2: f64,
+    grows: bool,
+) -> Option<Stop> {
+    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
+    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
+    // also before the expensive pass. The held-out flag says the sample is not every row.
+    // (Checked before the budget, which would only ask for the same larger sample: a too
+    // small budget retries with a doubled sample too, whenever rows are held out.)
+    if grows {
+        return Some(Stop::Grow);
+    }
+    let (loss2, norm2) = (basis.loss2_est, basis.norm2_est);
+    let budget_est = eps2 * norm2 - loss2;
+    // A given energy whose global loss alone exceeds the tolerance; with the default energy,
+    // held-out rows that say the basis leaves under a tenth of the budget to the blocks: fit
+    // a larger sample before the expensive pass (see `compress`).
+    let short = if settings.energy.is_some() {
+        budget_est < -1e-12 * norm2
+    } else {
+        basis.held_out && budget_est < 0.1 * eps2 * norm2
+    };
+    short.then_some(Stop::NoBudget { loss2, norm2 })
 }
 
 /// Exact sums over all active rows.

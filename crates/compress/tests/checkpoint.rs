@@ -343,7 +343,7 @@ fn a_resume_after_sample_retries_matches() {
     let first = keep_only_first_attempt(&dir, r.sample_retries + 1);
     for e in std::fs::read_dir(&first).unwrap() {
         let p = e.unwrap().path();
-        if p.file_name().unwrap() != "basis.bin" {
+        if !["basis.bin", "stop.bin"].contains(&p.file_name().unwrap().to_str().unwrap()) {
             if p.is_dir() {
                 std::fs::remove_dir_all(p).unwrap();
             } else {
@@ -376,8 +376,8 @@ fn a_failed_save_stops_saving_but_not_the_run() {
 #[test]
 fn a_resume_from_a_sample_grown_for_n_stability_matches() {
     // At 64 rows (held out: a fifth) N moves by more than 10 % with the doubling, so the first
-    // attempts are grown for N's stability; their saved bases carry no loss estimate, which a
-    // resume must not need.
+    // attempts are grown for N's stability; they are saved as that verdict alone, with no basis
+    // (and no loss estimate), which a resume must not need.
     let src = scene(48, 48, 4);
     let s = CompressSettings {
         sample_rows: 64,
@@ -395,8 +395,13 @@ fn a_resume_from_a_sample_grown_for_n_stability_matches() {
     let dir = tmp.path().join("n");
     let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), false).unwrap();
     same(&run(&src, &s, &ck).unwrap(), &want, "checkpointed");
-    // Killed after the first attempt's basis was saved.
-    keep_only_first_attempt(&dir, r.sample_retries + 1);
+    // Killed after the first attempt was saved: as it grew, only its verdict, not its basis.
+    let first = keep_only_first_attempt(&dir, r.sample_retries + 1);
+    let names: Vec<String> = std::fs::read_dir(&first)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["stop.bin"]);
     let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), true).unwrap();
     same(&run(&src, &s, &ck).unwrap(), &want, "resumed");
     let st = ck.stats();
