@@ -62,7 +62,7 @@ pub(crate) struct GlobalBasis {
     /// `l × N`, f32-representable values (the ones the model stores), orthonormal columns.
     pub v: Mat<f64>,
     /// `VᵀV` of the rounded basis (`N × N`), for the exact global loss.
-    pub gram: Mat<f64>,
+    pub gram: BasisGram,
     /// Sampled pixels.
     pub sample: Vec<u32>,
     /// `(P / s) Σ_sample ‖t‖²`: the estimate of `‖T‖²_F`.
@@ -1043,7 +1043,7 @@ pub(crate) fn global_basis(
 
     // Round to the f32 values the model stores; all error accounting uses these.
     let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
-    let gram = matmul(v.as_ref().transpose(), v.as_ref());
+    let gram = BasisGram::of(v.as_ref());
 
     let s = cache.sample.len();
     let norm2_all = cache.norm2_fit + cache.norm2_hold;
@@ -1066,10 +1066,10 @@ pub(crate) fn global_basis(
         let b = &basis;
         basis.loss2_est = if cv {
             let x = cache.hold_times(&b.support, b.v_support.as_ref());
-            let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), b.gram.as_ref());
+            let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), &b.gram);
             loss2 * p as f64 / cache.hold_rows as f64
         } else {
-            in_sample_loss2(cache, b.v.as_ref(), b.gram.as_ref()) * p as f64 / s as f64
+            in_sample_loss2(cache, b.v.as_ref(), b.gram.g.as_ref()) * p as f64 / s as f64
         };
         cache.seconds.choose += t0.elapsed().as_secs_f64();
     }
@@ -1370,17 +1370,101 @@ fn householder_q(a: MatRef<'_, f64>) -> Mat<f64> {
     q
 }
 
-/// `Σ_rows x G xᵀ`: the squared norm of the rows of `x` reconstructed through a
-/// not-quite-orthonormal basis with Gram matrix `G`.
-pub(crate) fn quad_form_rows(x: MatRef<'_, f64>, g: MatRef<'_, f64>) -> f64 {
-    let xg = matmul(x, g);
-    let mut acc = 0.0;
-    for j in 0..x.ncols() {
-        for i in 0..x.nrows() {
-            acc += xg[(i, j)] * x[(i, j)];
-        }
+/// `G = VᵀV` of the stored (f32-rounded) global basis, for the exact global loss, and
+/// `G − I` in f32 where it is small enough for [`BasisGram::quad_rows`]'s fast route.
+#[derive(Debug)]
+pub(crate) struct BasisGram {
+    /// `VᵀV` (`N × N`).
+    pub g: Mat<f64>,
+    /// `G − I` in f32, when every entry is at most [`GRAM_DEV_MAX`].
+    dev: Option<Mat<f32>>,
+}
+
+/// Largest `|G − I|` entry for which [`BasisGram::quad_rows`] computes `x (G − I) xᵀ` in f32.
+/// The rounding of an orthonormal basis to f32 leaves ~10⁻⁸; at 10⁻⁴ the f32 term's rounding
+/// (~10⁻⁶ of itself) stays ~10⁻¹⁰ of `‖x‖²`.
+pub(crate) const GRAM_DEV_MAX: f64 = 1e-4;
+
+impl BasisGram {
+    /// The Gram matrix of `v`'s columns.
+    pub(crate) fn of(v: MatRef<'_, f64>) -> BasisGram {
+        BasisGram::new(matmul(v.transpose(), v))
     }
-    acc
+
+    /// Wraps a Gram matrix `g`.
+    pub(crate) fn new(g: Mat<f64>) -> BasisGram {
+        let n = g.nrows();
+        let dev = |i: usize, j: usize| g[(i, j)] - if i == j { 1.0 } else { 0.0 };
+        let small = (0..n).all(|j| (0..n).all(|i| dev(i, j).abs() <= GRAM_DEV_MAX));
+        let dev = small.then(|| Mat::from_fn(n, n, |i, j| dev(i, j) as f32));
+        BasisGram { g, dev }
+    }
+
+    /// `x_i G x_iᵀ` for every row `x_i` of `x`: the squared norm of the row reconstructed
+    /// through a not-quite-orthonormal basis. Where `G − I` is small this is
+    /// `‖x_i‖² + x_i (G − I) x_iᵀ`, the first term in f64 and the second, at most
+    /// `N ·` [`GRAM_DEV_MAX`] `‖x_i‖²` (~10⁻⁸ of it for a rounded orthonormal basis), by an
+    /// f32 product on each row scaled to a unit largest entry: its rounding (~10⁻⁶ of itself)
+    /// leaves every value within ~10⁻¹³ of `‖x_i‖²` of the f64 product's, at half the cost
+    /// (the two quadratic forms of every pixel, its tile's loss and its leaf's energy, were
+    /// 2.9 of the default scene's 15 tile-pass thread-seconds, at 35 GFLOP/s).
+    pub(crate) fn quad_rows(&self, x: MatRef<'_, f64>) -> Vec<f64> {
+        let (p, n) = (x.nrows(), x.ncols());
+        let mut out = vec![0.0f64; p];
+        if p == 0 || n == 0 {
+            return out;
+        }
+        let Some(dev) = &self.dev else {
+            let xg = matmul(x, self.g.as_ref());
+            for j in 0..n {
+                for (i, q) in out.iter_mut().enumerate() {
+                    *q += xg[(i, j)] * x[(i, j)];
+                }
+            }
+            return out;
+        };
+        let mut scale = vec![0.0f64; p];
+        for j in 0..n {
+            for (i, s) in scale.iter_mut().enumerate() {
+                *s = s.max(x[(i, j)].abs());
+            }
+        }
+        let inv: Vec<f64> = scale
+            .iter()
+            .map(|&s| if s > 0.0 { 1.0 / s } else { 0.0 })
+            .collect();
+        let xf = crate::linalg::map_columns(x, p, false, |_, src, to: &mut [f32]| {
+            for ((d, &v), &r) in to.iter_mut().zip(src).zip(&inv) {
+                *d = (v * r) as f32;
+            }
+        });
+        let mut y = Mat::<f32>::zeros(p, n);
+        faer::linalg::matmul::matmul(
+            y.as_mut(),
+            faer::Accum::Replace,
+            xf.as_ref(),
+            dev.as_ref(),
+            1.0f32,
+            crate::linalg::par(),
+        );
+        let mut small = vec![0.0f64; p];
+        for j in 0..n {
+            let (xc, yc, fc) = (x.col(j), y.col(j), xf.col(j));
+            for i in 0..p {
+                out[i] += xc[i] * xc[i];
+                small[i] += yc[i] as f64 * fc[i] as f64;
+            }
+        }
+        for ((q, d), s) in out.iter_mut().zip(small).zip(scale) {
+            *q += d * s * s;
+        }
+        out
+    }
+
+    /// `Σ_rows x G xᵀ` ([`BasisGram::quad_rows`] summed).
+    pub(crate) fn quad_sum(&self, x: MatRef<'_, f64>) -> f64 {
+        self.quad_rows(x).iter().sum()
+    }
 }
 
 #[cfg(test)]
@@ -1478,6 +1562,55 @@ mod tests {
     /// (transport) to ~1e-6 of each entry over several partial sums, signed ones to ~1e-6 of
     /// the largest entry; the upper triangle and the positions no column maps to are left
     /// alone, whether the columns land on consecutive positions or spread out.
+    /// The quadratic forms `x G xᵀ` of a rounded orthonormal basis through `G − I` in f32,
+    /// against the f64 product: within 1e-13 of `‖x‖²` on every row, for rows whose entries
+    /// span 10¹⁰ (across and within rows) and at scales 10⁻¹⁴⁰ and 10¹⁴⁰ (no over- or
+    /// underflow), zero rows exactly 0; a Gram matrix far from I takes the f64 route, exactly.
+    #[test]
+    fn quadratic_forms_through_the_f32_deviation_match_the_f64_ones() {
+        let (l, n, p) = (300, 60, 40);
+        let mut rng = Pcg64::seed_from_u64(7);
+        let q = householder_q(Mat::from_fn(l, n, |_, _| rng.random_range(-1.0..1.0)).as_ref());
+        let v = Mat::from_fn(l, n, |i, j| q[(i, j)] as f32 as f64);
+        let gram = BasisGram::of(v.as_ref());
+        assert!(gram.dev.is_some(), "a rounded orthonormal basis is near I");
+        let f64_route = BasisGram {
+            g: gram.g.clone(),
+            dev: None,
+        };
+        for scale in [1.0, 1e-140, 1e140] {
+            let x = Mat::from_fn(p, n, |i, j| {
+                if i == 3 {
+                    0.0
+                } else {
+                    scale * rng.random_range(-1.0..1.0) * 10f64.powi(((i + j) % 11) as i32 - 5)
+                }
+            });
+            let fast = gram.quad_rows(x.as_ref());
+            let exact = f64_route.quad_rows(x.as_ref());
+            for i in 0..p {
+                let norm2: f64 = (0..n).map(|j| x[(i, j)] * x[(i, j)]).sum();
+                assert!(
+                    (fast[i] - exact[i]).abs() <= 1e-13 * norm2,
+                    "row {i} at {scale:e}: {} against {}",
+                    fast[i],
+                    exact[i]
+                );
+                assert!(fast[i].is_finite());
+            }
+            assert_eq!(fast[3], 0.0);
+        }
+        let far = BasisGram::new(Mat::from_fn(n, n, |i, j| if i == j { 1.001 } else { 0.0 }));
+        assert!(far.dev.is_none());
+        let x = Mat::from_fn(p, n, |i, j| (i + 2 * j) as f64);
+        let want: Vec<f64> = (0..p)
+            .map(|i| (0..n).map(|j| 1.001 * x[(i, j)] * x[(i, j)]).sum::<f64>())
+            .collect();
+        for (a, b) in far.quad_rows(x.as_ref()).iter().zip(&want) {
+            assert!((a - b).abs() <= 1e-12 * b);
+        }
+    }
+
     #[test]
     fn f32_gram_products_match_the_f64_gram() {
         let mut rng = Pcg64::seed_from_u64(7);

@@ -43,7 +43,7 @@ use crate::tree::TreeStats;
 use crate::{CompressSettings, TransportSource};
 
 /// Version of the checkpoint files; a resume refuses other versions through the manifest.
-const FORMAT: u32 = 2;
+const FORMAT: u32 = 3;
 const MAGIC: [u8; 8] = *b"RLCKPT\0\x01";
 const MANIFEST: &str = "manifest.json";
 
@@ -626,7 +626,7 @@ impl<'a> Attempt<'a> {
         let path = self.dir.join("basis.bin");
         let b = self.ck.load(&path, KIND_BASIS, |d| {
             let v = d.mat32()?;
-            let gram = d.mat()?;
+            let gram = crate::basis::BasisGram::new(d.mat()?);
             let sample = d.u32s()?;
             let norm2_est = d.f64()?;
             let loss2_est = d.f64()?;
@@ -634,7 +634,7 @@ impl<'a> Attempt<'a> {
             let held_out = d.u32()? != 0;
             let n = v.ncols();
             ensure(v.nrows() == lights && n > 0, "basis shape")?;
-            ensure(gram.nrows() == n && gram.ncols() == n, "Gram shape")?;
+            ensure(gram.g.nrows() == n && gram.g.ncols() == n, "Gram shape")?;
             ensure(!loss2_est.is_nan(), "no loss estimate")?;
             let (support, v_support) = GlobalBasis::support_of(v.as_ref());
             Ok(GlobalBasis {
@@ -669,7 +669,7 @@ impl<'a> Attempt<'a> {
         } = b;
         let mut e = Enc::default();
         e.mat32(v);
-        e.mat(gram);
+        e.mat(&gram.g);
         e.u32s(sample);
         e.f64(*norm2_est);
         e.f64(*loss2_est);
@@ -903,12 +903,13 @@ impl Tiles<'_> {
             let x = d.mat()?;
             let norm2 = d.f64()?;
             let loss2 = d.f64()?;
+            let quad = d.f64s()?;
             ensure(
                 pixels.iter().all(|&p| rect.contains(p % width, p / width)),
                 "pixel outside the tile",
             )?;
             ensure(
-                x.nrows() == pixels.len() && x.ncols() == n_global,
+                x.nrows() == pixels.len() && x.ncols() == n_global && quad.len() == x.nrows(),
                 "projection shape",
             )?;
             Ok(TileData {
@@ -917,6 +918,7 @@ impl Tiles<'_> {
                 x,
                 norm2,
                 loss2,
+                quad,
             })
         })?;
         self.reused();
@@ -930,6 +932,7 @@ impl Tiles<'_> {
         e.mat(&t.x);
         e.f64(t.norm2);
         e.f64(t.loss2);
+        e.f64s(&t.quad);
         self.ck.save(&self.path(index), KIND_PROJECTED, e);
     }
 }

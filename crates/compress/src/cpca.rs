@@ -194,7 +194,8 @@ fn leaf_of(
         xc.as_ref(),
         &spec,
         k,
-        ctx.gram.as_ref(),
+        ctx.gram,
+        ctx.gram.quad_sum(xc.as_ref()),
     ))
 }
 

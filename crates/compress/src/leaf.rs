@@ -13,7 +13,7 @@
 
 use faer::MatRef;
 
-use crate::basis::quad_form_rows;
+use crate::basis::BasisGram;
 use crate::linalg::{Spectrum, matmul, to_f32_rows};
 use crate::model::Block;
 use crate::rows::Rect;
@@ -43,20 +43,22 @@ impl Leaf {
     /// The tails are exact for the stored basis even though its f32 columns are orthonormal
     /// only to ~1e-8: with `G = V_gᵀV_g`, keeping `W_n = U_nᵀX` loses
     /// `E − Σ_{k<n} (2‖w_k‖² − w_k G w_kᵀ)` of `‖T‖²` beyond the global loss, where
-    /// `E = 2‖X‖² − Σ x G xᵀ` is what the block can recover at most. These are `σ_k²` up to
-    /// that rounding, and make `global loss² + Σ tails` the exact `‖T − T̃‖²`.
+    /// `E = 2‖X‖² − Σ x G xᵀ` is what the block can recover at most (`quad` is that
+    /// `Σ x G xᵀ` over the rows, [`BasisGram::quad_rows`]). These are `σ_k²` up to that
+    /// rounding, and make `global loss² + Σ tails` the exact `‖T − T̃‖²`.
     pub(crate) fn new(
         rect: Rect,
         pixels: Vec<u32>,
         x: MatRef<'_, f64>,
         spec: &Spectrum,
         k: usize,
-        gram: MatRef<'_, f64>,
+        gram: &BasisGram,
+        quad: f64,
     ) -> Leaf {
         let k = k.min(spec.sigma.len());
         let w = spec.coefficients(x, k);
-        let e = (2.0 * x.squared_norm_l2() - quad_form_rows(x, gram)).max(0.0);
-        let wg = matmul(w.as_ref(), gram);
+        let e = (2.0 * x.squared_norm_l2() - quad).max(0.0);
+        let wg = matmul(w.as_ref(), gram.g.as_ref());
         let mut tails = Vec::with_capacity(k + 1);
         let mut captured = 0.0;
         tails.push(e);

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use faer::{Accum, Mat, MatRef};
 
-use crate::basis::{GlobalBasis, quad_form_rows};
+use crate::basis::{BasisGram, GlobalBasis};
 use crate::linalg::par;
 use crate::{CompressError, TransportSource};
 
@@ -86,6 +86,9 @@ pub(crate) struct TileData {
     pub norm2: f64,
     /// `‖T_tile − X V_gᵀ‖²_F`, exact for the stored (rounded) basis.
     pub loss2: f64,
+    /// `x G xᵀ` of every row ([`BasisGram::quad_rows`]): what its block can recover at most
+    /// is `2‖x‖² − x G xᵀ`.
+    pub quad: Vec<f64>,
 }
 
 /// The tiles (row-major grid of `tile × tile` rectangles) covering the image.
@@ -119,13 +122,14 @@ pub(crate) fn active_in(source: &dyn TransportSource, rect: Rect) -> Vec<u32> {
     out
 }
 
-/// Fetches and projects the rows of `pixels` in chunks; returns `(X, ‖T‖², global loss²)`.
+/// Fetches and projects the rows of `pixels` in chunks; returns `(X, ‖T‖², global loss²,
+/// x G xᵀ of every row)`.
 pub(crate) fn project(
     source: &dyn TransportSource,
     pixels: &[u32],
     basis: &GlobalBasis,
     timers: &Timers,
-) -> Result<(Mat<f64>, f64, f64), CompressError> {
+) -> Result<(Mat<f64>, f64, f64, Vec<f64>), CompressError> {
     let l = source.lights();
     let n = basis.n();
     let mut x = Mat::<f64>::zeros(pixels.len(), n);
@@ -171,14 +175,15 @@ pub(crate) fn project(
         Timers::add(&timers.projection, t1);
     }
     let t1 = Instant::now();
-    let loss2 = global_loss2(norm2, x.as_ref(), basis.gram.as_ref());
+    let quad = basis.gram.quad_rows(x.as_ref());
+    let loss2 = loss2_of(norm2, x.as_ref(), quad.iter().sum());
     Timers::add(&timers.projection, t1);
     let p = pixels.len() as u64;
     let flops = flops + 2 * p * (n * n) as u64;
     timers
         .projection_flops
         .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
-    Ok((x, norm2, loss2))
+    Ok((x, norm2, loss2, quad))
 }
 
 /// Zero columns shorter than this between lit ones are multiplied rather than skipped (a
@@ -206,9 +211,13 @@ fn lit_runs(rows: &[f32], l: usize, count: usize, support: &[usize]) -> Vec<(usi
 }
 
 /// `‖T − X Vᵀ‖² = ‖T‖² − 2‖X‖² + Σ x G xᵀ` for `X = T V` and `G = VᵀV` (exact for any `V`).
-pub(crate) fn global_loss2(norm2: f64, x: MatRef<'_, f64>, gram: MatRef<'_, f64>) -> f64 {
-    let x2 = x.squared_norm_l2();
-    (norm2 - 2.0 * x2 + quad_form_rows(x, gram)).max(0.0)
+pub(crate) fn global_loss2(norm2: f64, x: MatRef<'_, f64>, gram: &BasisGram) -> f64 {
+    loss2_of(norm2, x, gram.quad_sum(x))
+}
+
+/// [`global_loss2`] with `Σ x G xᵀ` given.
+fn loss2_of(norm2: f64, x: MatRef<'_, f64>, quad: f64) -> f64 {
+    (norm2 - 2.0 * x.squared_norm_l2() + quad).max(0.0)
 }
 
 /// Fetches and projects one tile.
@@ -219,12 +228,13 @@ pub(crate) fn project_tile(
     timers: &Timers,
 ) -> Result<TileData, CompressError> {
     let pixels = active_in(source, rect);
-    let (x, norm2, loss2) = project(source, &pixels, basis, timers)?;
+    let (x, norm2, loss2, quad) = project(source, &pixels, basis, timers)?;
     Ok(TileData {
         rect,
         pixels,
         x,
         norm2,
         loss2,
+        quad,
     })
 }

@@ -71,7 +71,7 @@ impl TreeStats {
 pub(crate) struct BlockCtx<'a> {
     pub n_global: usize,
     /// `V_gᵀ V_g` of the stored basis, for the exact loss accounting of [`Leaf`].
-    pub gram: &'a faer::Mat<f64>,
+    pub gram: &'a crate::basis::BasisGram,
     /// Per-pixel squared-error budget the split decisions use.
     pub tau: f64,
     /// Per-pixel budget whose vectors a leaf keeps (`≤ tau`).
@@ -252,14 +252,8 @@ fn leaf_of(tile: &TileData, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
     let p = nd.rows.len();
     let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
     let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
-    Leaf::new(
-        nd.rect,
-        pixels,
-        nd.x.as_ref(),
-        &nd.spec,
-        k,
-        ctx.gram.as_ref(),
-    )
+    let quad = nd.rows.iter().map(|&i| tile.quad[i]).sum();
+    Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k, ctx.gram, quad)
 }
 
 /// Adaptive quadtree over one tile (paper §4.2). A block is split when `d = c − c′ > 0`, where
@@ -491,7 +485,8 @@ pub(crate) fn single_leaf(
 ) -> Result<Leaf, CompressError> {
     let spec = factor_to(x, ctx.path, ctx.tau_keep * pixels.len() as f64)?;
     let k = spec.smallest_n(ctx.tau_keep * pixels.len() as f64);
-    Ok(Leaf::new(rect, pixels, x, &spec, k, ctx.gram.as_ref()))
+    let quad = ctx.gram.quad_sum(x);
+    Ok(Leaf::new(rect, pixels, x, &spec, k, ctx.gram, quad))
 }
 
 #[cfg(test)]
@@ -522,6 +517,10 @@ mod tests {
             v + 1e-3 * (((i * 31 + j * 17) % 101) as f64 / 101.0 - 0.5)
         });
         let norm2 = x.squared_norm_l2();
+        // G = I: each row's x G xᵀ is its squared norm.
+        let quad = (0..x.nrows())
+            .map(|i| (0..n).map(|j| x[(i, j)] * x[(i, j)]).sum())
+            .collect();
         TileData {
             rect: Rect {
                 x0: 0,
@@ -533,6 +532,7 @@ mod tests {
             x,
             norm2,
             loss2: 0.0,
+            quad,
         }
     }
 
@@ -543,7 +543,7 @@ mod tests {
     fn merged_parents_decide_as_direct_ones() -> Result<(), CompressError> {
         let n = 40;
         let td = tile(n);
-        let gram = faer::Mat::<f64>::identity(n, n);
+        let gram = crate::basis::BasisGram::new(faer::Mat::<f64>::identity(n, n));
         let tau = 1e-3 * td.norm2 / (64.0 * 64.0);
         let ctx = BlockCtx {
             n_global: n,
