@@ -1445,7 +1445,7 @@ impl BasisGram {
             xf.as_ref(),
             dev.as_ref(),
             1.0f32,
-            crate::linalg::par(),
+            crate::linalg::par_for(p, n, n),
         );
         let mut small = vec![0.0f64; p];
         for j in 0..n {

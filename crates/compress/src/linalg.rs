@@ -62,7 +62,8 @@ impl Spectrum {
         let un = self.u.as_ref().subcols(0, n);
         let mut w = Mat::<f64>::zeros(n, x.ncols());
         if n > 0 {
-            faer::linalg::matmul::matmul(w.as_mut(), Accum::Replace, un.transpose(), x, 1.0, par());
+            let par = par_for(n, un.nrows(), x.ncols());
+            faer::linalg::matmul::matmul(w.as_mut(), Accum::Replace, un.transpose(), x, 1.0, par);
         }
         w
     }
@@ -95,6 +96,21 @@ pub(crate) fn par() -> Par {
     Par::rayon(FAER_TASKS)
 }
 
+/// Products of at most this many multiply-adds run on the calling thread.
+pub(crate) const SEQ_PRODUCT_MAX: usize = 1 << 22;
+
+/// [`par`] for an `m × k` by `k × n` product, or [`Par::Seq`] for a small one: faer splits
+/// even a 16 × 734 Gram product into rayon tasks, and their scheduling (thread wake-ups and
+/// yields, 25 % of a small block's factorisation) costs more than the product. A product's
+/// bits do not depend on the split.
+pub(crate) fn par_for(m: usize, k: usize, n: usize) -> Par {
+    if m.saturating_mul(k).saturating_mul(n) <= SEQ_PRODUCT_MAX {
+        Par::Seq
+    } else {
+        par()
+    }
+}
+
 /// Points faer's global setting, which its high-level factorisations (`qr`, `thin_svd`,
 /// `self_adjoint_eigen`) read, at [`par`]. Called on entry to every public function that
 /// factorises.
@@ -105,7 +121,8 @@ pub(crate) fn fix_parallelism() {
 /// `A · B` in f64.
 pub(crate) fn matmul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let mut c = Mat::<f64>::zeros(a.nrows(), b.ncols());
-    faer::linalg::matmul::matmul(c.as_mut(), Accum::Replace, a, b, 1.0, par());
+    let par = par_for(a.nrows(), a.ncols(), b.ncols());
+    faer::linalg::matmul::matmul(c.as_mut(), Accum::Replace, a, b, 1.0, par);
     c
 }
 
