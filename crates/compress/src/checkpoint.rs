@@ -581,13 +581,18 @@ impl Dec<'_> {
             h: self.u32()?,
         })
     }
-    fn mat32(&mut self) -> Result<Mat<f64>, String> {
+    /// A matrix's shape, checked to fit the remaining bytes at `elem` bytes per entry.
+    fn shape(&mut self, elem: usize) -> Result<(usize, usize, usize), String> {
         let r = self.usize()?;
         let c = self.usize()?;
         let n = r.checked_mul(c).ok_or("matrix size overflows")?;
-        if n.saturating_mul(4) > self.buf.len() - self.pos {
+        if n.saturating_mul(elem) > self.buf.len() - self.pos {
             return Err(format!("{r}×{c} matrix exceeds the file"));
         }
+        Ok((r, c, n))
+    }
+    fn mat32(&mut self) -> Result<Mat<f64>, String> {
+        let (r, c, n) = self.shape(4)?;
         let data: Vec<f32> = (0..n)
             .map(|_| self.u32().map(f32::from_bits))
             .collect::<Result<_, _>>()?;
@@ -598,12 +603,7 @@ impl Dec<'_> {
         (0..k).map(|_| Ok([self.usize()?, self.usize()?])).collect()
     }
     fn mat(&mut self) -> Result<Mat<f64>, String> {
-        let r = self.usize()?;
-        let c = self.usize()?;
-        let n = r.checked_mul(c).ok_or("matrix size overflows")?;
-        if n.saturating_mul(8) > self.buf.len() - self.pos {
-            return Err(format!("{r}×{c} matrix exceeds the file"));
-        }
+        let (r, c, n) = self.shape(8)?;
         let data: Vec<f64> = (0..n).map(|_| self.f64()).collect::<Result<_, _>>()?;
         Ok(Mat::from_fn(r, c, |i, j| data[j * r + i]))
     }
