@@ -407,4 +407,19 @@ fn a_resume_from_a_sample_grown_for_n_stability_matches() {
     let st = ck.stats();
     assert_eq!(st.basis_reused, 1);
     assert!(st.damaged.is_empty(), "{:?}", st.damaged);
+    // A damaged verdict is named and the attempt fitted again, to the same model.
+    keep_only_first_attempt(&dir, r.sample_retries + 1);
+    let stop = first.join("stop.bin");
+    let mut b = std::fs::read(&stop).unwrap();
+    let last = b.len() - 5;
+    b[last] ^= 1;
+    std::fs::write(&stop, b).unwrap();
+    let ck = Checkpoint::open(&dir, &src, &s, &fp("a"), true).unwrap();
+    same(
+        &run(&src, &s, &ck).unwrap(),
+        &want,
+        "resumed past a damaged verdict",
+    );
+    let st = ck.stats();
+    assert_eq!((st.basis_reused, st.damaged), (0, vec![stop]));
 }
