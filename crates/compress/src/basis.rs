@@ -1407,7 +1407,7 @@ impl BasisGram {
     /// f32 product on each row scaled to a unit largest entry: its rounding (~10⁻⁶ of itself)
     /// leaves every value within ~10⁻¹³ of `‖x_i‖²` of the f64 product's, at half the cost
     /// (the two quadratic forms of every pixel, its tile's loss and its leaf's energy, were
-    /// 2.9 of the default scene's 15 tile-pass thread-seconds, at 35 GFLOP/s).
+    /// 2.9 of the default scene's 17.8 thread-seconds of projection and blocks, at 35 GFLOP/s).
     pub(crate) fn quad_rows(&self, x: MatRef<'_, f64>) -> Vec<f64> {
         let (p, n) = (x.nrows(), x.ncols());
         let mut out = vec![0.0f64; p];
