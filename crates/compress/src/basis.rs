@@ -1405,7 +1405,7 @@ impl BasisGram {
     /// `‖x_i‖² + x_i (G − I) x_iᵀ`, the first term in f64 and the second, at most
     /// `N ·` [`GRAM_DEV_MAX`] `‖x_i‖²` (~10⁻⁸ of it for a rounded orthonormal basis), by an
     /// f32 product on each row scaled to a unit largest entry: its rounding (~10⁻⁶ of itself)
-    /// leaves every value within ~10⁻¹³ of `‖x_i‖²` of the f64 product's, at half the cost
+    /// leaves every value within ~10⁻¹³ of `‖x_i‖²` of the f64 product's, in 0.6 of its time
     /// (the two quadratic forms of every pixel, its tile's loss and its leaf's energy, were
     /// 2.9 of the default scene's 17.8 thread-seconds of projection and blocks, at 35 GFLOP/s).
     pub(crate) fn quad_rows(&self, x: MatRef<'_, f64>) -> Vec<f64> {
