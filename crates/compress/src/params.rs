@@ -179,7 +179,7 @@ pub(crate) fn estimate_mu(
         let (cx, cy) = (c % w, c / w);
         let outer = clip(cx, cy, max_side as u32);
         let pixels = active_in(source, outer);
-        let (x, ..) = project(source, &pixels, basis, timers)?;
+        let (x, _) = project(source, &pixels, basis, timers)?;
         let mut pts = Vec::new();
         // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
         let mut side = 4u32.min(max_side as u32);

@@ -122,14 +122,13 @@ pub(crate) fn active_in(source: &dyn TransportSource, rect: Rect) -> Vec<u32> {
     out
 }
 
-/// Fetches and projects the rows of `pixels` in chunks; returns `(X, ‖T‖², global loss²,
-/// x G xᵀ of every row)`.
+/// Fetches and projects the rows of `pixels` in chunks; returns `(X, ‖T‖²)`.
 pub(crate) fn project(
     source: &dyn TransportSource,
     pixels: &[u32],
     basis: &GlobalBasis,
     timers: &Timers,
-) -> Result<(Mat<f64>, f64, f64, Vec<f64>), CompressError> {
+) -> Result<(Mat<f64>, f64), CompressError> {
     let l = source.lights();
     let n = basis.n();
     let mut x = Mat::<f64>::zeros(pixels.len(), n);
@@ -174,16 +173,10 @@ pub(crate) fn project(
         flops += 2 * (chunk.len() * width * n) as u64;
         Timers::add(&timers.projection, t1);
     }
-    let t1 = Instant::now();
-    let quad = basis.gram.quad_rows(x.as_ref());
-    let loss2 = loss2_of(norm2, x.as_ref(), quad.iter().sum());
-    Timers::add(&timers.projection, t1);
-    let p = pixels.len() as u64;
-    let flops = flops + 2 * p * (n * n) as u64;
     timers
         .projection_flops
         .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
-    Ok((x, norm2, loss2, quad))
+    Ok((x, norm2))
 }
 
 /// Zero columns shorter than this between lit ones are multiplied rather than skipped (a
@@ -220,7 +213,7 @@ fn loss2_of(norm2: f64, x: MatRef<'_, f64>, quad: f64) -> f64 {
     (norm2 - 2.0 * x.squared_norm_l2() + quad).max(0.0)
 }
 
-/// Fetches and projects one tile.
+/// Fetches and projects one tile, with its exact global loss.
 pub(crate) fn project_tile(
     source: &dyn TransportSource,
     rect: Rect,
@@ -228,7 +221,17 @@ pub(crate) fn project_tile(
     timers: &Timers,
 ) -> Result<TileData, CompressError> {
     let pixels = active_in(source, rect);
-    let (x, norm2, loss2, quad) = project(source, &pixels, basis, timers)?;
+    let (x, norm2) = project(source, &pixels, basis, timers)?;
+    // The exact global loss and each row's x G xᵀ (which the μ estimate's patches, also
+    // projected, do not need).
+    let t0 = Instant::now();
+    let quad = basis.gram.quad_rows(x.as_ref());
+    let loss2 = loss2_of(norm2, x.as_ref(), quad.iter().sum());
+    Timers::add(&timers.projection, t0);
+    let n = basis.n() as u64;
+    timers
+        .projection_flops
+        .fetch_add(2 * pixels.len() as u64 * n * n, Ordering::Relaxed);
     Ok(TileData {
         rect,
         pixels,
