@@ -1,7 +1,8 @@
 //! `cargo run --release -- <corpus dir>` writes small valid `.hdr` and `.exr` env maps into
 //! `<corpus dir>/env_hdr` and `<corpus dir>/env_exr`: lat-long (2:1) and cross (4:3) shapes,
 //! every EXR compression the `exr` crate writes, f16/f32/u32 samples, scan lines and tiles,
-//! line orders, an extra layer, and an image without RGB channels (which the loader refuses).
+//! line orders, an extra layer, an image without RGB channels (which the loader refuses), and
+//! one header holding every standard attribute and a custom attribute of every value type.
 
 use std::path::Path;
 
@@ -57,6 +58,142 @@ fn write_exr(dir: &Path, name: &str, layers: Vec<Layer<AnyChannels<FlatSamples>>
     let path = dir.join(name);
     // Image::from_layers wants the display window to cover the layers; the writer recomputes
     // it from the first layer when it is too small.
+    match image.write().to_file(&path) {
+        Ok(()) => println!("{}", path.display()),
+        Err(e) => println!("skipped {name}: {e}"),
+    }
+}
+
+/// An 8×4 RGB scan-line image whose header carries every standard attribute the `exr` crate
+/// names (each with the type it expects) and a custom attribute of every other value type (the
+/// writer keeps time codes and chromaticities to the image's shared attributes), so that
+/// the fuzzer starts with every arm of the header parser's attribute match reached.
+fn write_all_attributes(dir: &Path, name: &str) {
+    use exr::meta::attribute::{
+        AttributeValue as V, Chromaticities, EnvironmentMap, FloatRect, KeyCode, Preview,
+        TimeCode,
+    };
+    let mut layer = layer(
+        8,
+        4,
+        &["R", "G", "B"],
+        1,
+        Encoding {
+            compression: Compression::ZIP1,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        },
+        Some("all"),
+    );
+    let a = &mut layer.attributes;
+    let text = |s: &str| Text::from(s);
+    a.white_luminance = Some(1.0);
+    a.adopted_neutral = Some(Vec2(0.3127, 0.329));
+    a.rendering_transform_name = Some(text("rt"));
+    a.look_modification_transform_name = Some(text("lm"));
+    a.horizontal_density = Some(72.0);
+    a.owner = Some(text("o"));
+    a.comments = Some(text("c"));
+    a.capture_date = Some(text("2026:12:15 00:00:00"));
+    a.utc_offset = Some(0.0);
+    a.longitude = Some(1.0);
+    a.latitude = Some(2.0);
+    a.altitude = Some(3.0);
+    a.focus = Some(4.0);
+    a.exposure = Some(0.01);
+    a.aperture = Some(2.8);
+    a.iso_speed = Some(100.0);
+    a.environment_map = Some(EnvironmentMap::LatitudeLongitude);
+    a.film_key_code = Some(KeyCode {
+        film_manufacturer_code: 1,
+        film_type: 2,
+        film_roll_prefix: 3,
+        count: 4,
+        perforation_offset: 5,
+        perforations_per_frame: 4,
+        perforations_per_count: 64,
+    });
+    a.wrap_mode_name = Some(text("periodic,clamp"));
+    a.frames_per_second = Some((24, 1));
+    a.multi_view_names = Some(vec![text("left"), text("right")]);
+    let mut m4 = [0.0f32; 16];
+    for k in 0..4 {
+        m4[5 * k] = 1.0;
+    }
+    a.world_to_camera = Some(m4);
+    a.world_to_normalized_device = Some(m4);
+    a.deep_image_state = Some((1, 2));
+    a.original_data_window = Some(IntegerBounds::from_dimensions((8, 4)));
+    a.preview = Some(Preview {
+        size: Vec2(1, 1),
+        pixel_data: vec![1, 2, 3, 4],
+    });
+    a.view_name = Some(text("left"));
+    a.software_name = Some(text("seedgen"));
+    a.near_clip_plane = Some(0.1);
+    a.far_clip_plane = Some(100.0);
+    a.horizontal_field_of_view = Some(90.0);
+    a.vertical_field_of_view = Some(45.0);
+    let custom = [
+        ("cBox2i", V::IntegerBounds(IntegerBounds::from_dimensions((2, 2)))),
+        (
+            "cBox2f",
+            V::FloatRect(FloatRect {
+                min: Vec2(0.0, 0.0),
+                max: Vec2(1.0, 1.0),
+            }),
+        ),
+        ("cDouble", V::F64(0.5)),
+        ("cFloat", V::F32(0.5)),
+        ("cInt", V::I32(-1)),
+        ("cRational", V::Rational((-3, 4))),
+        ("cV2i", V::IntVec2(Vec2(1, 2))),
+        ("cV2f", V::FloatVec2(Vec2(1.0, 2.0))),
+        ("cV3i", V::IntVec3((1, 2, 3))),
+        ("cV3f", V::FloatVec3((1.0, 2.0, 3.0))),
+        ("cM33f", V::Matrix3x3([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])),
+        ("cM44f", V::Matrix4x4(m4)),
+        ("cString", V::Text(text("s"))),
+        ("cStrings", V::TextVector(vec![text("a"), text("bc")])),
+        ("cEnvmap", V::EnvironmentMap(EnvironmentMap::Cube)),
+        ("cLineOrder", V::LineOrder(LineOrder::Decreasing)),
+        ("cCompression", V::Compression(Compression::PIZ)),
+        (
+            "cBytes",
+            V::Bytes {
+                type_hint: text("hint"),
+                bytes: [1u8, 2, 3].into_iter().collect(),
+            },
+        ),
+        (
+            "cCustom",
+            V::Custom {
+                kind: text("myType"),
+                bytes: [9u8, 8].into_iter().collect(),
+            },
+        ),
+    ];
+    for (name, value) in custom {
+        a.other.insert(text(name), value);
+    }
+    let mut image = Image::from_layers(
+        ImageAttributes::new(IntegerBounds::from_dimensions((8, 4))),
+        vec![layer],
+    );
+    image.attributes.chromaticities = Some(Chromaticities {
+        red: Vec2(0.64, 0.33),
+        green: Vec2(0.3, 0.6),
+        blue: Vec2(0.15, 0.06),
+        white: Vec2(0.3127, 0.329),
+    });
+    image.attributes.time_code = Some(TimeCode {
+        hours: 1,
+        minutes: 2,
+        seconds: 3,
+        frame: 4,
+        ..TimeCode::default()
+    });
+    let path = dir.join(name);
     match image.write().to_file(&path) {
         Ok(()) => println!("{}", path.display()),
         Err(e) => println!("skipped {name}: {e}"),
@@ -172,6 +309,7 @@ fn main() {
             layer(8, 4, &rgb, 1, scan(Compression::ZIP1), Some("colour")),
         ],
     );
+    write_all_attributes(&exr_dir, "all_attributes_8x4.exr");
     write_exr(
         &exr_dir,
         "luma_only_8x4.exr",
