@@ -373,3 +373,21 @@ fn exr_chunks_listed_under_another_part_are_refused() {
     let img = render::env::decode_env_image(&std::fs::read(&seed).unwrap(), &seed).unwrap();
     assert_eq!((img.width, img.height), (8, 4));
 }
+
+/// An EXR whose header holds every standard attribute the `exr` crate knows (each with its
+/// expected type: key codes, time codes, matrices, previews, chromaticities, a view list) and a
+/// custom attribute of every other value type reads as its plain 8×4 RGB image: the loader only
+/// looks at the channels, windows and compression. (The fuzz seed `seedgen` writes for the
+/// header parser's attribute arms.)
+#[test]
+fn an_exr_with_every_attribute_type_reads_as_its_image() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/seeds/env_exr/all_attributes_8x4.exr");
+    let bytes = std::fs::read(&path).expect("the seed is in the repository");
+    let img = render::env::decode_env_image(&bytes, &path).unwrap();
+    assert_eq!((img.width, img.height), (8, 4));
+    // seedgen's values: flat rows of 0.5 + 0.25 c, one bright texel at (1, 1).
+    let at = |x: usize, y: usize| img.rgb[y * img.width as usize + x];
+    assert_eq!(at(0, 0), [0.5, 0.75, 1.0]);
+    assert_eq!(at(1, 1), [400.0, 401.0, 402.0]);
+}

@@ -70,8 +70,7 @@ fn write_exr(dir: &Path, name: &str, layers: Vec<Layer<AnyChannels<FlatSamples>>
 /// the fuzzer starts with every arm of the header parser's attribute match reached.
 fn write_all_attributes(dir: &Path, name: &str) {
     use exr::meta::attribute::{
-        AttributeValue as V, Chromaticities, EnvironmentMap, FloatRect, KeyCode, Preview,
-        TimeCode,
+        AttributeValue as V, Chromaticities, EnvironmentMap, FloatRect, KeyCode, Preview, TimeCode,
     };
     let mut layer = layer(
         8,
@@ -135,7 +134,10 @@ fn write_all_attributes(dir: &Path, name: &str) {
     a.horizontal_field_of_view = Some(90.0);
     a.vertical_field_of_view = Some(45.0);
     let custom = [
-        ("cBox2i", V::IntegerBounds(IntegerBounds::from_dimensions((2, 2)))),
+        (
+            "cBox2i",
+            V::IntegerBounds(IntegerBounds::from_dimensions((2, 2))),
+        ),
         (
             "cBox2f",
             V::FloatRect(FloatRect {
@@ -151,7 +153,10 @@ fn write_all_attributes(dir: &Path, name: &str) {
         ("cV2f", V::FloatVec2(Vec2(1.0, 2.0))),
         ("cV3i", V::IntVec3((1, 2, 3))),
         ("cV3f", V::FloatVec3((1.0, 2.0, 3.0))),
-        ("cM33f", V::Matrix3x3([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])),
+        (
+            "cM33f",
+            V::Matrix3x3([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+        ),
         ("cM44f", V::Matrix4x4(m4)),
         ("cString", V::Text(text("s"))),
         ("cStrings", V::TextVector(vec![text("a"), text("bc")])),
@@ -193,11 +198,59 @@ fn write_all_attributes(dir: &Path, name: &str) {
         frame: 4,
         ..TimeCode::default()
     });
+    let mut file = std::io::Cursor::new(Vec::new());
+    image
+        .write()
+        .to_buffered(&mut file)
+        .expect("write the attribute seed");
+    let file = with_full_key_code(file.into_inner(), 4);
+    // Read back the way the loader reads (pedantic: an attribute that does not decode is an
+    // error).
+    exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&file), true)
+        .expect("the attribute seed reads back");
     let path = dir.join(name);
-    match image.write().to_file(&path) {
-        Ok(()) => println!("{}", path.display()),
-        Err(e) => println!("skipped {name}: {e}"),
+    std::fs::write(&path, file).expect("write seed");
+    println!("{}", path.display());
+}
+
+/// exr 1.74 writes a key code attribute as six integers (it leaves out
+/// `perforations_per_frame`) but reads the seven the format defines, so its own file does not
+/// read back: this puts `perforations_per_frame` back into a single-part file written by it
+/// and moves the offset table's chunk offsets by the four bytes the header grew.
+fn with_full_key_code(file: Vec<u8>, perforations_per_frame: i32) -> Vec<u8> {
+    let cstr = |at: usize| at + file[at..].iter().position(|&b| b == 0).expect("NUL") + 1;
+    let int = |at: usize| i32::from_le_bytes(file[at..at + 4].try_into().unwrap());
+    let (mut at, mut key, mut chunks) = (8, None, None);
+    while file[at] != 0 {
+        let ty = cstr(at);
+        let size_at = cstr(ty);
+        let size = int(size_at) as usize;
+        match (&file[at..ty - 1], &file[ty..size_at - 1]) {
+            (_, b"keycode") => {
+                assert_eq!(size, 24, "exr's key code is six integers");
+                key = Some(size_at);
+            }
+            (b"chunkCount", b"int") => chunks = Some(int(size_at + 4) as usize),
+            _ => {}
+        }
+        at = size_at + 4 + size;
     }
+    let (size_at, chunks) = (key.expect("a key code"), chunks.expect("a chunk count"));
+    let table = at + 1;
+    let mut out = file[..size_at].to_vec();
+    out.extend(28i32.to_le_bytes());
+    // film manufacturer code, film type, roll prefix, count, perforation offset, then the
+    // missing perforations per frame, then perforations per count.
+    out.extend(&file[size_at + 4..size_at + 24]);
+    out.extend(perforations_per_frame.to_le_bytes());
+    out.extend(&file[size_at + 24..table]);
+    for k in 0..chunks {
+        let at = table + 8 * k;
+        let offset = u64::from_le_bytes(file[at..at + 8].try_into().unwrap());
+        out.extend((offset + 4).to_le_bytes());
+    }
+    out.extend(&file[table + 8 * chunks..]);
+    out
 }
 
 fn write_hdr(dir: &Path, name: &str, w: usize, h: usize) {
