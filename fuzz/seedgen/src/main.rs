@@ -64,6 +64,10 @@ fn write_exr(dir: &Path, name: &str, layers: Vec<Layer<AnyChannels<FlatSamples>>
     }
 }
 
+/// The attribute seed's key code `perforations_per_frame`, which exr's writer drops (see
+/// [`canonical_header`]).
+const PERFORATIONS_PER_FRAME: i32 = 4;
+
 /// An 8×4 RGB scan-line image whose header carries every standard attribute the `exr` crate
 /// names (each with the type it expects) and a custom attribute of every other value type (the
 /// writer keeps time codes and chromaticities to the image's shared attributes), so that
@@ -109,7 +113,7 @@ fn write_all_attributes(dir: &Path, name: &str) {
         film_roll_prefix: 3,
         count: 4,
         perforation_offset: 5,
-        perforations_per_frame: 4,
+        perforations_per_frame: PERFORATIONS_PER_FRAME,
         perforations_per_count: 64,
     });
     a.wrap_mode_name = Some(text("periodic,clamp"));
@@ -203,7 +207,7 @@ fn write_all_attributes(dir: &Path, name: &str) {
         .write()
         .to_buffered(&mut file)
         .expect("write the attribute seed");
-    let file = with_full_key_code(file.into_inner(), 4);
+    let file = canonical_header(file.into_inner(), PERFORATIONS_PER_FRAME);
     // Read back the way the loader reads (pedantic: an attribute that does not decode is an
     // error).
     exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&file), true)
@@ -213,41 +217,62 @@ fn write_all_attributes(dir: &Path, name: &str) {
     println!("{}", path.display());
 }
 
-/// exr 1.74 writes a key code attribute as six integers (it leaves out
-/// `perforations_per_frame`) but reads the seven the format defines, so its own file does not
-/// read back: this puts `perforations_per_frame` back into a single-part file written by it
-/// and moves the offset table's chunk offsets by the four bytes the header grew.
-fn with_full_key_code(file: Vec<u8>, perforations_per_frame: i32) -> Vec<u8> {
+/// The written file in a reproducible form, readable by exr: its header's attributes sorted
+/// by name (exr writes the custom ones in the order of a `HashMap` with a random hash seed,
+/// so two runs of `seedgen` wrote different bytes), and the key code made the seven integers
+/// the format defines (exr 1.74 writes six, leaving out `perforations_per_frame`, but reads
+/// seven, so its own file does not read back), with the offset table's chunk offsets moved
+/// by the four bytes the header grew. `file` is a single-part file with a key code.
+fn canonical_header(file: Vec<u8>, perforations_per_frame: i32) -> Vec<u8> {
     let cstr = |at: usize| at + file[at..].iter().position(|&b| b == 0).expect("NUL") + 1;
     let int = |at: usize| i32::from_le_bytes(file[at..at + 4].try_into().unwrap());
-    let (mut at, mut key, mut chunks) = (8, None, None);
+    // (name, type, value) of every attribute.
+    let mut attributes: Vec<(&[u8], &[u8], Vec<u8>)> = Vec::new();
+    let mut at = 8;
     while file[at] != 0 {
         let ty = cstr(at);
         let size_at = cstr(ty);
-        let size = int(size_at) as usize;
-        match (&file[at..ty - 1], &file[ty..size_at - 1]) {
-            (_, b"keycode") => {
-                assert_eq!(size, 24, "exr's key code is six integers");
-                key = Some(size_at);
+        let end = size_at + 4 + int(size_at) as usize;
+        attributes.push((
+            &file[at..ty],
+            &file[ty..size_at],
+            file[size_at + 4..end].to_vec(),
+        ));
+        at = end;
+    }
+    let table = at + 1;
+    let mut chunks = None;
+    let mut grew = 0;
+    for (name, ty, value) in &mut attributes {
+        match (&name[..], &ty[..]) {
+            (_, b"keycode\0") => {
+                assert_eq!(value.len(), 24, "exr's key code is six integers");
+                // film manufacturer code, film type, roll prefix, count, perforation offset,
+                // then the missing perforations per frame, then perforations per count.
+                value.splice(20..20, perforations_per_frame.to_le_bytes());
+                grew += 4;
             }
-            (b"chunkCount", b"int") => chunks = Some(int(size_at + 4) as usize),
+            (b"chunkCount\0", b"int\0") => {
+                chunks = Some(i32::from_le_bytes(value[..].try_into().unwrap()) as usize)
+            }
             _ => {}
         }
-        at = size_at + 4 + size;
     }
-    let (size_at, chunks) = (key.expect("a key code"), chunks.expect("a chunk count"));
-    let table = at + 1;
-    let mut out = file[..size_at].to_vec();
-    out.extend(28i32.to_le_bytes());
-    // film manufacturer code, film type, roll prefix, count, perforation offset, then the
-    // missing perforations per frame, then perforations per count.
-    out.extend(&file[size_at + 4..size_at + 24]);
-    out.extend(perforations_per_frame.to_le_bytes());
-    out.extend(&file[size_at + 24..table]);
+    assert_eq!(grew, 4, "one key code");
+    let chunks = chunks.expect("a chunk count");
+    attributes.sort_by(|a, b| a.0.cmp(b.0));
+    let mut out = file[..8].to_vec();
+    for (name, ty, value) in &attributes {
+        out.extend(*name);
+        out.extend(*ty);
+        out.extend((value.len() as i32).to_le_bytes());
+        out.extend(value);
+    }
+    out.push(0);
     for k in 0..chunks {
         let at = table + 8 * k;
         let offset = u64::from_le_bytes(file[at..at + 8].try_into().unwrap());
-        out.extend((offset + 4).to_le_bytes());
+        out.extend((offset + grew).to_le_bytes());
     }
     out.extend(&file[table + 8 * chunks..]);
     out
