@@ -27,8 +27,9 @@
 //! going through the rows twice (`2 l² b` against `4 s l b`). The Gram's products run in f32
 //! over 512 rows at a time, summed in f64 ([`add_gram_f32`]: twice the f64 rate; the rows are
 //! f32 as traced, and non-negative, so each partial sum is good to ~10⁻⁶ of its entry); the
-//! eigen problem stays f64. Above that size (`l²` f64 would
-//! pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
+//! power steps run in f32, the Rayleigh–Ritz product in f32 or f64 (see
+//! [`F32_LAST_STEP_MIN_BUDGET`]) and the small eigen problem in f64. Above that size (`l²` f64
+//! would pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
 //!
 //! **N.** `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1: "the number
 //! of eigenvectors needed to capture most of the total energy"). Under the default energy every
@@ -506,25 +507,7 @@ impl BasisCache {
         match &self.fit {
             Fit::Gram(g) => {
                 debug_assert_eq!(g.nrows(), support.len());
-                // Column by column in parallel (a serial copy of the default scene's 3591²
-                // Gram took 0.1 s per subspace iteration).
-                let a = support.len();
-                let mut op = Mat::<f64>::zeros(a, a);
-                op.as_mut()
-                    .par_col_iter_mut()
-                    .enumerate()
-                    .for_each(|(j, col)| {
-                        let to = col
-                            .try_as_col_major_mut()
-                            .expect("contiguous")
-                            .as_slice_mut();
-                        for (i, t) in to[..j].iter_mut().enumerate() {
-                            *t = g[(j, i)];
-                        }
-                        let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
-                        to[j..].copy_from_slice(&from[j..]);
-                    });
-                Some(op)
+                Some(symmetric_from_lower(g.as_ref(), |x| x))
             }
             Fit::Rows(_) => None,
         }
@@ -607,14 +590,24 @@ impl BasisCache {
         };
         let support = self.support();
         let a = support.len().max(1);
-        let op = self.operator(&support);
-        // The f32 copy for the power steps (where the operator is the fitted rows' Gram alone:
-        // with `cv`), and how many of them run in f32 (see `F32_LAST_STEP_MIN_BUDGET`).
-        let op32 = op.as_ref().filter(|_| cv).map(|o| Op32::new(o.as_ref()));
+        // How many power steps run in f32 (see `F32_LAST_STEP_MIN_BUDGET`), on an f32 copy of
+        // the operator where that is the fitted rows' Gram alone (with `cv`). Where every step
+        // does, the Rayleigh–Ritz product runs in f32 as well and no f64 copy of the operator
+        // is made.
         let fast_steps = if 1.0 - energy >= F32_LAST_STEP_MIN_BUDGET {
             usize::MAX
         } else {
             1
+        };
+        let (op, op32, ritz32) = match &self.fit {
+            Fit::Gram(g) if cv && fast_steps == usize::MAX => {
+                (None, Some(Op32::from_lower(g.as_ref())), true)
+            }
+            _ => {
+                let op = self.operator(&support);
+                let op32 = op.as_ref().filter(|_| cv).map(|o| Op32::new(o.as_ref()));
+                (op, op32, false)
+            }
         };
         let cap = a.min(rows_in_op).max(1);
         let norm2_all = self.norm2_fit + self.norm2_hold;
@@ -645,6 +638,7 @@ impl BasisCache {
             let (va, lambda) = ritz(
                 |q, step| match (&op32, step) {
                     (Some(o), Some(k)) if k < fast_steps => o.apply(q),
+                    (Some(o), None) if ritz32 => o.apply(q),
                     _ => self.apply(op.as_ref(), &support, q, !cv),
                 },
                 a,
@@ -728,16 +722,22 @@ impl BasisCache {
     }
 }
 
-/// The subspace iteration's power steps run in f32 ([`Op32`], twice the f64 rate) and its
-/// Rayleigh–Ritz product in f64, so the Ritz values are the exact energies the computed
-/// vectors capture (lower bounds of the true ones) whatever the steps' rounding; that only
-/// decides how good the subspace is. The first step in f32 costs nothing measurable (the
-/// energies agree with the f64 route's to 10⁻¹²), the last one loses the directions whose
-/// eigenvalues are below ~10⁻⁶ of the largest: up to 10⁻⁸ of the total energy in the unit
-/// test. So every step runs in f32 only where the energy left to the tail, `1 − energy`, is at
-/// least this (10⁻⁸ is then below 10⁻⁴ of it; the default tolerance 0.05 leaves 1.25·10⁻³),
-/// else only the first. On the default scene at 256², R = 32 both give the same N at every
-/// sample size, and the same model cost.
+/// The subspace iteration's power steps run in f32 ([`Op32`], twice the f64 rate). The first
+/// step in f32 costs nothing measurable (the energies agree with the f64 route's to 10⁻¹²), the
+/// last one loses the directions whose eigenvalues are below ~10⁻⁶ of the largest: up to 10⁻⁸
+/// of the total energy in the unit test. So every step runs in f32 only where the energy left
+/// to the tail, `1 − energy`, is at least this (10⁻⁸ is then below 10⁻⁴ of it; the default
+/// tolerance 0.05 leaves 1.25·10⁻³), else only the first.
+///
+/// Where every step does and the operator is the fitted rows' Gram alone, the Rayleigh–Ritz
+/// product runs in f32 too, on an f32 image built straight from the Gram's lower triangle
+/// ([`Op32::from_lower`]: no f64 copy of the operator, 103 MB on the default scene, per call).
+/// Its Ritz values are then the energies the vectors capture to within ~10⁻⁷ of the total
+/// (the unit test) rather than exactly, so they are no longer guaranteed lower bounds; they
+/// only choose N, and every loss the model reports is computed from the rows. Elsewhere that
+/// product stays in f64, so the Ritz values are the exact energies of the computed vectors
+/// whatever the steps' rounding. On the default scene at 256², R = 32 every route gives the
+/// same N at every sample size, and the same model cost.
 const F32_LAST_STEP_MIN_BUDGET: f64 = 1e-4;
 
 /// A symmetric non-negative operator in f32 for the power steps of the subspace iteration,
@@ -749,19 +749,40 @@ struct Op32 {
 }
 
 impl Op32 {
+    /// The f32 image of the symmetric `a`.
     fn new(a: MatRef<'_, f64>) -> Op32 {
-        let big = a.norm_max();
+        let (exponent, scale) = Op32::scale_of(a.norm_max());
+        Op32 {
+            a: to_f32_floored(a, |_| scale),
+            unscale: 2f64.powi(exponent),
+        }
+    }
+
+    /// The f32 image of the symmetric matrix whose lower triangle is that of `g` (the upper
+    /// one is not read), without the f64 copy [`Op32::new`] would need.
+    fn from_lower(g: MatRef<'_, f64>) -> Op32 {
+        let big = (0..g.ncols())
+            .map(|j| g.col(j).subrows(j, g.nrows() - j).norm_max())
+            .fold(0.0, f64::max);
+        let (exponent, scale) = Op32::scale_of(big);
+        let floor = 2f64.powi(-60);
+        Op32 {
+            a: symmetric_from_lower(g, |x| {
+                let v = x * scale;
+                if v.abs() < floor { 0.0 } else { v as f32 }
+            }),
+            unscale: 2f64.powi(exponent),
+        }
+    }
+
+    /// The power of two `2^e` that takes `big` into [½, 1), as `(e, 2^-e)`.
+    fn scale_of(big: f64) -> (i32, f64) {
         let exponent = if big > 0.0 {
             (big.log2().floor() as i32 + 1).clamp(-1000, 1000)
         } else {
             0
         };
-        let scale = 2f64.powi(-exponent);
-        let m = to_f32_floored(a, |_| scale);
-        Op32 {
-            a: m,
-            unscale: 2f64.powi(exponent),
-        }
+        (exponent, 2f64.powi(-exponent))
     }
 
     /// `A q` with `q`'s columns scaled to unit length and back (the span is what a power step
@@ -781,6 +802,35 @@ impl Op32 {
             }
         })
     }
+}
+
+/// The symmetric matrix whose lower triangle is that of `g` (square), each entry through
+/// `f`; column by column in parallel (a serial copy of the default scene's 3591² Gram took
+/// 0.1 s per subspace iteration). Column `j` reads row `j` of `g` above the diagonal.
+fn symmetric_from_lower<T>(g: MatRef<'_, f64>, f: impl Fn(f64) -> T + Sync) -> Mat<T>
+where
+    T: faer::traits::ComplexField + Send,
+{
+    let a = g.nrows();
+    debug_assert_eq!(g.ncols(), a);
+    let mut out = Mat::<T>::zeros(a, a);
+    out.as_mut()
+        .par_col_iter_mut()
+        .enumerate()
+        .for_each(|(j, col)| {
+            let to = col
+                .try_as_col_major_mut()
+                .expect("contiguous")
+                .as_slice_mut();
+            for (i, t) in to[..j].iter_mut().enumerate() {
+                *t = f(g[(j, i)]);
+            }
+            let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
+            for (t, &x) in to[j..].iter_mut().zip(&from[j..]) {
+                *t = f(x);
+            }
+        });
+    out
 }
 
 /// `a` with column `j` multiplied by `scale(j)`, in f32, entries below 2⁻⁶⁰ set to zero (see
@@ -899,9 +949,10 @@ fn add_gram_f32(
 /// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
 /// semi-definite `l × l` operator `apply`: `b` columns (the columns of `warm` first, then
 /// uniform random ones), `iters` power steps with re-orthonormalisation, then a Rayleigh–Ritz
-/// step. Returns `b` orthonormal Ritz vectors and their Ritz values, descending; the sum of
-/// the first `k` Ritz values is the energy the first `k` vectors capture exactly (and at most
-/// the true top-`k` eigenvalue sum).
+/// step. Returns `b` orthonormal Ritz vectors and their Ritz values, descending; where the
+/// Rayleigh–Ritz product (`apply` with step `None`) is exact, the sum of the first `k` Ritz
+/// values is the energy the first `k` vectors capture exactly (and at most the true top-`k`
+/// eigenvalue sum).
 pub(crate) fn ritz(
     apply: impl Fn(MatRef<'_, f64>, Option<usize>) -> Mat<f64>,
     l: usize,
@@ -1496,9 +1547,13 @@ mod tests {
     /// whose spectrum falls over 10¹⁰, at scales 1, 10⁻³⁰ and 10³⁰, with fewer columns than
     /// the rank (so that convergence matters): with the first step in f32 the leading
     /// energies the Ritz vectors capture stay within 10⁻¹¹ of the total of the f64 route's,
-    /// with both steps within 10⁻⁸ (the bound [`F32_LAST_STEP_MIN_BUDGET`] relies on); every
-    /// route's are at most the exact ones (a Rayleigh–Ritz step on any subspace gives lower
-    /// bounds), and the counts for an energy fraction are the same.
+    /// with both steps within 10⁻⁸ (the bound [`F32_LAST_STEP_MIN_BUDGET`] relies on), and with
+    /// the Rayleigh–Ritz product in f32 as well within 10⁻⁷ (the route of the default
+    /// tolerance, see [`F32_LAST_STEP_MIN_BUDGET`]); every route with
+    /// that product in f64 gives at most the exact energies (a Rayleigh–Ritz step on any
+    /// subspace gives lower bounds), and the counts for an energy fraction are the same on
+    /// every route. The f32 operator built from a lower triangle alone is the same, bit for
+    /// bit, as the one built from the symmetric matrix.
     #[test]
     fn f32_power_steps_find_the_f64_ritz_values() -> Result<(), CompressError> {
         let (rows, l, b, k) = (900, 300, 90, 200);
@@ -1517,12 +1572,21 @@ mod tests {
         for scale in [1.0, 1e-30, 1e30] {
             let g = matmul(f.as_ref().transpose(), f.as_ref()) * faer::Scale(scale * scale);
             let g32 = Op32::new(g.as_ref());
+            let lower = Mat::from_fn(l, l, |i, j| if i >= j { g[(i, j)] } else { -1.0 });
+            let from_lower = Op32::from_lower(lower.as_ref());
+            assert_eq!(from_lower.unscale, g32.unscale);
+            assert!((0..l).all(|j| {
+                (0..l).all(|i| from_lower.a[(i, j)].to_bits() == g32.a[(i, j)].to_bits())
+            }));
             let mut routes = Vec::new();
-            for fast_steps in [0, 1, 2] {
+            // 0, 1 or 2 power steps in f32 with the Rayleigh–Ritz product in f64, then all
+            // three products in f32.
+            for fast in [0, 1, 2, 3] {
                 let mut rng = Pcg64::seed_from_u64(5);
                 let (_, lambda) = ritz(
                     |q, step| match step {
-                        Some(k) if k < fast_steps => g32.apply(q),
+                        Some(k) if k < fast => g32.apply(q),
+                        None if fast == 3 => g32.apply(q),
                         _ => matmul(g.as_ref(), q),
                     },
                     l,
@@ -1537,22 +1601,24 @@ mod tests {
             for n in [10, 30, 60] {
                 let ex: f64 = exact[..n].iter().sum::<f64>() * scale * scale;
                 let e: Vec<f64> = routes.iter().map(|r| r[..n].iter().sum()).collect();
-                for (i, bound) in [(1, 1e-11), (2, 1e-8)] {
+                for (i, bound) in [(1, 1e-11), (2, 1e-8), (3, 1e-7)] {
                     assert!(
                         (e[0] - e[i]).abs() <= bound * total,
-                        "scale {scale:e}, n {n}, {i} f32 steps: {:e} against {:e}",
+                        "scale {scale:e}, n {n}, {i} f32 products: {:e} against {:e}",
                         e[i],
                         e[0]
                     );
                 }
-                assert!(e.iter().all(|&e| e <= ex * (1.0 + 1e-12)));
+                // With the Rayleigh–Ritz product in f64 the Ritz values are the energies the
+                // vectors capture, so they sum to at most the top eigenvalues.
+                assert!(e[..3].iter().all(|&e| e <= ex * (1.0 + 1e-12)));
             }
             for energy in [0.99, 1.0 - 1e-4, 1.0 - 1e-6] {
                 let n: Vec<_> = routes
                     .iter()
                     .map(|r| count_for_energy(r, total, energy, false))
                     .collect();
-                assert!(n[0].is_some() && n[1] == n[0] && n[2] == n[0], "{n:?}");
+                assert!(n[0].is_some() && n[1..].iter().all(|&m| m == n[0]), "{n:?}");
             }
         }
         Ok(())
