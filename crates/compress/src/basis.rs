@@ -25,9 +25,9 @@
 //! incrementally in `l²/2` flops per row (linear in the sample, so a doubling only pays for its
 //! new rows), and once the sample has more rows than `l / 2` one product with it is cheaper than
 //! going through the rows twice (`2 l² b` against `4 s l b`). The Gram's products run in f32
-//! over 512 rows at a time, summed in f64 ([`add_gram_f32`]: twice the f64 rate; the rows are
-//! f32 as traced, and non-negative, so each partial sum is good to ~10⁻⁶ of its entry); the
-//! power steps run in f32, the Rayleigh–Ritz product in f32 or f64 (see
+//! over up to 2048 rows at a time, summed in f64 ([`add_gram_f32`]: twice the f64 rate; the rows
+//! are f32 as traced, and non-negative, so each partial sum is good to a few 10⁻⁶ of its entry);
+//! the power steps run in f32, the Rayleigh–Ritz product in f32 or f64 (see
 //! [`F32_LAST_STEP_MIN_BUDGET`]) and the small eigen problem in f64. Above that size (`l²` f64
 //! would pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
 //!
@@ -865,15 +865,18 @@ fn add_gram_product(y: &mut Mat<f64>, f: MatRef<'_, f64>, q: MatRef<'_, f64>) {
     );
 }
 
-/// Rows per f32 partial Gram product in [`add_gram_f32`].
-const GRAM_F32_ROWS: usize = 512;
+/// Rows per f32 partial Gram product in [`add_gram_f32`]: a whole batch (its fitted rows, 1638
+/// of [`BATCH`]) in one product, so that the f64 adds after each product, which read the f32
+/// partial Gram and rewrite the f64 one (26 and 52 MB for the default scene's lower triangles),
+/// come once per batch instead of four times.
+const GRAM_F32_ROWS: usize = BATCH;
 
 /// `g[at[i], at[j]] += unscale · (FᵀF)[i, j]` on the lower triangle, for f32 rows `f` and
 /// ascending positions `at` (one per column of `f`): the products of f32 entries run in f32
 /// over [`GRAM_F32_ROWS`] rows at a time (twice the f64 rate), and the partial sums are added
 /// in f64, each column of `g` by its own task. Transport entries are non-negative, so every
 /// term of an entry has the entry's sign and each partial sum is accurate to about
-/// `√512 · 2⁻²⁴ ≈ 1.4·10⁻⁶` of the entry itself (of the largest entry for signed rows). `f`
+/// `√2048 · 2⁻²⁴ ≈ 2.7·10⁻⁶` of the entry itself (of the largest entry for signed rows). `f`
 /// must be scaled so that its products neither overflow nor leave the normal range (see
 /// `add_rows`). `scratch` holds the partial products (grown to `w²` as needed; its contents
 /// do not matter).
