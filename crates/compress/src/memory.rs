@@ -6,7 +6,7 @@ use crate::{CompressSettings, Method};
 
 /// Rows per source call while sampling (`basis.rs`) and per projection chunk (`rows.rs`).
 const SAMPLE_BATCH: f64 = 2048.0;
-const PROJECT_CHUNK: f64 = 256.0;
+const PROJECT_CHUNK: f64 = 512.0;
 /// Matrix-product packing buffers and factorisation workspaces a worker touches (measured).
 const WORKSPACE: f64 = 3e6;
 

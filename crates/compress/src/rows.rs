@@ -10,8 +10,13 @@ use crate::basis::{BasisGram, GlobalBasis};
 use crate::linalg::par;
 use crate::{CompressError, TransportSource};
 
-/// Rows fetched and projected per source call: bounds the f32/f64 buffers of one tile.
-const CHUNK: usize = 256;
+/// Rows fetched and projected per source call: bounds the f32/f64 buffers of one tile (12.6 MB
+/// of fetched rows and 14.7 MB of their lit columns in f64 on the default scene). Each chunk's
+/// product packs the basis rows it meets again (up to 21 MB of `V_g`), so 512 rows pay half the
+/// packing per flop that 256 did: the default bake's projection products took 3–4 % less
+/// thread time in two alternating pairs, for 0.5 % more flops (a chunk's lit runs are the union
+/// over more rows).
+const CHUNK: usize = 512;
 
 /// An axis-aligned pixel rectangle.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -185,7 +190,7 @@ const RUN_GAP: usize = 16;
 
 /// The runs `[a, b)` of positions in `support` where some of the `count` rows (`l` entries
 /// each) is non-zero, with gaps shorter than [`RUN_GAP`] closed. On the default scene (256²,
-/// R = 32) a chunk's runs are 5.7 on average and cover 87 % of the support.
+/// R = 32) a chunk of 256 rows had 5.7 runs on average covering 87 % of the support.
 fn lit_runs(rows: &[f32], l: usize, count: usize, support: &[usize]) -> Vec<(usize, usize)> {
     let mut any = vec![false; support.len()];
     for row in rows.chunks_exact(l).take(count) {
