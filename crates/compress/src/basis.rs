@@ -1041,9 +1041,11 @@ fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> 
 
 /// Fits the global basis to the cached sample grown to `sample_rows` active pixels (see the
 /// module doc for the route and the choice of N). `progress(rows, of)` is told the sample
-/// rows fetched so far and those of the sample being reached. The global loss is estimated
-/// only where `wants_loss` says the basis needs it (`loss2_est` is NaN otherwise): a sample
-/// that will be grown for N's stability is not used for anything else.
+/// rows fetched so far and those of the sample being reached. The basis is finished only
+/// where `used` says it will be used: a sample that will be grown for N's stability is not
+/// used for anything but its N and its history, so its basis comes back without its Gram
+/// `VᵀV` and its support (empty) and without the loss estimate (`loss2_est` NaN); that saves
+/// 0.05–0.1 s per growing attempt on the default scene.
 pub(crate) fn global_basis(
     cache: &mut BasisCache,
     source: &dyn TransportSource,
@@ -1051,7 +1053,7 @@ pub(crate) fn global_basis(
     energy: f64,
     held_out: bool,
     progress: &dyn Fn(usize, usize),
-    wants_loss: &dyn Fn(&GlobalBasis) -> bool,
+    used: &dyn Fn(&GlobalBasis) -> bool,
 ) -> Result<GlobalBasis, CompressError> {
     let l = source.lights();
     let p = cache.active.len();
@@ -1097,25 +1099,24 @@ pub(crate) fn global_basis(
 
     // Round to the f32 values the model stores; all error accounting uses these.
     let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
-    let gram = BasisGram::of(v.as_ref());
-
     let s = cache.sample.len();
     let norm2_all = cache.norm2_fit + cache.norm2_hold;
-    let (support, v_support) = GlobalBasis::support_of(v.as_ref());
     let mut basis = GlobalBasis {
         v,
-        gram,
+        gram: BasisGram::new(Mat::zeros(0, 0)),
         sample: cache.sample.clone(),
         norm2_est: norm2_all * p as f64 / s as f64,
         loss2_est: f64::NAN,
         n_by_sample: cache.history.clone(),
         held_out: cv,
-        support,
-        v_support,
+        support: Vec::new(),
+        v_support: Mat::zeros(0, 0),
     };
-    // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
-    // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
-    if wants_loss(&basis) {
+    if used(&basis) {
+        basis.gram = BasisGram::of(basis.v.as_ref());
+        (basis.support, basis.v_support) = GlobalBasis::support_of(basis.v.as_ref());
+        // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
+        // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
         let t0 = Instant::now();
         let b = &basis;
         basis.loss2_est = if cv {

@@ -239,13 +239,14 @@ fn compress_once(
         total: settings.sample_rows.min(big_p),
     });
     let t0 = Instant::now();
-    // A basis whose sample is grown for N's stability (checked below) needs no loss estimate.
+    // A basis whose sample is grown for N's stability (checked below) is not used: only its N
+    // and history are read (`global_basis` leaves the rest unfinished).
     let grows = |b: &GlobalBasis| {
         b.held_out
             && b.sample.len() < STABLE_SAMPLE_MAX
             && !n_is_stable(&b.n_by_sample, settings.n_stable)
     };
-    let wants_loss = |b: &GlobalBasis| !grows(b);
+    let used = |b: &GlobalBasis| !grows(b);
     // An attempt saved as stopped (its sample grew) needs nothing more than its verdict.
     if let Some(stop) = saved.as_ref().and_then(Attempt::load_stop) {
         return stop.into_result(settings.tolerance);
@@ -283,7 +284,7 @@ fn compress_once(
                 energy,
                 settings.energy.is_none(),
                 &rows_done,
-                &wants_loss,
+                &used,
             )?;
             (b, true)
         }
