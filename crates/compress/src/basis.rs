@@ -382,12 +382,34 @@ impl BasisCache {
             if let Fit::Gram(g) = &mut self.fit {
                 let new = support.len();
                 let pos = positions(&support, l);
-                let mut bigger = Mat::<f64>::zeros(new, new);
-                for (jo, &j) in old.iter().enumerate() {
-                    for (io, &i) in old.iter().enumerate().skip(jo) {
-                        bigger[(pos[i], pos[j])] = g[(io, jo)];
-                    }
+                // Old column `jo` goes to new column `at[jo]`, its lower part row `io` to row
+                // `at[io]`: column by column in parallel (element by element, the default
+                // scene's two regrowths of its 3585² Gram took 0.25 s together).
+                let at: Vec<usize> = old.iter().map(|&i| pos[i]).collect();
+                let mut from_col = vec![usize::MAX; new];
+                for (jo, &c) in at.iter().enumerate() {
+                    from_col[c] = jo;
                 }
+                let src = g.as_ref();
+                let mut bigger = Mat::<f64>::zeros(new, new);
+                bigger
+                    .as_mut()
+                    .par_col_iter_mut()
+                    .enumerate()
+                    .for_each(|(c, col)| {
+                        let jo = from_col[c];
+                        if jo == usize::MAX {
+                            return;
+                        }
+                        let to = col
+                            .try_as_col_major_mut()
+                            .expect("contiguous")
+                            .as_slice_mut();
+                        let from = src.col(jo).try_as_col_major().expect("contiguous");
+                        for (&i, &x) in at[jo..].iter().zip(&from.as_slice()[jo..]) {
+                            to[i] = x;
+                        }
+                    });
                 *g = bigger;
             }
         }
@@ -401,14 +423,18 @@ impl BasisCache {
                     }
                 });
         }
+        // Each row's squared norm in parallel, summed in row order (the same bits on any pool).
         let norm2 = |idx: &[usize]| -> f64 {
-            let mut acc = 0.0;
-            for &i in idx {
-                for &x in &data[i * a..(i + 1) * a] {
-                    acc += x as f64 * x as f64;
-                }
-            }
-            acc
+            let rows: Vec<f64> = idx
+                .par_iter()
+                .map(|&i| {
+                    data[i * a..(i + 1) * a]
+                        .iter()
+                        .map(|&x| x as f64 * x as f64)
+                        .sum()
+                })
+                .collect();
+            rows.iter().sum()
         };
         self.norm2_fit += norm2(&fit_idx);
         self.norm2_hold += norm2(&hold_idx);
