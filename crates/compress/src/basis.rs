@@ -533,7 +533,9 @@ impl BasisCache {
         match &self.fit {
             Fit::Gram(g) => {
                 debug_assert_eq!(g.nrows(), support.len());
-                Some(symmetric_from_lower(g.as_ref(), |x| x))
+                let mut op = Mat::<f64>::zeros(g.nrows(), g.nrows());
+                fill_symmetric(g.as_ref(), op.as_mut(), |x| x);
+                Some(op)
             }
             Fit::Rows(_) => None,
         }
@@ -607,7 +609,7 @@ impl BasisCache {
     /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
     /// Returns the basis (`l × N`, orthonormal) and `N`.
     fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
-        self.gram_scratch = Vec::new();
+        let scratch = std::mem::take(&mut self.gram_scratch);
         let l = self.lights;
         let rows_in_op = if cv {
             self.fit_rows
@@ -627,11 +629,14 @@ impl BasisCache {
         };
         let (op, op32, ritz32) = match &self.fit {
             Fit::Gram(g) if cv && fast_steps == usize::MAX => {
-                (None, Some(Op32::from_lower(g.as_ref())), true)
+                (None, Some(Op32::from_lower(g.as_ref(), scratch)), true)
             }
             _ => {
                 let op = self.operator(&support);
-                let op32 = op.as_ref().filter(|_| cv).map(|o| Op32::new(o.as_ref()));
+                let op32 = op
+                    .as_ref()
+                    .filter(|_| cv)
+                    .map(|o| Op32::from_lower(o.as_ref(), scratch));
                 (op, op32, false)
             }
         };
@@ -647,7 +652,7 @@ impl BasisCache {
             None => (rows_in_op / 4).max(64),
         }
         .min(cap);
-        loop {
+        let chosen = loop {
             let t0 = Instant::now();
             let iters = if self.warm.is_some() {
                 ITERS_WARM
@@ -688,7 +693,7 @@ impl BasisCache {
                 Some(n) => {
                     let basis = v.as_ref().subcols(0, n).to_owned();
                     self.warm = Some((v, n));
-                    return Ok(Some(basis));
+                    break Some(basis);
                 }
                 None if !exact => {
                     b = (b + b / 2).min(cap);
@@ -696,10 +701,15 @@ impl BasisCache {
                 }
                 None => {
                     self.warm = Some((v, accept));
-                    return Ok(None);
+                    break None;
                 }
             }
+        };
+        // The operator's buffer serves the next Gram update.
+        if let Some(o) = op32 {
+            self.gram_scratch = o.data;
         }
+        Ok(chosen)
     }
 }
 
@@ -770,35 +780,43 @@ const F32_LAST_STEP_MIN_BUDGET: f64 = 1e-4;
 /// scaled by a power of two to a largest entry in [½, 1) with entries below 2⁻⁶⁰ of it set to
 /// zero, so that with the unit columns of a power step every product is a normal f32.
 struct Op32 {
-    a: Mat<f32>,
+    /// The `n × n` matrix, column-major.
+    data: Vec<f32>,
+    n: usize,
     unscale: f64,
 }
 
 impl Op32 {
-    /// The f32 image of the symmetric `a`.
-    fn new(a: MatRef<'_, f64>) -> Op32 {
-        let (exponent, scale) = Op32::scale_of(a.norm_max());
+    /// The f32 image of the symmetric matrix whose lower triangle is that of `g` (the upper
+    /// one is not read), without an f64 copy of the whole matrix. It is written into `buf`'s
+    /// allocation (its contents do not matter): the subspace iteration hands it the Gram
+    /// update's scratch buffer, so that the 51 MB of the default scene's operator are neither
+    /// allocated, zeroed nor faulted in again for each iteration.
+    fn from_lower(g: MatRef<'_, f64>, mut buf: Vec<f32>) -> Op32 {
+        let n = g.nrows();
+        let big = (0..g.ncols())
+            .map(|j| g.col(j).subrows(j, n - j).norm_max())
+            .fold(0.0, f64::max);
+        let (exponent, scale) = Op32::scale_of(big);
+        let floor = 2f64.powi(-60);
+        buf.resize(n * n, 0.0);
+        fill_symmetric(
+            g,
+            faer::MatMut::from_column_major_slice_mut(&mut buf, n, n),
+            |x| {
+                let v = x * scale;
+                if v.abs() < floor { 0.0 } else { v as f32 }
+            },
+        );
         Op32 {
-            a: to_f32_floored(a, |_| scale),
+            data: buf,
+            n,
             unscale: 2f64.powi(exponent),
         }
     }
 
-    /// The f32 image of the symmetric matrix whose lower triangle is that of `g` (the upper
-    /// one is not read), without the f64 copy [`Op32::new`] would need.
-    fn from_lower(g: MatRef<'_, f64>) -> Op32 {
-        let big = (0..g.ncols())
-            .map(|j| g.col(j).subrows(j, g.nrows() - j).norm_max())
-            .fold(0.0, f64::max);
-        let (exponent, scale) = Op32::scale_of(big);
-        let floor = 2f64.powi(-60);
-        Op32 {
-            a: symmetric_from_lower(g, |x| {
-                let v = x * scale;
-                if v.abs() < floor { 0.0 } else { v as f32 }
-            }),
-            unscale: 2f64.powi(exponent),
-        }
+    fn a(&self) -> MatRef<'_, f32> {
+        MatRef::from_column_major_slice(&self.data, self.n, self.n)
     }
 
     /// The power of two `2^e` that takes `big` into [½, 1), as `(e, 2^-e)`.
@@ -820,7 +838,7 @@ impl Op32 {
             .map(|&n| if n > 0.0 { 1.0 / n } else { 0.0 })
             .collect();
         let q32 = to_f32_floored(q, |j| inv[j]);
-        let y = matmul32(self.a.as_ref(), q32.as_ref());
+        let y = matmul32(self.a(), q32.as_ref());
         map_columns(y.as_ref(), y.nrows(), true, |j, src, to| {
             let back = self.unscale * norms[j];
             for (d, &v) in to.iter_mut().zip(src) {
@@ -830,33 +848,28 @@ impl Op32 {
     }
 }
 
-/// The symmetric matrix whose lower triangle is that of `g` (square), each entry through
-/// `f`; column by column in parallel (a serial copy of the default scene's 3591² Gram took
-/// 0.1 s per subspace iteration). Column `j` reads row `j` of `g` above the diagonal.
-fn symmetric_from_lower<T>(g: MatRef<'_, f64>, f: impl Fn(f64) -> T + Sync) -> Mat<T>
+/// Writes into `out` the symmetric matrix whose lower triangle is that of `g` (square, the
+/// size of `out`, contiguous columns), each entry through `f`; column by column in parallel
+/// (a serial copy of the default scene's 3591² Gram took 0.1 s per subspace iteration).
+/// Column `j` reads row `j` of `g` above the diagonal. Every entry of `out` is written.
+fn fill_symmetric<T>(g: MatRef<'_, f64>, out: faer::MatMut<'_, T>, f: impl Fn(f64) -> T + Sync)
 where
     T: faer::traits::ComplexField + Send,
 {
-    let a = g.nrows();
-    debug_assert_eq!(g.ncols(), a);
-    let mut out = Mat::<T>::zeros(a, a);
-    out.as_mut()
-        .par_col_iter_mut()
-        .enumerate()
-        .for_each(|(j, col)| {
-            let to = col
-                .try_as_col_major_mut()
-                .expect("contiguous")
-                .as_slice_mut();
-            for (i, t) in to[..j].iter_mut().enumerate() {
-                *t = f(g[(j, i)]);
-            }
-            let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
-            for (t, &x) in to[j..].iter_mut().zip(&from[j..]) {
-                *t = f(x);
-            }
-        });
-    out
+    debug_assert!(g.nrows() == g.ncols() && out.nrows() == g.nrows() && out.ncols() == g.ncols());
+    out.par_col_iter_mut().enumerate().for_each(|(j, col)| {
+        let to = col
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut();
+        for (i, t) in to[..j].iter_mut().enumerate() {
+            *t = f(g[(j, i)]);
+        }
+        let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
+        for (t, &x) in to[j..].iter_mut().zip(&from[j..]) {
+            *t = f(x);
+        }
+    });
 }
 
 /// `a` with column `j` multiplied by `scale(j)`, in f32, entries below 2⁻⁶⁰ set to zero (see
@@ -1139,6 +1152,8 @@ pub(crate) fn global_basis(
         v_support: Mat::zeros(0, 0),
     };
     if used(&basis) {
+        // No Gram update follows a basis that is used (a retry for the budget regrows it).
+        cache.gram_scratch = Vec::new();
         basis.gram = BasisGram::of(basis.v.as_ref());
         (basis.support, basis.v_support) = GlobalBasis::support_of(basis.v.as_ref());
         // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
@@ -1601,13 +1616,24 @@ mod tests {
         };
         for scale in [1.0, 1e-30, 1e30] {
             let g = matmul(f.as_ref().transpose(), f.as_ref()) * faer::Scale(scale * scale);
-            let g32 = Op32::new(g.as_ref());
-            let lower = Mat::from_fn(l, l, |i, j| if i >= j { g[(i, j)] } else { -1.0 });
-            let from_lower = Op32::from_lower(lower.as_ref());
+            let g32 = Op32::from_lower(g.as_ref(), Vec::new());
+            let lower = Mat::from_fn(l, l, |i, j| if i >= j { g[(i, j)] } else { f64::NAN });
+            let from_lower = Op32::from_lower(lower.as_ref(), vec![f32::NAN; 3 * l * l]);
             assert_eq!(from_lower.unscale, g32.unscale);
+            assert_eq!(from_lower.a().nrows(), l);
             assert!((0..l).all(|j| {
-                (0..l).all(|i| from_lower.a[(i, j)].to_bits() == g32.a[(i, j)].to_bits())
+                (0..l).all(|i| from_lower.a()[(i, j)].to_bits() == g32.a()[(i, j)].to_bits())
             }));
+            // The entries: scaled by a power of two, rounded, below 2⁻⁶⁰ zero.
+            assert!((0..l).all(|j| (0..l).all(|i| {
+                let x = g[(i, j)] / g32.unscale;
+                g32.a()[(i, j)]
+                    == if x.abs() < 2f64.powi(-60) {
+                        0.0
+                    } else {
+                        x as f32
+                    }
+            })));
             let mut routes = Vec::new();
             // 0, 1 or 2 power steps in f32 with the Rayleigh–Ritz product in f64, then all
             // three products in f32.
