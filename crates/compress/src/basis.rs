@@ -1519,10 +1519,23 @@ impl BasisGram {
             }
             return out;
         };
+        // Along contiguous column slices rather than by bounds-checked element indexing; the
+        // same operations in the same order, so the same bits.
+        let owned;
+        let x = match x.try_as_col_major() {
+            Some(_) => x,
+            None => {
+                owned = x.to_owned();
+                owned.as_ref()
+            }
+        };
+        fn col<'a>(m: MatRef<'a, f64>, j: usize) -> &'a [f64] {
+            m.col(j).try_as_col_major().expect("contiguous").as_slice()
+        }
         let mut scale = vec![0.0f64; p];
         for j in 0..n {
-            for (i, s) in scale.iter_mut().enumerate() {
-                *s = s.max(x[(i, j)].abs());
+            for (s, &v) in scale.iter_mut().zip(col(x, j)) {
+                *s = s.max(v.abs());
             }
         }
         let inv: Vec<f64> = scale
@@ -1545,10 +1558,15 @@ impl BasisGram {
         );
         let mut small = vec![0.0f64; p];
         for j in 0..n {
-            let (xc, yc, fc) = (x.col(j), y.col(j), xf.col(j));
-            for i in 0..p {
-                out[i] += xc[i] * xc[i];
-                small[i] += yc[i] as f64 * fc[i] as f64;
+            let yc = y.col(j).try_as_col_major().expect("contiguous").as_slice();
+            let fc = xf.col(j).try_as_col_major().expect("contiguous").as_slice();
+            for ((o, sm), ((&xv, &yv), &fv)) in out
+                .iter_mut()
+                .zip(small.iter_mut())
+                .zip(col(x, j).iter().zip(yc).zip(fc))
+            {
+                *o += xv * xv;
+                *sm += yv as f64 * fv as f64;
             }
         }
         for ((q, d), s) in out.iter_mut().zip(small).zip(scale) {
