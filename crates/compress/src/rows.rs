@@ -49,7 +49,12 @@ pub(crate) fn fetch_rows(
             pixel: pixels[0],
             source: e,
         })?;
-    if let Some(pos) = out.iter().position(|v| !v.is_finite()) {
+    // A check without an early exit per element (which the compiler can vectorise), then the
+    // position only where it failed.
+    let finite = out
+        .chunks(4096)
+        .all(|c| !c.iter().fold(false, |bad, &x| bad | !x.is_finite()));
+    if !finite && let Some(pos) = out.iter().position(|v| !v.is_finite()) {
         return Err(CompressError::NonFinite {
             pixel: pixels[pos / l],
             light: pos % l,
@@ -144,7 +149,7 @@ pub(crate) fn project(
         let rows = fetch_rows(source, chunk)?;
         Timers::add(&timers.rows, t0);
         let t1 = Instant::now();
-        norm2 += rows.iter().map(|&v| v as f64 * v as f64).sum::<f64>();
+        norm2 += sum_squares(&rows);
         // Only the lights the basis has a row for (the other columns meet zero rows of V_g),
         // and of those only the runs some row of the chunk reaches: lights below a surface's
         // horizon are zero columns, in runs (whole faces, half faces) that the product skips.
@@ -182,6 +187,24 @@ pub(crate) fn project(
         .projection_flops
         .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
     Ok((x, norm2))
+}
+
+/// `Σ x²` in f64, in eight interleaved partial sums (one add chain per lane, which the compiler
+/// vectorises; a single running sum waits on each add's latency), added in a fixed order.
+fn sum_squares(x: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v as f64 * v as f64;
+        }
+    }
+    let tail: f64 = chunks
+        .remainder()
+        .iter()
+        .map(|&v| v as f64 * v as f64)
+        .sum();
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Zero columns shorter than this between lit ones are multiplied rather than skipped (a
