@@ -1005,13 +1005,22 @@ pub(crate) fn ritz(
 ) -> Result<(Mat<f64>, Vec<f64>), CompressError> {
     let b = b.clamp(1, l);
     let w = warm.map_or(0, |w| w.ncols().min(b));
-    let mut q = Mat::from_fn(l, b, |_, _| 0.0);
-    for j in 0..b {
-        for i in 0..l {
-            q[(i, j)] = match warm {
-                Some(wm) if j < w => wm[(i, j)],
-                _ => rng.random_range(-1.0..1.0),
-            };
+    // The warm columns, then random ones drawn column by column along column slices: the same
+    // draws in the same order as element by element, where building and normalising the start
+    // block took 22–33 ms per call on the default scene.
+    let mut q = Mat::<f64>::zeros(l, b);
+    if let Some(wm) = warm {
+        q.as_mut().subcols_mut(0, w).copy_from(wm.subcols(0, w));
+    }
+    for j in w..b {
+        let col = q
+            .as_mut()
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("contiguous")
+            .as_slice_mut();
+        for x in col.iter_mut() {
+            *x = rng.random_range(-1.0..1.0);
         }
     }
     // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
@@ -1026,8 +1035,14 @@ pub(crate) fn ritz(
         for j in w..b {
             let norm = q.col(j).norm_l2();
             if norm > 0.0 {
-                for i in 0..l {
-                    q[(i, j)] /= norm;
+                let col = q
+                    .as_mut()
+                    .col_mut(j)
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
+                for x in col.iter_mut() {
+                    *x /= norm;
                 }
             }
         }
