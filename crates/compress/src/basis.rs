@@ -1005,6 +1005,13 @@ pub(crate) fn ritz(
 ) -> Result<(Mat<f64>, Vec<f64>), CompressError> {
     let b = b.clamp(1, l);
     let w = warm.map_or(0, |w| w.ncols().min(b));
+    // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
+    // ones before it need the span and a good conditioning. The starting block has that
+    // already once its random columns have unit length: the warm ones are orthonormal, and
+    // random directions in `l ≥ b` dimensions are nearly orthogonal to them and to each other
+    // (`κ ≤ (1 + √(b/l)) / (1 − √(b/l))`, about 3 for the default scene's cold start), so it
+    // goes to the first product without a QR pass.
+    //
     // The warm columns, then random ones drawn column by column along column slices: the same
     // draws in the same order as element by element, where building and normalising the start
     // block took 22–33 ms per call on the default scene.
@@ -1022,30 +1029,16 @@ pub(crate) fn ritz(
         for x in col.iter_mut() {
             *x = rng.random_range(-1.0..1.0);
         }
+        let norm = faer::ColRef::from_slice(col).norm_l2();
+        if iters > 0 && norm > 0.0 {
+            for x in col.iter_mut() {
+                *x /= norm;
+            }
+        }
     }
-    // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
-    // ones before it need the span and a good conditioning. The starting block has that
-    // already once its random columns have unit length: the warm ones are orthonormal, and
-    // random directions in `l ≥ b` dimensions are nearly orthogonal to them and to each other
-    // (`κ ≤ (1 + √(b/l)) / (1 − √(b/l))`, about 3 for the default scene's cold start), so it
-    // goes to the first product without a QR pass.
     let mut q = if iters == 0 {
         orthonormalise(q.as_ref())
     } else {
-        for j in w..b {
-            let norm = q.col(j).norm_l2();
-            if norm > 0.0 {
-                let col = q
-                    .as_mut()
-                    .col_mut(j)
-                    .try_as_col_major_mut()
-                    .expect("contiguous")
-                    .as_slice_mut();
-                for x in col.iter_mut() {
-                    *x /= norm;
-                }
-            }
-        }
         q
     };
     for k in 0..iters {
