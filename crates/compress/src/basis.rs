@@ -53,7 +53,7 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::linalg::{gather_rows, map_columns, matmul, par};
+use crate::linalg::{col_slice, col_slice_mut, gather_rows, map_columns, matmul, par};
 use crate::rows::fetch_rows;
 
 use crate::{CompressError, TransportSource};
@@ -401,12 +401,9 @@ impl BasisCache {
                         if jo == usize::MAX {
                             return;
                         }
-                        let to = col
-                            .try_as_col_major_mut()
-                            .expect("contiguous")
-                            .as_slice_mut();
-                        let from = src.col(jo).try_as_col_major().expect("contiguous");
-                        for (&i, &x) in at[jo..].iter().zip(&from.as_slice()[jo..]) {
+                        let to = col_slice_mut(col);
+                        let from = col_slice(src.col(jo));
+                        for (&i, &x) in at[jo..].iter().zip(&from[jo..]) {
                             to[i] = x;
                         }
                     });
@@ -858,14 +855,11 @@ where
 {
     debug_assert!(g.nrows() == g.ncols() && out.nrows() == g.nrows() && out.ncols() == g.ncols());
     out.par_col_iter_mut().enumerate().for_each(|(j, col)| {
-        let to = col
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut();
+        let to = col_slice_mut(col);
         for (i, t) in to[..j].iter_mut().enumerate() {
             *t = f(g[(j, i)]);
         }
-        let from = g.col(j).try_as_col_major().expect("contiguous").as_slice();
+        let from = col_slice(g.col(j));
         for (t, &x) in to[j..].iter_mut().zip(&from[j..]) {
             *t = f(x);
         }
@@ -965,15 +959,8 @@ fn add_gram_f32(
                 if j == usize::MAX {
                     return;
                 }
-                let from = &part
-                    .col(j)
-                    .try_as_col_major()
-                    .expect("contiguous")
-                    .as_slice()[j..];
-                let to = col
-                    .try_as_col_major_mut()
-                    .expect("contiguous")
-                    .as_slice_mut();
+                let from = &col_slice(part.col(j))[j..];
+                let to = col_slice_mut(col);
                 if run {
                     for (d, &x) in to[c..].iter_mut().zip(from) {
                         *d += x as f64 * unscale;
@@ -1014,25 +1001,22 @@ pub(crate) fn ritz(
     //
     // The warm columns, then random ones drawn column by column along column slices: the same
     // draws in the same order as element by element, where building and normalising the start
-    // block took 22–33 ms per call on the default scene.
+    // block took 15–30 ms per call on the default scene.
     let mut q = Mat::<f64>::zeros(l, b);
     if let Some(wm) = warm {
         q.as_mut().subcols_mut(0, w).copy_from(wm.subcols(0, w));
     }
     for j in w..b {
-        let col = q
-            .as_mut()
-            .col_mut(j)
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut();
+        let col = col_slice_mut(q.as_mut().col_mut(j));
         for x in col.iter_mut() {
             *x = rng.random_range(-1.0..1.0);
         }
-        let norm = faer::ColRef::from_slice(col).norm_l2();
-        if iters > 0 && norm > 0.0 {
-            for x in col.iter_mut() {
-                *x /= norm;
+        if iters > 0 {
+            let norm = faer::ColRef::from_slice(col).norm_l2();
+            if norm > 0.0 {
+                for x in col.iter_mut() {
+                    *x /= norm;
+                }
             }
         }
     }
@@ -1253,10 +1237,7 @@ fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
         .par_col_iter_mut()
         .zip(k.hold.par_iter())
         .for_each(|(col, &r)| {
-            let to = col
-                .try_as_col_major_mut()
-                .expect("contiguous")
-                .as_slice_mut();
+            let to = col_slice_mut(col);
             for (&j, &x) in k.cols.iter().zip(&k.data[r * nc..(r + 1) * nc]) {
                 if let Some(&c) = pos.get(j).filter(|&&c| c != usize::MAX) {
                     to[c] = x as f64;
@@ -1377,10 +1358,7 @@ pub(crate) fn gather_cols(m: MatRef<'_, f64>, cols: &[usize]) -> Mat<f64> {
 fn scatter_rows(m: MatRef<'_, f64>, rows: &[usize], l: usize) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(l, m.ncols());
     for (j, col) in out.col_iter_mut().enumerate() {
-        let to = col
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut();
+        let to = col_slice_mut(col);
         for (&r, &v) in rows.iter().zip(m.col(j).iter()) {
             to[r] = v;
         }
@@ -1537,12 +1515,9 @@ impl BasisGram {
                 owned.as_ref()
             }
         };
-        fn col<'a>(m: MatRef<'a, f64>, j: usize) -> &'a [f64] {
-            m.col(j).try_as_col_major().expect("contiguous").as_slice()
-        }
         let mut scale = vec![0.0f64; p];
         for j in 0..n {
-            for (s, &v) in scale.iter_mut().zip(col(x, j)) {
+            for (s, &v) in scale.iter_mut().zip(col_slice(x.col(j))) {
                 *s = s.max(v.abs());
             }
         }
@@ -1566,12 +1541,12 @@ impl BasisGram {
         );
         let mut small = vec![0.0f64; p];
         for j in 0..n {
-            let yc = y.col(j).try_as_col_major().expect("contiguous").as_slice();
-            let fc = xf.col(j).try_as_col_major().expect("contiguous").as_slice();
+            let yc = col_slice(y.col(j));
+            let fc = col_slice(xf.col(j));
             for ((o, sm), ((&xv, &yv), &fv)) in out
                 .iter_mut()
                 .zip(small.iter_mut())
-                .zip(col(x, j).iter().zip(yc).zip(fc))
+                .zip(col_slice(x.col(j)).iter().zip(yc).zip(fc))
             {
                 *o += xv * xv;
                 *sm += yv as f64 * fv as f64;

@@ -248,11 +248,7 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
     let mut u = columns(w.as_ref(), &order[..kept]);
     for (j, col) in u.col_iter_mut().enumerate() {
         let norm = norms[order[j]];
-        for v in col
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut()
-        {
+        for v in col_slice_mut(col) {
             *v /= norm;
         }
     }
@@ -380,6 +376,16 @@ pub(crate) fn divided(x: MatRef<'_, f64>, scale: f64) -> Mat<f64> {
     })
 }
 
+/// A contiguous column (every column of an owned matrix is) as a slice.
+pub(crate) fn col_slice<'a, T>(c: faer::ColRef<'a, T>) -> &'a [T] {
+    c.try_as_col_major().expect("contiguous").as_slice()
+}
+
+/// A contiguous column (every column of an owned matrix is) as a mutable slice.
+pub(crate) fn col_slice_mut<'a, T>(c: faer::ColMut<'a, T>) -> &'a mut [T] {
+    c.try_as_col_major_mut().expect("contiguous").as_slice_mut()
+}
+
 /// A `rows × x.ncols()` matrix whose column `j` is written by `fill(j, column j of x, column
 /// j)`, both as contiguous slices (a strided `x` is copied first); the columns in parallel
 /// with `parallel` (for large matrices outside the tile pass's parallel tiles).
@@ -406,10 +412,7 @@ where
     };
     let mut out = Mat::<D>::zeros(rows, x.ncols());
     let write = |(j, col): (usize, faer::ColMut<'_, D>)| {
-        let to = col
-            .try_as_col_major_mut()
-            .expect("contiguous")
-            .as_slice_mut();
+        let to = col_slice_mut(col);
         fill(j, x.col(j).as_slice(), to);
     };
     if parallel {
