@@ -382,31 +382,12 @@ impl BasisCache {
             if let Fit::Gram(g) = &mut self.fit {
                 let new = support.len();
                 let pos = positions(&support, l);
-                // Old column `jo` goes to new column `at[jo]`, its lower part row `io` to row
-                // `at[io]`: column by column in parallel (element by element, the default
-                // scene's two regrowths of its 3585² Gram took 0.25 s together).
+                // Old entry `(io, jo)` of the lower triangle goes to `(at[io], at[jo])`, column
+                // by column in parallel (element by element, the default scene's two regrowths
+                // of its 3585² Gram took about 0.25 s).
                 let at: Vec<usize> = old.iter().map(|&i| pos[i]).collect();
-                let mut from_col = vec![usize::MAX; new];
-                for (jo, &c) in at.iter().enumerate() {
-                    from_col[c] = jo;
-                }
-                let src = g.as_ref();
                 let mut bigger = Mat::<f64>::zeros(new, new);
-                bigger
-                    .as_mut()
-                    .par_col_iter_mut()
-                    .enumerate()
-                    .for_each(|(c, col)| {
-                        let jo = from_col[c];
-                        if jo == usize::MAX {
-                            return;
-                        }
-                        let to = col_slice_mut(col);
-                        let from = col_slice(src.col(jo));
-                        for (&i, &x) in at[jo..].iter().zip(&from[jo..]) {
-                            to[i] = x;
-                        }
-                    });
+                add_lower_at(bigger.as_mut(), g.as_ref(), &at, |x| x);
                 *g = bigger;
             }
         }
@@ -922,13 +903,6 @@ fn add_gram_f32(
 ) {
     let w = f.ncols();
     debug_assert_eq!(at.len(), w);
-    debug_assert!(at.windows(2).all(|p| p[0] < p[1]));
-    let mut src = vec![usize::MAX; g.ncols()];
-    for (k, &c) in at.iter().enumerate() {
-        src[c] = k;
-    }
-    // Whether `at` is a run of consecutive positions (the batch reaches every lit light).
-    let run = at.last().is_none_or(|&last| last + 1 - at[0] == w);
     if scratch.len() < w * w {
         scratch.resize(w * w, 0.0);
     }
@@ -950,29 +924,46 @@ fn add_gram_f32(
             1.0,
             par(),
         );
-        let part = part.as_ref();
-        g.as_mut()
-            .par_col_iter_mut()
-            .enumerate()
-            .for_each(|(c, col)| {
-                let j = src[c];
-                if j == usize::MAX {
-                    return;
-                }
-                let from = &col_slice(part.col(j))[j..];
-                let to = col_slice_mut(col);
-                if run {
-                    for (d, &x) in to[c..].iter_mut().zip(from) {
-                        *d += x as f64 * unscale;
-                    }
-                } else {
-                    for (&i, &x) in at[j..].iter().zip(from) {
-                        to[i] += x as f64 * unscale;
-                    }
-                }
-            });
+        add_lower_at(g.as_mut(), part.as_ref(), at, |x| x as f64 * unscale);
         r += k;
     }
+}
+
+/// `g[at[i], at[j]] += to_f64(part[i, j])` on the lower triangle (`i ≥ j`), for ascending
+/// positions `at` (one per column of the square `part`), each column of `g` by its own task;
+/// the rest of `g` is left alone.
+fn add_lower_at<T: Copy + Sync>(
+    g: faer::MatMut<'_, f64>,
+    part: MatRef<'_, T>,
+    at: &[usize],
+    to_f64: impl Fn(T) -> f64 + Sync,
+) {
+    let w = part.ncols();
+    debug_assert_eq!(at.len(), w);
+    debug_assert!(at.windows(2).all(|p| p[0] < p[1]));
+    let mut src = vec![usize::MAX; g.ncols()];
+    for (k, &c) in at.iter().enumerate() {
+        src[c] = k;
+    }
+    // Whether `at` is a run of consecutive positions (the batch reaches every lit light).
+    let run = at.last().is_none_or(|&last| last + 1 - at[0] == w);
+    g.par_col_iter_mut().enumerate().for_each(|(c, col)| {
+        let j = src[c];
+        if j == usize::MAX {
+            return;
+        }
+        let from = &col_slice(part.col(j))[j..];
+        let to = col_slice_mut(col);
+        if run {
+            for (d, &x) in to[c..].iter_mut().zip(from) {
+                *d += to_f64(x);
+            }
+        } else {
+            for (&i, &x) in at[j..].iter().zip(from) {
+                to[i] += to_f64(x);
+            }
+        }
+    });
 }
 
 /// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
