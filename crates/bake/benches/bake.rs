@@ -190,6 +190,18 @@ fn bench_default(c: &mut Criterion) {
     g.bench_function("bare_obvhs_occlusion", |b| {
         b.iter(|| baker.occlusion_only(black_box(&pixels)))
     });
+    // As inside `relight bake`, where faer's AVX-512 kernels run on the same threads between
+    // batches of rows and leave the vector registers' upper halves dirty: the rows clear that
+    // state first, so this should read as `bake_rows` (without it, 1.2–1.5× slower).
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        g.bench_function("bake_rows_after_dirty_upper_state", |b| {
+            b.iter(|| {
+                dirty_upper_state();
+                baker.rows(black_box(&pixels), &mut out)
+            })
+        });
+    }
     g.finish();
 
     let mut g = c.benchmark_group("threads_default_tile32");
@@ -204,6 +216,16 @@ fn bench_default(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+/// Leaves the upper half of `ymm0` set on every thread of the global pool, as a 256- or 512-bit
+/// kernel that returns without `vzeroupper` does.
+#[cfg(target_arch = "x86_64")]
+fn dirty_upper_state() {
+    rayon::broadcast(|_| {
+        // SAFETY: the caller checked for AVX; `ymm0` is declared clobbered.
+        unsafe { std::arch::asm!("vpcmpeqd ymm0, ymm0, ymm0", out("ymm0") _) }
+    });
 }
 
 fn bench_largest(c: &mut Criterion) {
@@ -239,6 +261,18 @@ fn bench_largest(c: &mut Criterion) {
     g.bench_function("bare_obvhs_occlusion", |b| {
         b.iter(|| baker.occlusion_only(black_box(&pixels)))
     });
+    // As inside `relight bake`, where faer's AVX-512 kernels run on the same threads between
+    // batches of rows and leave the vector registers' upper halves dirty: the rows clear that
+    // state first, so this should read as `bake_rows` (without it, 1.2–1.5× slower).
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        g.bench_function("bake_rows_after_dirty_upper_state", |b| {
+            b.iter(|| {
+                dirty_upper_state();
+                baker.rows(black_box(&pixels), &mut out)
+            })
+        });
+    }
     g.finish();
 }
 

@@ -424,6 +424,7 @@ impl Baker {
     }
 
     fn pixel_row(&self, px: usize, row: &mut [f32], vis: &mut [bool]) {
+        crate::simd_state::clean_upper_state();
         row.fill(0.0);
         let mut local = Local::default();
         let slots = &self.samples[px * self.per_pixel..(px + 1) * self.per_pixel];

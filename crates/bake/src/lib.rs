@@ -32,6 +32,7 @@ pub mod material;
 pub mod plan;
 pub mod scene;
 pub mod settings;
+mod simd_state;
 mod trace;
 
 pub use baker::{Baker, EffectReport, available_memory, memory_estimate};
