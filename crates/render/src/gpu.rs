@@ -27,6 +27,34 @@ pub struct Gpu {
     pub adapter_info: wgpu::AdapterInfo,
 }
 
+/// What the relighter needs of an adapter beyond WebGPU's baseline: compute shaders, and texture
+/// view formats (the display texture is written as `Rgba8Unorm` storage and sampled through an
+/// `Rgba8UnormSrgb` view). OpenGL adapters such as Mesa's llvmpipe GL lack the second: they are
+/// passed over for one that has both (lavapipe on Vulkan), and when there is none the error names
+/// them and what they lack, rather than failing later inside the relighter's setup.
+pub const REQUIRED_DOWNLEVEL: wgpu::DownlevelFlags =
+    wgpu::DownlevelFlags::COMPUTE_SHADERS.union(wgpu::DownlevelFlags::VIEW_FORMATS);
+
+/// Why the adapters in `unsuitable` (name, backend, the required flags they lack) were passed
+/// over, for [`RenderError::NoAdapter`].
+fn unsuitable_note(unsuitable: &[(String, wgpu::Backend, wgpu::DownlevelFlags)]) -> String {
+    if unsuitable.is_empty() {
+        return String::new();
+    }
+    let list: Vec<String> = unsuitable
+        .iter()
+        .map(|(name, backend, missing)| {
+            let flags: Vec<&str> = missing.iter_names().map(|(flag, _)| flag).collect();
+            format!("{name} ({backend:?}) lacks {}", flags.join(" | "))
+        })
+        .collect();
+    format!(
+        "; passed over: {} (on Linux, Mesa's lavapipe on Vulkan has everything: install \
+         mesa-vulkan-drivers)",
+        list.join(", ")
+    )
+}
+
 fn type_rank(t: wgpu::DeviceType, pref: AdapterPreference) -> u32 {
     use wgpu::DeviceType as D;
     match pref {
@@ -63,7 +91,8 @@ impl Gpu {
     /// A headless device. Backends follow `WGPU_BACKEND`; `WGPU_ADAPTER_NAME` keeps only
     /// adapters whose name contains it (case-insensitive). The device gets the adapter's real
     /// limits and, where offered, `TIMESTAMP_QUERY` and `SHADER_FLOAT32_ATOMIC` (pass 1 then
-    /// adds with float atomics rather than compare-exchange loops). No adapter is an error.
+    /// adds with float atomics rather than compare-exchange loops). Adapters without
+    /// [`REQUIRED_DOWNLEVEL`] are passed over; no adapter left is an error that names them.
     pub fn new(pref: AdapterPreference) -> Result<Gpu, RenderError> {
         Self::with_limits(pref, wgpu::Features::all(), |_| {})
     }
@@ -110,6 +139,15 @@ impl Gpu {
         if let Some(w) = &wanted {
             adapters.retain(|a| a.get_info().name.to_lowercase().contains(w.as_str()));
         }
+        let mut unsuitable = Vec::new();
+        adapters.retain(|a| {
+            let missing = REQUIRED_DOWNLEVEL - a.get_downlevel_capabilities().flags;
+            if !missing.is_empty() {
+                let i = a.get_info();
+                unsuitable.push((i.name, i.backend, missing));
+            }
+            missing.is_empty()
+        });
         adapters.sort_by_key(|a| {
             let i = a.get_info();
             (type_rank(i.device_type, pref), backend_rank(i.backend))
@@ -120,7 +158,7 @@ impl Gpu {
                 None => format!(
                     " for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"
                 ),
-            };
+            } + &unsuitable_note(&unsuitable);
             return Err(RenderError::NoAdapter(why));
         };
         let adapter_info = adapter.get_info();
@@ -146,5 +184,37 @@ impl Gpu {
             queue,
             adapter_info,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn passed_over_adapters_are_named_with_what_they_lack() {
+        assert_eq!(unsuitable_note(&[]), "");
+        let note = unsuitable_note(&[(
+            "llvmpipe (LLVM 15.0.6, 256 bits)".into(),
+            wgpu::Backend::Gl,
+            wgpu::DownlevelFlags::VIEW_FORMATS,
+        )]);
+        assert!(
+            note.contains("llvmpipe (LLVM 15.0.6, 256 bits) (Gl) lacks VIEW_FORMATS ("),
+            "{note}"
+        );
+        assert!(note.contains("mesa-vulkan-drivers"), "{note}");
+        let err = RenderError::NoAdapter(format!(" for backends all{note}")).to_string();
+        assert!(
+            err.starts_with("no GPU adapter found for backends all; passed over: llvmpipe"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_compliant_adapter_has_every_required_downlevel_flag() {
+        // What a fully compliant adapter (lavapipe, any Vulkan, Metal or DX12 GPU) reports.
+        let compliant = wgpu::DownlevelCapabilities::default().flags;
+        assert!((REQUIRED_DOWNLEVEL - compliant).is_empty());
     }
 }
