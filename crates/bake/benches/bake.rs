@@ -262,18 +262,6 @@ fn bench_largest(c: &mut Criterion) {
     g.bench_function("bare_obvhs_occlusion", |b| {
         b.iter(|| baker.occlusion_only(black_box(&pixels)))
     });
-    // As inside `relight bake`, where faer's AVX-512 kernels run on the same threads between
-    // batches of rows and leave the vector registers' upper halves dirty: the rows clear that
-    // state first, so this should read as `bake_rows` (without it, 1.2–1.5× slower).
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        g.bench_function("bake_rows_after_dirty_upper_state", |b| {
-            b.iter(|| {
-                dirty_upper_state();
-                baker.rows(black_box(&pixels), &mut out)
-            })
-        });
-    }
     g.finish();
 }
 
