@@ -82,6 +82,59 @@ fn backend_rank(b: wgpu::Backend) -> u32 {
     }
 }
 
+/// The adapter relight runs on, of `adapters` (enumerated for `backends`, which only the error
+/// names): adapters without [`REQUIRED_DOWNLEVEL`], not named by `WGPU_ADAPTER_NAME` (where set;
+/// a case-insensitive substring) or failing `usable` (the desktop app's check that an adapter can
+/// present to its window) are passed over; of the rest, the first by device type in `pref`'s
+/// order, Vulkan, Metal and DX12 before OpenGL. Shared by headless devices ([`Gpu::new`]) and
+/// the desktop app, so both choose alike. No adapter left is [`RenderError::NoAdapter`], naming
+/// the ones passed over for missing capabilities.
+pub fn pick_adapter(
+    adapters: &[wgpu::Adapter],
+    pref: AdapterPreference,
+    backends: wgpu::Backends,
+    usable: impl Fn(&wgpu::Adapter) -> bool,
+) -> Result<wgpu::Adapter, RenderError> {
+    let wanted = std::env::var("WGPU_ADAPTER_NAME")
+        .ok()
+        .filter(|s| !s.is_empty())
+        .map(|s| s.to_lowercase());
+    let mut unsuitable = Vec::new();
+    let mut candidates: Vec<&wgpu::Adapter> = adapters
+        .iter()
+        .filter(|a| {
+            wanted
+                .as_ref()
+                .is_none_or(|w| a.get_info().name.to_lowercase().contains(w.as_str()))
+        })
+        .filter(|a| {
+            let missing = REQUIRED_DOWNLEVEL - a.get_downlevel_capabilities().flags;
+            if !missing.is_empty() {
+                let i = a.get_info();
+                unsuitable.push((i.name, i.backend, missing));
+            }
+            missing.is_empty()
+        })
+        .filter(|a| usable(a))
+        .collect();
+    candidates.sort_by_key(|a| {
+        let i = a.get_info();
+        (type_rank(i.device_type, pref), backend_rank(i.backend))
+    });
+    match candidates.first() {
+        Some(a) => Ok((*a).clone()),
+        None => {
+            let why = match wanted {
+                Some(w) => format!(" whose name contains '{w}' (WGPU_ADAPTER_NAME)"),
+                None => format!(
+                    " for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"
+                ),
+            } + &unsuitable_note(&unsuitable);
+            Err(RenderError::NoAdapter(why))
+        }
+    }
+}
+
 impl Gpu {
     /// A device on a software adapter first (see [`Gpu::new`]).
     pub fn new_headless() -> Result<Gpu, RenderError> {
@@ -131,36 +184,8 @@ impl Gpu {
         let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         let backends = desc.backends;
         let instance = wgpu::Instance::new(desc);
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        let wanted = std::env::var("WGPU_ADAPTER_NAME")
-            .ok()
-            .filter(|s| !s.is_empty())
-            .map(|s| s.to_lowercase());
-        if let Some(w) = &wanted {
-            adapters.retain(|a| a.get_info().name.to_lowercase().contains(w.as_str()));
-        }
-        let mut unsuitable = Vec::new();
-        adapters.retain(|a| {
-            let missing = REQUIRED_DOWNLEVEL - a.get_downlevel_capabilities().flags;
-            if !missing.is_empty() {
-                let i = a.get_info();
-                unsuitable.push((i.name, i.backend, missing));
-            }
-            missing.is_empty()
-        });
-        adapters.sort_by_key(|a| {
-            let i = a.get_info();
-            (type_rank(i.device_type, pref), backend_rank(i.backend))
-        });
-        let Some(adapter) = adapters.into_iter().next() else {
-            let why = match wanted {
-                Some(w) => format!(" whose name contains '{w}' (WGPU_ADAPTER_NAME)"),
-                None => format!(
-                    " for backends {backends:?} (set WGPU_BACKEND, or RELIGHT_NO_GPU=1 to skip GPU tests)"
-                ),
-            } + &unsuitable_note(&unsuitable);
-            return Err(RenderError::NoAdapter(why));
-        };
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let adapter = pick_adapter(&adapters, pref, backends, |_| true)?;
         let adapter_info = adapter.get_info();
         let features = adapter.features()
             & optional

@@ -22,6 +22,20 @@ use super::stats::ModelStats;
 /// Without `vsync` frames are presented as fast as they are made (for measuring).
 pub(crate) fn wgpu_configuration(vsync: bool) -> egui_wgpu::WgpuConfiguration {
     let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
+    // The adapter as headless devices choose it (`render::gpu::pick_adapter`: the capabilities
+    // the relighter needs, WGPU_ADAPTER_NAME, GPUs before software), among those that can present
+    // to the window; eframe's own choice could land on an OpenGL adapter without texture view
+    // formats, on which building the relighter fails.
+    let backends = setup.instance_descriptor.backends;
+    setup.native_adapter_selector = Some(Arc::new(move |adapters, surface| {
+        render::gpu::pick_adapter(
+            adapters,
+            render::gpu::AdapterPreference::HighPerformance,
+            backends,
+            |a| surface.is_none_or(|s| a.is_surface_supported(s)),
+        )
+        .map_err(|e| e.to_string())
+    }));
     setup.device_descriptor = Arc::new(|adapter: &wgpu::Adapter| {
         // Float atomics: pass 1's splat adds natively instead of in a compare-exchange loop
         // (as `render::Gpu` asks for them).
