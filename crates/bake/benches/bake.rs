@@ -20,7 +20,7 @@
 //! | | but wall speedup only 1.10–1.35×: at load 3–7 the scheduler gave the 2-thread run about |
 //! | | one core (its CPU seconds ≈ its wall seconds), so ≥ 1.8× could not be shown here |
 //! | MetalRoughSpheres (1.04 M tris), 32² tile | rows 710 ms, bare 721 ms: 3.4 Mrays/s both |
-//! | default, one 32² tile after a dirty upper vector state (2026-12-20, two runs each) | 224 and 188 ms against 210 and 234 ms clean; with the per-pixel `vzeroupper` removed, 309 and 278 against 216 and 248 ms (1.12–1.43×); inside `relight bake` it took tracing from 13.8–14.6 to 8.2–10.0 s |
+//! | default, one 32² tile after a dirty upper vector state (2026-12-20, two runs each) | 224 and 188 ms against 210 and 234 ms clean; with the per-pixel `vzeroupper` removed, 309 and 278 against 216 and 248 ms (1.12–1.43×); inside `relight bake` it took tracing from 13.8–18.1 to 8.2–12.2 s (five alternating rounds) |
 //!
 //! Peak RSS (`cargo run --release -p bake --example bake_mem -- RES 16`, whole image in 32²
 //! tiles): 18.8 MB at 256², 44.5 MB at 512²; the growth, 134 B per pixel, is the G-buffer
