@@ -193,7 +193,7 @@ fn bench_default(c: &mut Criterion) {
     });
     // As inside `relight bake`, where faer's AVX-512 kernels run on the same threads between
     // batches of rows and leave the vector registers' upper halves dirty: the rows clear that
-    // state first, so this should read as `bake_rows` (without it, 1.2–1.5× slower).
+    // state first, so this should read as `bake_rows` (without it, 1.1–1.4× slower).
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         g.bench_function("bake_rows_after_dirty_upper_state", |b| {
