@@ -382,38 +382,60 @@ impl BasisCache {
             if let Fit::Gram(g) = &mut self.fit {
                 let new = support.len();
                 let pos = positions(&support, l);
-                // Old entry `(io, jo)` of the lower triangle goes to `(at[io], at[jo])`, column
-                // by column in parallel (element by element, the default scene's two regrowths
-                // of its 3585² Gram took about 0.25 s).
+                // Old entry `(io, jo)` of the lower triangle goes to `(at[io], at[jo])`.
                 let at: Vec<usize> = old.iter().map(|&i| pos[i]).collect();
-                let mut bigger = Mat::<f64>::zeros(new, new);
-                add_lower_at(bigger.as_mut(), g.as_ref(), &at, |x| x);
-                *g = bigger;
+                grow_lower(g, &at, new, l);
             }
         }
+        // The batch on its own columns in f32 for `add_gram_f32` (`fa`, the fitted rows only),
+        // scaled by a power of two (exact) to a largest entry in [½, 1), with the entries below
+        // 2⁻⁶⁰ of it set to zero: every product is then a normal f32 (subnormal operands run
+        // tens of times slower, and glossy lobes' tails reach 10⁻³⁰), and what is dropped is
+        // below 10⁻³⁶ of the batch's largest Gram entry. This only shapes the basis: the losses
+        // are computed from the rows themselves.
+        let gram_rows = matches!(self.fit, Fit::Gram(_)) && !fit_idx.is_empty() && a > 0;
+        let batch_max = cols.iter().fold(0.0f32, |m, &j| m.max(col_max[j]));
+        // (The exponent is clamped so that the scale itself stays a normal f32 even for a batch
+        // whose largest entry is subnormal or near f32's maximum.)
+        let exponent = (batch_max.log2().floor() as i32 + 1).clamp(-100, 100);
+        let scale = 2f32.powi(-exponent);
+        let floor = 2f32.powi(-60);
+        // One parallel pass over the rows writes each one's lit columns, its scaled copy when it
+        // is fitted and its squared norm, where three passes read the batch again (on the
+        // default scene that showed no time difference: 0.44 s with the column scan either way,
+        // beside 2.0 s of products).
         let mut data = vec![0.0f32; pixels.len() * a];
+        let mut fa = vec![0.0f32; if gram_rows { fit_idx.len() * a } else { 0 }];
+        let mut row_norm2 = vec![0.0f64; pixels.len()];
         if a > 0 {
+            let mut fa_rows = fa.chunks_mut(a);
+            let mut next_fit = fit_idx.iter().peekable();
+            let fa_of: Vec<Option<&mut [f32]>> = (0..pixels.len())
+                .map(|i| {
+                    (next_fit.next_if(|&&f| f == i).is_some() && gram_rows)
+                        .then(|| fa_rows.next())
+                        .flatten()
+                })
+                .collect();
             data.par_chunks_mut(a)
                 .zip(rows.par_chunks(l))
-                .for_each(|(d, row)| {
+                .zip(fa_of.into_par_iter())
+                .zip(row_norm2.par_iter_mut())
+                .for_each(|(((d, row), f), n2)| {
                     for (d, &j) in d.iter_mut().zip(&cols) {
                         *d = row[j];
                     }
+                    *n2 = d.iter().map(|&x| x as f64 * x as f64).sum();
+                    if let Some(f) = f {
+                        for (y, &x) in f.iter_mut().zip(d.iter()) {
+                            let v = x * scale;
+                            *y = if v.abs() < floor { 0.0 } else { v };
+                        }
+                    }
                 });
         }
-        // Each row's squared norm in parallel, summed in row order (the same bits on any pool).
-        let norm2 = |idx: &[usize]| -> f64 {
-            let rows: Vec<f64> = idx
-                .par_iter()
-                .map(|&i| {
-                    data[i * a..(i + 1) * a]
-                        .iter()
-                        .map(|&x| x as f64 * x as f64)
-                        .sum()
-                })
-                .collect();
-            rows.iter().sum()
-        };
+        // The rows' squared norms summed in row order (the same bits on any pool).
+        let norm2 = |idx: &[usize]| -> f64 { idx.iter().map(|&i| row_norm2[i]).sum() };
         self.norm2_fit += norm2(&fit_idx);
         self.norm2_hold += norm2(&hold_idx);
         self.fit_rows += fit_idx.len();
@@ -421,31 +443,7 @@ impl BasisCache {
         let lit_pos = (a != self.lit.iter().filter(|&&x| x).count())
             .then(|| positions(&lit_list(&self.lit), l));
         match &mut self.fit {
-            Fit::Gram(g) if !fit_idx.is_empty() && a > 0 => {
-                // The batch on its own columns in f32 for `add_gram_f32`, scaled by a power of
-                // two (exact) to a largest entry in [½, 1), with the entries below 2⁻⁶⁰ of it
-                // set to zero: every product is then a normal f32 (subnormal operands run tens
-                // of times slower, and glossy lobes' tails reach 10⁻³⁰), and what is dropped is
-                // below 10⁻³⁶ of the batch's largest Gram entry. This only shapes the basis: the
-                // losses are computed from the rows themselves.
-                let batch_max = cols.iter().fold(0.0f32, |m, &j| m.max(col_max[j]));
-                // (The exponent is clamped so that the scale itself stays a normal f32 even
-                // for a batch whose largest entry is subnormal or near f32's maximum.)
-                let exponent = (batch_max.log2().floor() as i32 + 1).clamp(-100, 100);
-                let scale = 2f32.powi(-exponent);
-                let floor = 2f32.powi(-60);
-                let fa = {
-                    let mut fa = vec![0.0f32; fit_idx.len() * a];
-                    fa.par_chunks_mut(a)
-                        .zip(fit_idx.par_iter())
-                        .for_each(|(row, &i)| {
-                            for (y, &x) in row.iter_mut().zip(&data[i * a..(i + 1) * a]) {
-                                let v = x * scale;
-                                *y = if v.abs() < floor { 0.0 } else { v };
-                            }
-                        });
-                    fa
-                };
+            Fit::Gram(g) if gram_rows => {
                 let unscale = 1.0 / (scale as f64 * scale as f64);
                 // The batch's Gram on its own `a` lights, added into the lit Gram at their
                 // positions (ascending, so its lower triangle lands in the lower triangle).
@@ -926,6 +924,46 @@ fn add_gram_f32(
         );
         add_lower_at(g.as_mut(), part.as_ref(), at, |x| x as f64 * unscale);
         r += k;
+    }
+}
+
+/// Grows the lower triangle of the square `g` to `new × new`, old entry `(i, j)` moving to
+/// `(at[i], at[j])` (`at` ascending, one per old row) and every other entry zero. It moves in
+/// place within `g`'s allocation, which is reserved with room for a sixteenth more lights (at
+/// most `l`): the lights a later batch first reaches are few (the default scene's Gram went
+/// from 3574 to 3588 and 3591 lights), and a fresh zeroed matrix for each (103 MB here,
+/// allocated, faulted in and copied into) took 0.26 s of the Gram updates.
+fn grow_lower(g: &mut Mat<f64>, at: &[usize], new: usize, l: usize) {
+    let old = g.nrows();
+    debug_assert_eq!(at.len(), old);
+    debug_assert!(at.windows(2).all(|p| p[0] < p[1]) && at.last().is_none_or(|&a| a < new));
+    // (The column stride is the row capacity; the column capacity is reserved alike.)
+    if (g.col_stride().unsigned_abs()) < new {
+        let cap = (new + new / 16).min(l.max(new));
+        g.reserve(cap, cap);
+    }
+    g.resize_with(new, new, |_, _| 0.0);
+    // Backwards, column by column and up each column: a destination `(at[i], at[j])` is never
+    // left of or above a source still to be read, since `at[k] ≥ k`.
+    for jo in (0..old).rev() {
+        let jn = at[jo];
+        for io in (jo..old).rev() {
+            let v = g[(io, jo)];
+            g[(at[io], jn)] = v;
+        }
+    }
+    // The new lights' rows and columns (of the lower triangle) still hold moved-from values.
+    let mut is_old = vec![false; new];
+    for &a in at {
+        is_old[a] = true;
+    }
+    for q in (0..new).filter(|&q| !is_old[q]) {
+        for i in q..new {
+            g[(i, q)] = 0.0;
+        }
+        for j in 0..q {
+            g[(q, j)] = 0.0;
+        }
     }
 }
 
@@ -1820,6 +1858,52 @@ mod tests {
                 "κ {kappa}: span lost {}",
                 r.norm_max()
             );
+        }
+    }
+
+    /// The Gram's growth to newly lit lights moves every old entry of the lower triangle to
+    /// its new position and zeroes the new lights' rows and columns, whether it fits the
+    /// reserved room (moved in place) or not (reserved anew): new lights before, between and
+    /// after the old ones, from an empty Gram, and past the room.
+    #[test]
+    fn the_gram_grows_to_new_lights_in_place() {
+        let lower = |g: &Mat<f64>| -> Vec<f64> {
+            (0..g.ncols())
+                .flat_map(|j| (j..g.nrows()).map(move |i| (i, j)))
+                .map(|(i, j)| g[(i, j)])
+                .collect()
+        };
+        let mut rng = Pcg64::seed_from_u64(5);
+        let mut g = Mat::<f64>::zeros(0, 0);
+        let mut want = Mat::<f64>::zeros(0, 0);
+        // Old positions in the new support, for growths 0 → 40 (room for 42) → 42 (in place,
+        // new lights first and in the middle) → 45 (room for 47) → 47 (in place, new lights
+        // last) → 94 (new room, every other light new).
+        let steps: [(usize, Vec<usize>); 5] = [
+            (40, Vec::new()),
+            (42, (0..40).map(|i| i + 1 + usize::from(i >= 20)).collect()),
+            (45, (0..42).map(|i| i + usize::from(i >= 10) * 3).collect()),
+            (47, (0..45).collect()),
+            (94, (0..47).map(|i| 2 * i).collect()),
+        ];
+        for (new, at) in steps {
+            grow_lower(&mut g, &at, new, 100);
+            let mut w = Mat::<f64>::zeros(new, new);
+            for (jo, &jn) in at.iter().enumerate() {
+                for (io, &i) in at.iter().enumerate().skip(jo) {
+                    w[(i, jn)] = want[(io, jo)];
+                }
+            }
+            assert_eq!(lower(&g), lower(&w), "growing to {new}");
+            // New entries for the next step, on the whole lower triangle.
+            for j in 0..new {
+                for i in j..new {
+                    let v: f64 = rng.random_range(-1.0..1.0);
+                    g[(i, j)] += v;
+                    w[(i, j)] += v;
+                }
+            }
+            want = w;
         }
     }
 
