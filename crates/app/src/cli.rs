@@ -64,9 +64,9 @@ pub(crate) struct BakeArgs {
     /// larger than the image)
     #[arg(long, default_value_t = compress::CompressSettings::default().sample_rows)]
     pub(crate) sample_rows: usize,
-    /// The basis sample doubles while a doubling moves N by more than this fraction (`inf`:
-    /// stop at the first sample that leaves the blocks their budget: a faster bake, a costlier
-    /// model)
+    /// The basis sample grows (fourfold the first time from a first sample of at most 4096
+    /// rows, then doubling) while a growth moves N by more than this fraction (`inf`: stop at the first sample that leaves the blocks their
+    /// budget: a faster bake, a costlier model)
     #[arg(long, default_value_t = compress::N_STABLE)]
     pub(crate) n_stable: f64,
     /// adaptive | global | blocks:B | cpca:K | cpca-adaptive

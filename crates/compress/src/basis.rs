@@ -151,11 +151,11 @@ const ITERS_COLD: usize = 2;
 const ITERS_WARM: usize = 2;
 
 /// The largest sample a subspace iteration starts cold on (see [`global_basis`]).
-const COLD_SAMPLE: usize = 4096;
+pub(crate) const COLD_SAMPLE: usize = 4096;
 
 /// Expected growth of N per doubling of the sample before two attempts have measured it (the
 /// default scene at 256², R = 32: N = 455 → 606 → 696 from 4096 to 16384 rows), and the
-/// least growth assumed after.
+/// least growth per doubling assumed after.
 const WARM_GROWTH: f64 = 1.35;
 const WARM_GROWTH_MIN: f64 = 1.1;
 
@@ -618,7 +618,7 @@ impl BasisCache {
         };
         let cap = a.min(rows_in_op).max(1);
         let norm2_all = self.norm2_fit + self.norm2_hold;
-        // Warm start: room for N to grow with the sample (by the growth of the last doubling),
+        // Warm start: room for N to grow with the sample (by the growth the last sizes measured),
         // since a block too small to hold the new N is thrown away and redone larger.
         let mut b = match &self.warm {
             Some((_, n)) => {
@@ -717,20 +717,29 @@ impl BasisCache {
         k * product + k * 2.0 * l * b * b + 4.0 * l * b * b
     }
 
-    /// The factor by which N is expected to grow with the next doubling of the sample: the
-    /// growth of the last doubling, clamped to `[WARM_GROWTH_MIN, 2]`, or [`WARM_GROWTH`]
-    /// before there is one.
+    /// The factor by which N is expected to have grown from the last fitted sample to the
+    /// current one: per doubling, the growth the last two fitted sizes measured (taken per
+    /// doubling between them: a fourfold step counts as two), clamped to
+    /// `[WARM_GROWTH_MIN, 2]`, or [`WARM_GROWTH`] before there are two; raised to the number
+    /// of doublings since the last fitted size (at least one). A block sized for one doubling
+    /// after a fourfold step is too narrow to hold the new N and is redone 1.5× wider, which
+    /// costs more than the step saves.
     fn n_growth(&self) -> f64 {
-        let ns: Vec<usize> = self
-            .history
-            .iter()
-            .map(|h| h[1])
-            .filter(|&n| n > 0)
-            .collect();
-        match ns.as_slice() {
-            [.., a, b] => (*b as f64 / *a as f64).clamp(WARM_GROWTH_MIN, 2.0),
+        let hs: Vec<[usize; 2]> = self.history.iter().copied().filter(|h| h[1] > 0).collect();
+        let per = match hs.as_slice() {
+            [.., a, b] => {
+                let d = (b[0] as f64 / a[0] as f64).log2().max(1.0);
+                (b[1] as f64 / a[1] as f64)
+                    .powf(1.0 / d)
+                    .clamp(WARM_GROWTH_MIN, 2.0)
+            }
             _ => WARM_GROWTH,
-        }
+        };
+        let d = match hs.last() {
+            Some(h) => (self.sample.len() as f64 / h[0] as f64).log2().max(1.0),
+            None => 1.0,
+        };
+        per.powf(d)
     }
 }
 

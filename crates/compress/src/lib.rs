@@ -45,7 +45,8 @@ pub use file::ModelError;
 pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
 pub use pipeline::{
-    CompressReport, Flops, N_STABLE, STABLE_SAMPLE_MAX, Seconds, compress, compress_with_checkpoint,
+    CompressReport, FIRST_GROWTH, Flops, N_STABLE, STABLE_SAMPLE_MAX, Seconds, compress,
+    compress_with_checkpoint,
 };
 pub use settings::{CompressSettings, Method, Progress};
 pub use source::{DenseSource, SourceError, TransportSource};

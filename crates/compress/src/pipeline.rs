@@ -125,8 +125,8 @@ pub struct CompressReport {
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
     /// Times the compression was repeated with a 2× larger sample because the global basis
-    /// left too little of the budget, or because the last doubling moved N by more than
-    /// [`N_STABLE`] (default energy only).
+    /// left too little of the budget, or grown (see [`FIRST_GROWTH`]) because the last growth
+    /// moved N by more than [`N_STABLE`] (default energy only).
     pub sample_retries: usize,
 }
 
@@ -141,9 +141,11 @@ pub struct CompressReport {
 /// (measured on held-out sample rows, or after the pass) leaves the blocks less than a tenth of
 /// the budget is not an error: the compression is repeated with a sample twice as large (at
 /// most all active rows, whose exact fit always leaves half the budget), and `sample_retries`
-/// in the report says how often. The sample also doubles while N is not stable: until two
-/// consecutive sample sizes give Ns within [`N_STABLE`] (10 %) of each other, or the sample is
-/// every active row (`n_by_sample` lists them).
+/// in the report says how often. The sample also grows while N is not stable
+/// ([`FIRST_GROWTH`]-fold the first time from a small first sample, then doubling): until two
+/// consecutive sample sizes
+/// give Ns within [`N_STABLE`] (10 %) of each other, or the sample is every active row
+/// (`n_by_sample` lists them).
 pub fn compress(
     source: &dyn TransportSource,
     settings: &CompressSettings,
@@ -175,13 +177,21 @@ pub fn compress_with_checkpoint(
     let t_start = Instant::now();
     let mut s = settings.clone();
     let mut retries = 0;
+    let mut n_growths = 0;
     // The global-basis sample survives retries: a retry only fetches and adds the new rows.
     let mut cache = None;
     loop {
         match compress_once(source, &s, progress, checkpoint, &mut cache) {
-            // N moved by more than N_STABLE with the last doubling: a larger sample.
+            // N moved by more than N_STABLE with the last growth: a larger sample.
             Ok(None) => {
-                s.sample_rows = s.sample_rows.saturating_mul(2);
+                let cold = settings.sample_rows <= crate::basis::COLD_SAMPLE;
+                let growth = if n_growths == 0 && cold {
+                    FIRST_GROWTH
+                } else {
+                    2
+                };
+                s.sample_rows = s.sample_rows.saturating_mul(growth);
+                n_growths += 1;
                 retries += 1;
             }
             Err(CompressError::NoBlockBudget { .. })
@@ -561,10 +571,27 @@ fn compress_once(
     Ok(Some((model, report)))
 }
 
-/// Default largest relative change of N over the last doubling of the sample for N to count
+/// Default largest relative change of N over the last growth of the sample for N to count
 /// as stable (default energy, [`CompressSettings::n_stable`]): while N moves more, the sample
-/// doubles (up to every active row).
+/// grows ([`FIRST_GROWTH`]-fold the first time from a small first sample, then doubling, up
+/// to every active row).
 pub const N_STABLE: f64 = 0.1;
+
+/// The first growth of the sample for N's stability is fourfold where the first sample has
+/// at most 4096 rows (the default: the largest sample a subspace iteration starts cold on);
+/// later ones, and every growth from a larger first sample, double. Every fitted sample size
+/// costs a subspace iteration whose price is set by its block width (≈ 1.25 N) and the lit
+/// lights, not by the rows, and the rows a skipped size would have fetched are all in the
+/// larger sample anyway: so going from a small first sample straight to 4× saves one
+/// iteration of the chain (the warm start's block is widened by the growth of both
+/// doublings, see the basis module), and comparing N over a fourfold growth is the stricter
+/// test of stability. (From a larger first sample that stricter test would fail where two
+/// doublings pass: from 8192 rows, 609 → 733 over 4× where 609 → 696 → 733 stops at 32768.) On the default scene (256², R = 32) the chain 4096 → 16384 → 32768
+/// counts 3.35·10¹¹ flops of subspace iteration against 4.03·10¹¹ for 4096 → 8192 → 16384 →
+/// 32768, and its timer read lower in each of five alternating rounds (medians 4.59 against
+/// 4.99 s), for the same final sample and a model 0.3 % cheaper per pixel (51.34 against 51.49
+/// multiply-adds: its last block is wider, 1092 columns against 1010).
+pub const FIRST_GROWTH: usize = 4;
 
 /// The sample stops doubling for N's stability at this many rows (the held-out rows it keeps
 /// cost `⅕ s l` f64: 2 GB at l = 6144); doublings for the budget may go on to every row.
@@ -588,7 +615,7 @@ fn n_is_stable(history: &[[usize; 2]], tol: f64) -> bool {
 /// Why an attempt ends before its pass over the tiles; a checkpoint keeps only this of it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Stop {
-    /// N moved by more than [`N_STABLE`] with the last doubling: a larger sample.
+    /// N moved by more than [`N_STABLE`] with the last growth: a larger sample.
     Grow,
     /// The (estimated) global loss `loss2` of `‖T‖² ≈ norm2` leaves the blocks too little of
     /// the budget: a larger sample with the default energy, else the error.
@@ -618,7 +645,7 @@ fn stop_of(
     grows: bool,
 ) -> Option<Stop> {
     // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
-    // grows"): while the last doubling moved it by more than N_STABLE, fit a larger sample,
+    // grows"): while the last growth moved it by more than N_STABLE, fit a larger sample,
     // also before the expensive pass. The held-out flag says the sample is not every row.
     // (Checked before the budget, which would only ask for the same larger sample: a too
     // small budget retries with a doubled sample too, whenever rows are held out.)

@@ -86,9 +86,10 @@ pub struct CompressSettings {
     pub cpca_iterations: usize,
     /// Clusters adaptive binary CPCA starts from (paper §5.2: "usually 5–10").
     pub cpca_initial: usize,
-    /// Default energy only: the sample doubles while the last doubling moved N by more than
-    /// this fraction ([`crate::N_STABLE`], 10 %); `f64::INFINITY` stops at the first sample
-    /// that leaves the blocks their budget (faster, a costlier model).
+    /// Default energy only: the sample grows (fourfold the first time from a first sample of
+    /// at most 4096 rows, then doubling, see [`crate::FIRST_GROWTH`]) while the last growth moved N by more than this fraction
+    /// ([`crate::N_STABLE`], 10 %); `f64::INFINITY` stops at the first sample that leaves the
+    /// blocks their budget (faster, a costlier model).
     pub n_stable: f64,
 }
 

@@ -68,8 +68,9 @@ fn n_is_the_signal_rank_at_every_sample_size() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// On the structured scene, from first samples of 512, 1024 and 2048 rows: the sample doubles
-/// until N is stable (the last two sizes within `N_STABLE`, or every row), N is within 5 % of the
+/// On the structured scene, from first samples of 512, 1024 and 2048 rows: the sample grows
+/// (fourfold, then doubling) until N is stable (the last two sizes within `N_STABLE`, or every
+/// row), N is within 5 % of the
 /// N of every row (exact), and where the loss was estimated on held-out rows that estimate is
 /// within 30 % of the true loss.
 #[test]
@@ -87,10 +88,17 @@ fn n_is_stable_and_the_loss_estimate_is_close() -> anyhow::Result<()> {
             all.n_global, r.global_loss_estimate, r.global_loss
         );
         let sizes: Vec<usize> = h.iter().map(|x| x[0]).collect();
-        let doublings: Vec<usize> = (0..sizes.len())
-            .map(|k| (sample_rows << k).min(4096))
-            .collect();
-        assert_eq!(sizes, doublings, "nested doublings from the first sample");
+        // Fourfold from a first sample this small, then doublings, up to every row.
+        let mut growths = vec![sample_rows];
+        while growths.len() < sizes.len() {
+            let g = if growths.len() == 1 {
+                compress::FIRST_GROWTH
+            } else {
+                2
+            };
+            growths.push((growths[growths.len() - 1] * g).min(4096));
+        }
+        assert_eq!(sizes, growths, "nested growths from the first sample");
         let n = r.n_global;
         assert!(
             n.abs_diff(all.n_global) <= all.n_global / 20,
