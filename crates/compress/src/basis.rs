@@ -582,6 +582,44 @@ impl BasisCache {
         out
     }
 
+    /// [`Self::hold_times`] through f32 products (twice the f64 rate; the held-out rows are f32
+    /// as traced and `q` is a basis rounded to f32), each summed in f32 over the support: good to
+    /// a few 10⁻⁶ of `|H| |Q|`, which is all a loss estimate needs (see
+    /// [`HOLD_F32_MIN_LOSS`]). Each batch of rows and `q` are scaled by powers of two to a
+    /// largest entry in [½, 1), with entries below 2⁻⁶⁰ set to zero, so that no product is
+    /// subnormal (as in [`Op32`]).
+    fn hold_times_f32(&self, support: &[usize], q: MatRef<'_, f64>) -> Mat<f64> {
+        let floor = 2f64.powi(-60);
+        let (q_exp, q_scale) = Op32::scale_of(q.norm_max());
+        let q32 = to_f32_floored(q, |_| q_scale);
+        let mut out = Mat::<f64>::zeros(self.hold_rows, q.ncols());
+        let mut off = 0;
+        let pos = positions(support, self.lights);
+        for k in &self.kept {
+            let nc = k.cols.len();
+            let big = k
+                .hold
+                .iter()
+                .flat_map(|&r| &k.data[r * nc..(r + 1) * nc])
+                .fold(0.0f32, |m, &x| m.max(x.abs()));
+            let (h_exp, h_scale) = Op32::scale_of(big as f64);
+            let ht = held_out_t_as(k, &pos, support.len(), |x| {
+                let v = x as f64 * h_scale;
+                if v.abs() < floor { 0.0 } else { v as f32 }
+            });
+            let part = matmul32(ht.as_ref().transpose(), q32.as_ref());
+            let unscale = 2f64.powi(h_exp + q_exp);
+            let mut dst = out.as_mut().subrows_mut(off, part.nrows());
+            for j in 0..part.ncols() {
+                for i in 0..part.nrows() {
+                    dst[(i, j)] = part[(i, j)] as f64 * unscale;
+                }
+            }
+            off += part.nrows();
+        }
+        out
+    }
+
     /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
     /// Returns the basis (`l × N`, orthonormal) and `N`.
     fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
@@ -1191,8 +1229,12 @@ pub(crate) fn global_basis(
         let t0 = Instant::now();
         let b = &basis;
         basis.loss2_est = if cv {
-            let x = cache.hold_times(&b.support, b.v_support.as_ref());
-            let loss2 = crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), &b.gram);
+            let loss2_of =
+                |x: Mat<f64>| crate::rows::global_loss2(cache.norm2_hold, x.as_ref(), &b.gram);
+            let mut loss2 = loss2_of(cache.hold_times_f32(&b.support, b.v_support.as_ref()));
+            if loss2 < HOLD_F32_MIN_LOSS * cache.norm2_hold {
+                loss2 = loss2_of(cache.hold_times(&b.support, b.v_support.as_ref()));
+            }
             loss2 * p as f64 / cache.hold_rows as f64
         } else {
             in_sample_loss2(cache, b.v.as_ref(), b.gram.g.as_ref()) * p as f64 / s as f64
@@ -1201,6 +1243,20 @@ pub(crate) fn global_basis(
     }
     Ok(basis)
 }
+
+/// The held-out loss estimate `‖H‖² − 2‖H V‖² + Σ x G xᵀ` is taken from f32 products
+/// ([`BasisCache::hold_times_f32`]) where it is at least this fraction of `‖H‖²`, and
+/// recomputed in f64 below it. Its cancellation loses about `2 ⟨E, H V⟩` for the products'
+/// rounding `E`: at most `2 ‖E‖ ‖H V‖ ≲ 10⁻⁵ ‖H‖²` (Cauchy–Schwarz, with `E` a few 10⁻⁶ of
+/// `H V`), 5 % of an estimate at this floor, and far less in practice, where the rounding has
+/// no sign: 1–5·10⁻⁸ `‖H‖²` in `tests::the_f32_held_out_loss_estimate_matches_the_f64_one`
+/// (10⁻⁵ of its lossy case's estimate); the sample's own error is 10–30 %. Near-exact fits
+/// (the hard cases' low-rank rows, a tiny tolerance) fall under it and keep the f64 route,
+/// whose estimate resolves losses down to ~10⁻¹⁵ of `‖H‖²`. On the default scene (256²,
+/// R = 32) the held-out loss is 1.3·10⁻³ of `‖H‖²`; the f64 products there are 3.5·10¹⁰
+/// flops (6554 rows), and the stage that holds them read 0.47–1.00 s against 0.70–1.25 s in
+/// five alternating rounds.
+const HOLD_F32_MIN_LOSS: f64 = 2e-4;
 
 /// `Σ_sampled ‖t (I − V Vᵀ)‖²` for any `V` with Gram `G = VᵀV`, from the cached fit and
 /// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`. `v` is given
@@ -1268,9 +1324,17 @@ fn positions(support: &[usize], l: usize) -> Vec<usize> {
 /// light whose components all round to zero in f32 is not on it), and `H V = H[:, s] V[s, :]`
 /// either way.
 fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
+    held_out_t_as(k, pos, a, |x| x as f64)
+}
+
+/// [`held_out_t`] with each entry through `f`.
+fn held_out_t_as<T>(k: &Kept, pos: &[usize], a: usize, f: impl Fn(f32) -> T + Sync) -> Mat<T>
+where
+    T: faer::traits::ComplexField + Send,
+{
     let nc = k.cols.len();
     // One column per held-out row, so that the rows fill in parallel.
-    let mut ht = Mat::<f64>::zeros(a, k.hold.len());
+    let mut ht = Mat::<T>::zeros(a, k.hold.len());
     ht.as_mut()
         .par_col_iter_mut()
         .zip(k.hold.par_iter())
@@ -1278,7 +1342,7 @@ fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
             let to = col_slice_mut(col);
             for (&j, &x) in k.cols.iter().zip(&k.data[r * nc..(r + 1) * nc]) {
                 if let Some(&c) = pos.get(j).filter(|&&c| c != usize::MAX) {
-                    to[c] = x as f64;
+                    to[c] = f(x);
                 }
             }
         });
@@ -1867,6 +1931,73 @@ mod tests {
                 "κ {kappa}: span lost {}",
                 r.norm_max()
             );
+        }
+    }
+
+    /// The held-out loss estimate through f32 products agrees with the f64 one to 10⁻⁴ of
+    /// itself where it is taken (a low-rank scene with noise, its loss well above
+    /// [`HOLD_F32_MIN_LOSS`]), and an exact low-rank fit, whose loss the f32 products could not
+    /// resolve, is estimated in f64: zero to rounding.
+    #[test]
+    fn the_f32_held_out_loss_estimate_matches_the_f64_one() {
+        let (w, h, l) = (48usize, 48usize, 64usize);
+        let scene = |noise: f32, seed: u64| {
+            let mut rng = Pcg64::seed_from_u64(seed);
+            let basis: Vec<Vec<f32>> = (0..4)
+                .map(|_| (0..l).map(|_| rng.random_range(0.0..1.0)).collect())
+                .collect();
+            let t: Vec<f32> = (0..w * h)
+                .flat_map(|p| {
+                    let c: Vec<f32> = (0..4)
+                        .map(|k| ((p * (k + 3)) % 11) as f32 / 11.0 + 0.1)
+                        .collect();
+                    let row: Vec<f32> = (0..l)
+                        .map(|j| {
+                            let v: f32 = (0..4).map(|k| c[k] * basis[k][j]).sum();
+                            v * (1.0 + noise * rng.random_range(-1.0f32..1.0))
+                        })
+                        .collect();
+                    row
+                })
+                .collect();
+            crate::DenseSource {
+                width: w,
+                height: h,
+                lights: l,
+                t,
+                mask: Vec::new(),
+            }
+        };
+        let active: Vec<u32> = (0..(w * h) as u32).collect();
+        for (noise, lossy) in [(0.1f32, true), (0.0, false)] {
+            let src = scene(noise, 9);
+            let mut c = BasisCache::new(&active, l, 5);
+            let energy = if lossy { 0.999 } else { 0.99999 };
+            let b = global_basis(&mut c, &src, 2200, energy, true, &|_, _| {}, &|_| true)
+                .expect("basis");
+            assert!(b.held_out);
+            let loss2 = |x: Mat<f64>| crate::rows::global_loss2(c.norm2_hold, x.as_ref(), &b.gram);
+            let l64 = loss2(c.hold_times(&b.support, b.v_support.as_ref()));
+            let l32 = loss2(c.hold_times_f32(&b.support, b.v_support.as_ref()));
+            let est = b.loss2_est * c.hold_rows as f64 / active.len() as f64;
+            eprintln!(
+                "noise {noise}: N {}, held-out loss² {l64:.6e} (f64) {l32:.6e} (f32) of ‖H‖² {:.6e}",
+                b.n(),
+                c.norm2_hold
+            );
+            if lossy {
+                assert!(l64 > HOLD_F32_MIN_LOSS * c.norm2_hold, "{l64}");
+                assert!((l32 - l64).abs() <= 1e-4 * l64, "{l32} against {l64}");
+                assert!(
+                    (est - l32).abs() <= 1e-12 * l32,
+                    "{est} is not the f32 estimate"
+                );
+            } else {
+                // The rows' own f32 rounding; the f32 products would say thousands of times more.
+                assert!(l64 <= 1e-9 * c.norm2_hold, "{l64}");
+                assert!(l32 > 100.0 * l64, "{l32}");
+                assert!((est - l64).abs() <= 1e-12 * l64, "{est} is not the f64 one");
+            }
         }
     }
 
