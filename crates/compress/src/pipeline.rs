@@ -184,7 +184,7 @@ pub fn compress_with_checkpoint(
         match compress_once(source, &s, progress, checkpoint, &mut cache) {
             // N moved by more than N_STABLE with the last growth: a larger sample.
             Ok(None) => {
-                let cold = settings.sample_rows <= crate::basis::COLD_SAMPLE;
+                let cold = s.sample_rows <= crate::basis::COLD_SAMPLE;
                 let growth = if n_growths == 0 && cold {
                     FIRST_GROWTH
                 } else {
@@ -577,9 +577,10 @@ fn compress_once(
 /// to every active row).
 pub const N_STABLE: f64 = 0.1;
 
-/// The first growth of the sample for N's stability is fourfold where the first sample has
-/// at most 4096 rows (the default: the largest sample a subspace iteration starts cold on);
-/// later ones, and every growth from a larger first sample, double. Every fitted sample size
+/// The first growth of the sample for N's stability is fourfold where the sample it grows
+/// from has at most 4096 rows (the default first sample: the largest a subspace iteration
+/// starts cold on); later ones, and every growth from a larger sample (a larger first sample,
+/// or one a retry for the budget has already doubled), double. Every fitted sample size
 /// costs a subspace iteration whose price is set by its block width (≈ 1.25 N) and the lit
 /// lights, not by the rows, and the rows a skipped size would have fetched are all in the
 /// larger sample anyway: so going from a small first sample straight to 4× saves one
