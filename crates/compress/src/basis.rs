@@ -645,6 +645,16 @@ impl BasisCache {
             Fit::Gram(g) if cv && fast_steps == usize::MAX => {
                 (None, Some(Op32::from_lower(g.as_ref(), scratch)), true)
             }
+            // Every sampled row in the operator (the sample is every active row, or nothing is
+            // held out): the held-out rows' Gram is added into the f32 image once, rather than
+            // applied through the rows in f64 at every step (`Self::apply` with the held-out
+            // rows).
+            Fit::Gram(g) if fast_steps == usize::MAX => {
+                let mut o = Op32::from_lower(g.as_ref(), scratch);
+                o.add_rows(&self.kept, &positions(&support, l));
+                self.flops.gram += (self.hold_rows * a * a) as f64;
+                (None, Some(o), true)
+            }
             _ => {
                 let op = self.operator(&support);
                 let op32 = op
@@ -694,7 +704,7 @@ impl BasisCache {
             )?;
             let v = scatter_rows(va.as_ref(), &support, l);
             self.seconds.eigen += t0.elapsed().as_secs_f64();
-            self.flops.eigen += self.ritz_flops(a, b, iters, cv);
+            self.flops.eigen += self.ritz_flops(a, b, iters, cv || ritz32);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -788,9 +798,14 @@ impl BasisCache {
 /// to the tail, `1 − energy`, is at least this (10⁻⁸ is then below 10⁻⁴ of it; the default
 /// tolerance 0.05 leaves 1.25·10⁻³), else only the first.
 ///
-/// Where every step does and the operator is the fitted rows' Gram alone, the Rayleigh–Ritz
-/// product runs in f32 too, on an f32 image built straight from the Gram's lower triangle
-/// ([`Op32::from_lower`]: no f64 copy of the operator, 103 MB on the default scene, per call).
+/// Where every step does, the Rayleigh–Ritz product runs in f32 too, on an f32 image built
+/// straight from the Gram's lower triangle ([`Op32::from_lower`]: no f64 copy of the operator,
+/// 103 MB on the default scene, per call). Where the operator holds every sampled row (the
+/// sample is every active row, or nothing is held out) the held-out rows' Gram is added into
+/// that image once ([`Op32::add_rows`]) instead of being applied through the rows in f64 at
+/// every step: on Suzanne at 256², R = 32 (every one of its 11 018 rows sampled) the subspace
+/// iterations took 29.2 and 32.0 s before and 22.0 and 23.4 s after, in two alternating pairs,
+/// for the same N (1386) and model cost.
 /// Its Ritz values are then the energies the vectors capture to within ~10⁻⁷ of the total
 /// (the unit test) rather than exactly, so they are no longer guaranteed lower bounds; they
 /// only choose N, and every loss the model reports is computed from the rows. Elsewhere that
@@ -840,6 +855,58 @@ impl Op32 {
 
     fn a(&self) -> MatRef<'_, f32> {
         MatRef::from_column_major_slice(&self.data, self.n, self.n)
+    }
+
+    /// Adds `HᵀH` of the held-out rows of every batch in `kept` (on the lights `pos` maps to
+    /// this operator's rows, see [`positions`]), in the operator's scale: f32 products over
+    /// each batch's held rows, each batch scaled by a power of two (its entries below 2⁻⁶⁰ of
+    /// its largest set to zero) so that no product is subnormal, as the fitted rows' Gram
+    /// (see `add_rows`), and added into the f32 image.
+    fn add_rows(&mut self, kept: &[Kept], pos: &[usize]) {
+        let n = self.n;
+        let floor = 2f64.powi(-60);
+        for k in kept.iter().filter(|k| !k.hold.is_empty()) {
+            let nc = k.cols.len();
+            let big = k
+                .hold
+                .iter()
+                .flat_map(|&r| &k.data[r * nc..(r + 1) * nc])
+                .fold(0.0f32, |m, &x| m.max(x.abs()));
+            if big == 0.0 {
+                continue;
+            }
+            let (h_exp, h_scale) = Op32::scale_of(big as f64);
+            // (`held_out_t_as` is `support × rows`: its transpose holds the rows.)
+            let ht = held_out_t_as(k, pos, n, |x| {
+                let v = x as f64 * h_scale;
+                if v.abs() < floor { 0.0 } else { v as f32 }
+            });
+            let mut part = Mat::<f32>::zeros(n, n);
+            triangular::matmul(
+                part.as_mut(),
+                BlockStructure::TriangularLower,
+                Accum::Replace,
+                ht.as_ref(),
+                BlockStructure::Rectangular,
+                ht.as_ref().transpose(),
+                BlockStructure::Rectangular,
+                1.0,
+                par(),
+            );
+            // part · 2^(2 h_exp) in the operator's units (÷ unscale).
+            let factor = (2f64.powi(2 * h_exp) / self.unscale) as f32;
+            let mut a = faer::MatMut::from_column_major_slice_mut(&mut self.data, n, n);
+            a.as_mut()
+                .par_col_iter_mut()
+                .enumerate()
+                .for_each(|(j, col)| {
+                    let to = col_slice_mut(col);
+                    for (i, t) in to.iter_mut().enumerate() {
+                        let v = if i >= j { part[(i, j)] } else { part[(j, i)] };
+                        *t += v * factor;
+                    }
+                });
+        }
     }
 
     /// The power of two `2^e` that takes `big` into [½, 1), as `(e, 2^-e)`.
@@ -1999,6 +2066,60 @@ mod tests {
                 assert!((est - l64).abs() <= 1e-12 * l64, "{est} is not the f64 one");
             }
         }
+    }
+
+    /// With every sampled row in the operator, the f32 image of the fitted rows' Gram plus the
+    /// held-out rows' `HᵀH` ([`Op32::add_rows`]) is the f32 image of the whole sample's Gram:
+    /// rows spanning 10⁶ in scale, some lights dark in one batch and lit in another.
+    #[test]
+    fn the_held_out_rows_join_the_f32_operator() {
+        let (w, h, l) = (40usize, 40usize, 24usize);
+        let mut rng = Pcg64::seed_from_u64(21);
+        let t: Vec<f32> = (0..w * h * l)
+            .map(|i| {
+                let (p, j) = (i / l, i % l);
+                if p < 900 && j % 7 == 3 {
+                    return 0.0;
+                }
+                let scale = if p % 13 == 0 { 1e-6 } else { 1.0 };
+                scale * rng.random_range(0.0f32..1.0)
+            })
+            .collect();
+        let src = crate::DenseSource {
+            width: w,
+            height: h,
+            lights: l,
+            t: t.clone(),
+            mask: Vec::new(),
+        };
+        let active: Vec<u32> = (0..(w * h) as u32).collect();
+        let mut c = BasisCache::new(&active, l, 3);
+        c.grow_to(&src, w * h, &|_, _| {}).expect("rows");
+        assert!(c.hold_rows > 0);
+        let support = c.support();
+        let Fit::Gram(g) = &c.fit else {
+            panic!("the Gram route")
+        };
+        let mut op = Op32::from_lower(g.as_ref(), Vec::new());
+        op.add_rows(&c.kept, &positions(&support, l));
+        let n = support.len();
+        let mut want = Mat::<f64>::zeros(n, n);
+        for row in t.chunks_exact(l) {
+            for (a, &ja) in support.iter().enumerate() {
+                for (b, &jb) in support.iter().enumerate() {
+                    want[(a, b)] += row[ja] as f64 * row[jb] as f64;
+                }
+            }
+        }
+        let big = want.norm_max();
+        let mut worst = 0.0f64;
+        for j in 0..n {
+            for i in 0..n {
+                let got = op.data[j * n + i] as f64 * op.unscale;
+                worst = worst.max((got - want[(i, j)]).abs());
+            }
+        }
+        assert!(worst <= 1e-6 * big, "worst {worst:e} of {big:e}");
     }
 
     /// The Gram's growth to newly lit lights moves every old entry of the lower triangle to
