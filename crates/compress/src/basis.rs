@@ -589,24 +589,13 @@ impl BasisCache {
     /// largest entry in [½, 1), with entries below 2⁻⁶⁰ set to zero, so that no product is
     /// subnormal (as in [`Op32`]).
     fn hold_times_f32(&self, support: &[usize], q: MatRef<'_, f64>) -> Mat<f64> {
-        let floor = 2f64.powi(-60);
         let (q_exp, q_scale) = Op32::scale_of(q.norm_max());
         let q32 = to_f32_floored(q, |_| q_scale);
         let mut out = Mat::<f64>::zeros(self.hold_rows, q.ncols());
         let mut off = 0;
         let pos = positions(support, self.lights);
         for k in &self.kept {
-            let nc = k.cols.len();
-            let big = k
-                .hold
-                .iter()
-                .flat_map(|&r| &k.data[r * nc..(r + 1) * nc])
-                .fold(0.0f32, |m, &x| m.max(x.abs()));
-            let (h_exp, h_scale) = Op32::scale_of(big as f64);
-            let ht = held_out_t_as(k, &pos, support.len(), |x| {
-                let v = x as f64 * h_scale;
-                if v.abs() < floor { 0.0 } else { v as f32 }
-            });
+            let (ht, h_exp) = held_out_t32(k, &pos, support.len());
             let part = matmul32(ht.as_ref().transpose(), q32.as_ref());
             let unscale = 2f64.powi(h_exp + q_exp);
             let mut dst = out.as_mut().subrows_mut(off, part.nrows());
@@ -864,23 +853,9 @@ impl Op32 {
     /// (see `add_rows`), and added into the f32 image.
     fn add_rows(&mut self, kept: &[Kept], pos: &[usize]) {
         let n = self.n;
-        let floor = 2f64.powi(-60);
         for k in kept.iter().filter(|k| !k.hold.is_empty()) {
-            let nc = k.cols.len();
-            let big = k
-                .hold
-                .iter()
-                .flat_map(|&r| &k.data[r * nc..(r + 1) * nc])
-                .fold(0.0f32, |m, &x| m.max(x.abs()));
-            if big == 0.0 {
-                continue;
-            }
-            let (h_exp, h_scale) = Op32::scale_of(big as f64);
-            // (`held_out_t_as` is `support × rows`: its transpose holds the rows.)
-            let ht = held_out_t_as(k, pos, n, |x| {
-                let v = x as f64 * h_scale;
-                if v.abs() < floor { 0.0 } else { v as f32 }
-            });
+            // (`support × rows`: its transpose holds the rows.)
+            let (ht, h_exp) = held_out_t32(k, pos, n);
             let mut part = Mat::<f32>::zeros(n, n);
             triangular::matmul(
                 part.as_mut(),
@@ -1392,6 +1367,25 @@ fn positions(support: &[usize], l: usize) -> Vec<usize> {
 /// either way.
 fn held_out_t(k: &Kept, pos: &[usize], a: usize) -> Mat<f64> {
     held_out_t_as(k, pos, a, |x| x as f64)
+}
+
+/// [`held_out_t`] in f32, scaled by a power of two to a largest entry in [½, 1) with the
+/// entries below 2⁻⁶⁰ of it set to zero (so that no product with a unit vector is subnormal,
+/// as in [`Op32`]): `(Hᵀ · 2^-e, e)`.
+fn held_out_t32(k: &Kept, pos: &[usize], a: usize) -> (Mat<f32>, i32) {
+    let nc = k.cols.len();
+    let big = k
+        .hold
+        .iter()
+        .flat_map(|&r| &k.data[r * nc..(r + 1) * nc])
+        .fold(0.0f32, |m, &x| m.max(x.abs()));
+    let (exp, scale) = Op32::scale_of(big as f64);
+    let floor = 2f64.powi(-60);
+    let ht = held_out_t_as(k, pos, a, |x| {
+        let v = x as f64 * scale;
+        if v.abs() < floor { 0.0 } else { v as f32 }
+    });
+    (ht, exp)
 }
 
 /// [`held_out_t`] with each entry through `f`.
@@ -2068,6 +2062,23 @@ mod tests {
         }
     }
 
+    /// A `w × h` source with `l` lights, every pixel active, entry `(pixel, light)` from `f`
+    /// in row-major order.
+    fn dense(
+        w: usize,
+        h: usize,
+        l: usize,
+        mut f: impl FnMut(usize, usize) -> f32,
+    ) -> crate::DenseSource {
+        crate::DenseSource {
+            width: w,
+            height: h,
+            lights: l,
+            t: (0..w * h * l).map(|i| f(i / l, i % l)).collect(),
+            mask: Vec::new(),
+        }
+    }
+
     /// With every sampled row in the operator, the f32 image of the fitted rows' Gram plus the
     /// held-out rows' `HᵀH` ([`Op32::add_rows`]) is the f32 image of the whole sample's Gram:
     /// rows spanning 10⁶ in scale, some lights dark in one batch and lit in another.
@@ -2075,23 +2086,14 @@ mod tests {
     fn the_held_out_rows_join_the_f32_operator() {
         let (w, h, l) = (40usize, 40usize, 24usize);
         let mut rng = Pcg64::seed_from_u64(21);
-        let t: Vec<f32> = (0..w * h * l)
-            .map(|i| {
-                let (p, j) = (i / l, i % l);
-                if p < 900 && j % 7 == 3 {
-                    return 0.0;
-                }
-                let scale = if p % 13 == 0 { 1e-6 } else { 1.0 };
-                scale * rng.random_range(0.0f32..1.0)
-            })
-            .collect();
-        let src = crate::DenseSource {
-            width: w,
-            height: h,
-            lights: l,
-            t: t.clone(),
-            mask: Vec::new(),
-        };
+        let src = dense(w, h, l, |p, j| {
+            if p < 900 && j % 7 == 3 {
+                return 0.0;
+            }
+            let scale = if p % 13 == 0 { 1e-6 } else { 1.0 };
+            scale * rng.random_range(0.0f32..1.0)
+        });
+        let t = &src.t;
         let active: Vec<u32> = (0..(w * h) as u32).collect();
         let mut c = BasisCache::new(&active, l, 3);
         c.grow_to(&src, w * h, &|_, _| {}).expect("rows");
@@ -2174,20 +2176,9 @@ mod tests {
     fn the_row_cache_stops_at_its_cap_and_changes_nothing_else() {
         let (w, h, l) = (48usize, 48usize, 24usize);
         let mut rng = Pcg64::seed_from_u64(11);
-        let t: Vec<f32> = (0..w * h * l)
-            .map(|i| {
-                let (p, j) = (i / l, i % l);
-                ((p % 7) as f32 * 0.3 + (j as f32 * 0.1).sin())
-                    * (1.0 + rng.random_range(0.0..0.01))
-            })
-            .collect();
-        let src = crate::DenseSource {
-            width: w,
-            height: h,
-            lights: l,
-            t,
-            mask: Vec::new(),
-        };
+        let src = dense(w, h, l, |p, j| {
+            ((p % 7) as f32 * 0.3 + (j as f32 * 0.1).sin()) * (1.0 + rng.random_range(0.0..0.01))
+        });
         let active: Vec<u32> = (0..(w * h) as u32).collect();
         let fit = |cap: usize| {
             let mut c = BasisCache::new(&active, l, 5);
