@@ -709,7 +709,11 @@ impl BasisCache {
                     break Some(basis);
                 }
                 None if !exact => {
-                    b = (b + b / 2).min(cap);
+                    // Twice as wide: each try costs a whole subspace iteration, and a cold block
+                    // sized from the rows (`s / 4`) can be far short of N. Suzanne at 256², R = 32
+                    // needs 1066 at 4096 rows: 819 → 1638 columns took 8.7 s of subspace
+                    // iteration where 819 → 1228 → 1842 took 14.4 s, for the same N and model.
+                    b = (2 * b).min(cap);
                     self.warm = Some((v, accept));
                 }
                 None => {
@@ -759,7 +763,7 @@ impl BasisCache {
     /// doubling between them: a fourfold step counts as two), clamped to
     /// `[WARM_GROWTH_MIN, 2]`, or [`WARM_GROWTH`] before there are two; raised to the number
     /// of doublings since the last fitted size (at least one). A block sized for one doubling
-    /// after a fourfold step is too narrow to hold the new N and is redone 1.5× wider, which
+    /// after a fourfold step is too narrow to hold the new N and is redone twice as wide, which
     /// costs more than the step saves.
     fn n_growth(&self) -> f64 {
         let hs: Vec<[usize; 2]> = self.history.iter().copied().filter(|h| h[1] > 0).collect();
