@@ -402,7 +402,7 @@ impl BasisCache {
         let floor = 2f32.powi(-60);
         // One parallel pass over the rows writes each one's lit columns, its scaled copy when it
         // is fitted and its squared norm, where three passes read the batch again (on the
-        // default scene that showed no time difference: 0.44 s with the column scan either way,
+        // default scene that showed no time difference: 0.44–0.46 s with the column scan,
         // beside 2.0 s of products).
         let mut data = vec![0.0f32; pixels.len() * a];
         let mut fa = vec![0.0f32; if gram_rows { fit_idx.len() * a } else { 0 }];
@@ -598,12 +598,14 @@ impl BasisCache {
             let (ht, h_exp) = held_out_t32(k, &pos, support.len());
             let part = matmul32(ht.as_ref().transpose(), q32.as_ref());
             let unscale = 2f64.powi(h_exp + q_exp);
-            let mut dst = out.as_mut().subrows_mut(off, part.nrows());
-            for j in 0..part.ncols() {
-                for i in 0..part.nrows() {
-                    dst[(i, j)] = part[(i, j)] as f64 * unscale;
+            let part = map_columns(part.as_ref(), part.nrows(), false, |_, src, to| {
+                for (d, &v) in to.iter_mut().zip(src) {
+                    *d = v as f64 * unscale;
                 }
-            }
+            });
+            out.as_mut()
+                .subrows_mut(off, part.nrows())
+                .copy_from(part.as_ref());
             off += part.nrows();
         }
         out
@@ -640,7 +642,7 @@ impl BasisCache {
             // rows).
             Fit::Gram(g) if fast_steps == usize::MAX => {
                 let mut o = Op32::from_lower(g.as_ref(), scratch);
-                o.add_rows(&self.kept, &positions(&support, l));
+                o.add_held_out(&self.kept, &positions(&support, l));
                 self.flops.gram += (self.hold_rows * a * a) as f64;
                 (None, Some(o), true)
             }
@@ -795,7 +797,7 @@ impl BasisCache {
 /// straight from the Gram's lower triangle ([`Op32::from_lower`]: no f64 copy of the operator,
 /// 103 MB on the default scene, per call). Where the operator holds every sampled row (the
 /// sample is every active row, or nothing is held out) the held-out rows' Gram is added into
-/// that image once ([`Op32::add_rows`]) instead of being applied through the rows in f64 at
+/// that image once ([`Op32::add_held_out`]) instead of being applied through the rows in f64 at
 /// every step: on Suzanne at 256², R = 32 (every one of its 11 018 rows sampled) the subspace
 /// iterations took 29.2 and 32.0 s before and 22.0 and 23.4 s after, in two alternating pairs,
 /// for the same N (1386) and model cost.
@@ -854,13 +856,14 @@ impl Op32 {
     /// this operator's rows, see [`positions`]), in the operator's scale: f32 products over
     /// each batch's held rows, each batch scaled by a power of two (its entries below 2⁻⁶⁰ of
     /// its largest set to zero) so that no product is subnormal, as the fitted rows' Gram
-    /// (see `add_rows`), and added into the f32 image.
-    fn add_rows(&mut self, kept: &[Kept], pos: &[usize]) {
+    /// (see [`BasisCache::add_rows`]), and added into the f32 image. One `n × n` buffer holds
+    /// each batch's product in turn (its lower triangle is overwritten).
+    fn add_held_out(&mut self, kept: &[Kept], pos: &[usize]) {
         let n = self.n;
+        let mut part = Mat::<f32>::zeros(n, n);
         for k in kept.iter().filter(|k| !k.hold.is_empty()) {
             // (`support × rows`: its transpose holds the rows.)
             let (ht, h_exp) = held_out_t32(k, pos, n);
-            let mut part = Mat::<f32>::zeros(n, n);
             triangular::matmul(
                 part.as_mut(),
                 BlockStructure::TriangularLower,
@@ -2084,7 +2087,7 @@ mod tests {
     }
 
     /// With every sampled row in the operator, the f32 image of the fitted rows' Gram plus the
-    /// held-out rows' `HᵀH` ([`Op32::add_rows`]) is the f32 image of the whole sample's Gram:
+    /// held-out rows' `HᵀH` ([`Op32::add_held_out`]) is the f32 image of the whole sample's Gram:
     /// rows spanning 10⁶ in scale, some lights dark in one batch and lit in another.
     #[test]
     fn the_held_out_rows_join_the_f32_operator() {
@@ -2107,7 +2110,7 @@ mod tests {
             panic!("the Gram route")
         };
         let mut op = Op32::from_lower(g.as_ref(), Vec::new());
-        op.add_rows(&c.kept, &positions(&support, l));
+        op.add_held_out(&c.kept, &positions(&support, l));
         let n = support.len();
         let mut want = Mat::<f64>::zeros(n, n);
         for row in t.chunks_exact(l) {
