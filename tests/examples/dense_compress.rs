@@ -106,6 +106,9 @@ fn run(path: &str, reps: usize) -> anyhow::Result<()> {
             m.cost_per_pixel(),
             r.rel_error
         );
+        if let Ok(path) = std::env::var("DENSE_COMPRESS_JSON") {
+            std::fs::write(&path, serde_json::to_string_pretty(&r)?)?;
+        }
     }
     Ok(())
 }
