@@ -919,6 +919,7 @@ impl Tiles<'_> {
                 norm2,
                 loss2,
                 quad,
+                rows: None,
             })
         })?;
         self.reused();

@@ -28,7 +28,8 @@ const WORKSPACE: f64 = 3e6;
 ///   the subspace iteration, or one batch of rows and its `l × l` Gram while it is added;
 /// - the adaptive and fixed-block pass, per busy worker thread: one chunk of rows (f32 and
 ///   f64), a tile's projected rows with the quadtree's copies and factors, `10 t² N` for tiles
-///   of `t × t` pixels (`3 t² N` for fixed blocks), and 3 MB of product and factorisation
+///   of `t × t` pixels (`3 t² N` for fixed blocks), the tile's fetched rows `t² l` as f32 where
+///   its projection runs in f32 (tolerances from 0.01), and 3 MB of product and factorisation
 ///   workspace; and the leaves of
 ///   every tile, at most `2 P N` f32;
 /// - global PCA and CPCA: every projected row twice while they are gathered, then the
@@ -97,7 +98,13 @@ pub fn memory_estimate_for(
             } else {
                 3.0
             };
-            let per_worker = 12.0 * PROJECT_CHUNK * l + 8.0 * copies * tile * n + WORKSPACE;
+            let kept_rows = if settings.tolerance >= crate::rows::F32_PROJECTION_MIN_TOLERANCE {
+                4.0 * tile * l
+            } else {
+                0.0
+            };
+            let per_worker =
+                12.0 * PROJECT_CHUNK * l + 8.0 * copies * tile * n + kept_rows + WORKSPACE;
             workers * per_worker + 4.0 * 2.0 * p * n
         }
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {

@@ -12,7 +12,9 @@ use crate::checkpoint::{Attempt, Checkpoint, TileResult, Tiles};
 use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
 use crate::linalg::FactorPath;
 use crate::params::{MuEstimate, estimate_mu};
-use crate::rows::{Rect, TileData, Timers, project_tile, tiles};
+use crate::rows::{
+    Basis32, F32_PROJECTION_MIN_TOLERANCE, Rect, TileData, Timers, project_tile, tiles,
+};
 use crate::tree::{BlockCtx, TreeStats, fixed_blocks, quadtree, single_leaf};
 use crate::{
     CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource, cpca,
@@ -392,6 +394,7 @@ fn compress_once(
     let ctx = BlockCtx {
         n_global,
         gram: &basis.gram,
+        v: Some(basis.v_support.as_ref()),
         tau: tau_est,
         tau_keep: tau_est * KEEP,
         min_block: settings.min_block,
@@ -512,14 +515,14 @@ fn compress_once(
 
     let norm_t = sums.norm2.sqrt();
     let rel_error = if sums.norm2 > 0.0 {
-        ((sums.loss2 + a.loss2) / sums.norm2).sqrt()
+        ((sums.loss2 + a.loss2).max(0.0) / sums.norm2).sqrt()
     } else {
         0.0
     };
     let error = ErrorStats {
         norm_t,
         global_loss: sums.loss2.sqrt(),
-        block_loss: a.loss2.sqrt(),
+        block_loss: a.loss2.max(0.0).sqrt(),
         rel_error,
     };
     let model = Model {
@@ -766,6 +769,7 @@ fn streamed(
     let done = AtomicUsize::new(0);
     let total = rects.len();
     let width = source.width() as u32;
+    let fast = (settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE).then(|| Basis32::new(basis));
     progress(Progress {
         stage: "tiles",
         done: 0,
@@ -781,7 +785,7 @@ fn streamed(
             let result = match saved {
                 Some(r) => r,
                 None => {
-                    let td = project_tile(source, rect, basis, timers)?;
+                    let td = project_tile(source, rect, basis, timers, fast.as_ref())?;
                     let t0 = Instant::now();
                     let (leaves, stats) = match settings.method {
                         Method::Blocks(b) => {
@@ -854,7 +858,7 @@ pub(crate) fn project_all(
         let td = match saved {
             Some(t) => t,
             None => {
-                let t = project_tile(source, rect, basis, timers)?;
+                let t = project_tile(source, rect, basis, timers, None)?;
                 if let Some(s) = &store {
                     s.save_projected(i, &t);
                 }

@@ -7,7 +7,7 @@ use std::time::Instant;
 use faer::{Accum, Mat, MatRef};
 
 use crate::basis::{BasisGram, GlobalBasis};
-use crate::linalg::par;
+use crate::linalg::{col_slice, col_slice_mut, par};
 use crate::{CompressError, TransportSource};
 
 /// Rows fetched and projected per source call: bounds the f32/f64 buffers of one tile (12.6 MB
@@ -97,9 +97,58 @@ pub(crate) struct TileData {
     /// `‖T_tile − X V_gᵀ‖²_F`, exact for the stored (rounded) basis.
     pub loss2: f64,
     /// `x G xᵀ` of every row ([`BasisGram::quad_rows`]): what its block can recover at most
-    /// is `2‖x‖² − x G xᵀ`.
+    /// is `2‖x‖² − x G xᵀ`. Empty on the f32 route ([`TileData::rows`]).
     pub quad: Vec<f64>,
+    /// The fetched rows, kept where `x` came from f32 products ([`project_tile`] with a
+    /// [`Basis32`]): a leaf's errors are then computed from them ([`crate::leaf::Leaf::exact`]).
+    pub rows: Option<TileRows>,
 }
+
+/// A tile's fetched rows on the basis support, kept for the exact errors of its leaves where
+/// its projection ran in f32.
+pub(crate) struct TileRows {
+    /// `p × s` row-major: each row's entries on the basis support (`s` = its length); the
+    /// other lights meet zero rows of `V_g`.
+    pub t: Vec<f32>,
+    pub s: usize,
+    /// `‖t‖²` of each whole row (every light).
+    pub norm2: Vec<f64>,
+    /// Each row's estimated global loss `‖t‖² − ‖x̃‖²` (`G = I`, the f32 `x̃`): only the split
+    /// of the reported error into its global and block parts reads it, never its total.
+    pub est: Vec<f64>,
+}
+
+/// The f32 route of the projection: the support rows of the stored basis in f32 (exactly its
+/// values), entries below 2⁻⁶⁰ set to zero so that with rows scaled to a largest entry in
+/// `[½, 1)` every product is a normal f32.
+///
+/// `X̃ = T V_g` through f32 products runs at twice the f64 rate (the default scene's projection
+/// is 2.6·10¹¹ flops, at the f64 peak of this machine), but its rounding (~10⁻⁶ of each entry)
+/// would leave the global loss `‖T‖² − 2‖X‖² + Σ x G xᵀ` of a tile wrong by ~10⁻⁵ of itself.
+/// So on this route no error is computed from `X̃`: each leaf's error is computed from the
+/// rows (`Leaf::exact`), exactly, for the factors the model stores; `X̃` only chooses the
+/// blocks and their vectors.
+pub(crate) struct Basis32 {
+    v: Mat<f32>,
+}
+
+impl Basis32 {
+    pub(crate) fn new(basis: &GlobalBasis) -> Basis32 {
+        let floor = 2f64.powi(-60);
+        let v = basis.v_support.as_ref();
+        let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| {
+            let x = v[(i, j)];
+            if x.abs() < floor { 0.0 } else { x as f32 }
+        });
+        Basis32 { v }
+    }
+}
+
+/// Tolerances from this up take the f32 route of the projection ([`Basis32`]) in the streamed
+/// methods. Its rounding puts noise of ~10⁻¹² of `‖T‖²` into the blocks' rows (and so a floor
+/// under what their vectors can capture), 10⁻⁸ of the budget `ε² ‖T‖²` at this tolerance;
+/// smaller ones (the hard cases' near-exact fits) keep the f64 route.
+pub(crate) const F32_PROJECTION_MIN_TOLERANCE: f64 = 0.01;
 
 /// The tiles (row-major grid of `tile × tile` rectangles) covering the image.
 pub(crate) fn tiles(width: usize, height: usize, tile: usize) -> Vec<Rect> {
@@ -145,9 +194,7 @@ pub(crate) fn project(
     let mut norm2 = 0.0;
     let mut flops = 0u64;
     for (c, chunk) in pixels.chunks(CHUNK).enumerate() {
-        let t0 = Instant::now();
-        let rows = fetch_rows(source, chunk)?;
-        Timers::add(&timers.rows, t0);
+        let rows = fetch_timed(source, chunk, timers)?;
         let t1 = Instant::now();
         norm2 += sum_squares(&rows);
         // Only the lights the basis has a row for (the other columns meet zero rows of V_g),
@@ -167,19 +214,8 @@ pub(crate) fn project(
             t_data.extend(lit.iter().map(|&j| row[j] as f64));
         }
         let t = MatRef::from_row_major_slice(&t_data, chunk.len(), width);
-        let mut xc = x.as_mut().subrows_mut(c * CHUNK, chunk.len());
-        let mut off = 0;
-        for &(a, b) in &runs {
-            faer::linalg::matmul::matmul(
-                xc.as_mut(),
-                Accum::Add,
-                t.subcols(off, b - a),
-                basis.v_support.as_ref().subrows(a, b - a),
-                1.0,
-                par(),
-            );
-            off += b - a;
-        }
+        let xc = x.as_mut().subrows_mut(c * CHUNK, chunk.len());
+        add_run_products(xc, t, basis.v_support.as_ref(), &runs, 1.0);
         flops += 2 * (chunk.len() * width * n) as u64;
         Timers::add(&timers.projection, t1);
     }
@@ -187,6 +223,41 @@ pub(crate) fn project(
         .projection_flops
         .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
     Ok((x, norm2))
+}
+
+/// [`fetch_rows`] under the rows timer.
+fn fetch_timed(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+    timers: &Timers,
+) -> Result<Vec<f32>, CompressError> {
+    let t0 = Instant::now();
+    let rows = fetch_rows(source, pixels)?;
+    Timers::add(&timers.rows, t0);
+    Ok(rows)
+}
+
+/// `out += T V[runs]`: `t` holds a chunk's lit runs of columns side by side, each multiplied by
+/// its rows of `v` (the support rows of the basis).
+fn add_run_products<T: faer::traits::ComplexField + Copy>(
+    mut out: faer::MatMut<'_, T>,
+    t: MatRef<'_, T>,
+    v: MatRef<'_, T>,
+    runs: &[(usize, usize)],
+    one: T,
+) {
+    let mut off = 0;
+    for &(a, b) in runs {
+        faer::linalg::matmul::matmul(
+            out.as_mut(),
+            Accum::Add,
+            t.subcols(off, b - a),
+            v.subrows(a, b - a),
+            one,
+            par(),
+        );
+        off += b - a;
+    }
 }
 
 /// `Σ x²` in f64, in eight interleaved partial sums (one add chain per lane, which the compiler
@@ -221,6 +292,11 @@ fn lit_runs(rows: &[f32], l: usize, count: usize, support: &[usize]) -> Vec<(usi
             *a |= row[j] != 0.0;
         }
     }
+    runs_of(&any)
+}
+
+/// The runs `[a, b)` of `true` in `any`, with gaps shorter than [`RUN_GAP`] closed.
+fn runs_of(any: &[bool]) -> Vec<(usize, usize)> {
     let mut runs: Vec<(usize, usize)> = Vec::new();
     for (k, _) in any.iter().enumerate().filter(|(_, a)| **a) {
         match runs.last_mut() {
@@ -241,14 +317,28 @@ fn loss2_of(norm2: f64, x: MatRef<'_, f64>, quad: f64) -> f64 {
     (norm2 - 2.0 * x.squared_norm_l2() + quad).max(0.0)
 }
 
-/// Fetches and projects one tile, with its exact global loss.
+/// Fetches and projects one tile: in f64 with its exact global loss, or with `fast` in f32
+/// keeping its rows ([`Basis32`]).
 pub(crate) fn project_tile(
     source: &dyn TransportSource,
     rect: Rect,
     basis: &GlobalBasis,
     timers: &Timers,
+    fast: Option<&Basis32>,
 ) -> Result<TileData, CompressError> {
     let pixels = active_in(source, rect);
+    if let Some(b32) = fast {
+        let (x, rows) = project32(source, &pixels, basis, b32, timers)?;
+        return Ok(TileData {
+            rect,
+            norm2: rows.norm2.iter().sum(),
+            loss2: rows.est.iter().sum(),
+            pixels,
+            x,
+            quad: Vec::new(),
+            rows: Some(rows),
+        });
+    }
     let (x, norm2) = project(source, &pixels, basis, timers)?;
     // The exact global loss and each row's x G xᵀ (which the μ estimate's patches, also
     // projected, do not need).
@@ -267,5 +357,93 @@ pub(crate) fn project_tile(
         norm2,
         loss2,
         quad,
+        rows: None,
     })
+}
+
+/// The f32 route of [`project`]: `X̃ = T V_g` by f32 products on each chunk's rows scaled by a
+/// power of two, the rows kept on the basis support ([`TileRows`]).
+fn project32(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+    basis: &GlobalBasis,
+    b32: &Basis32,
+    timers: &Timers,
+) -> Result<(Mat<f64>, TileRows), CompressError> {
+    let l = source.lights();
+    let n = basis.n();
+    let support = &basis.support;
+    let s = support.len();
+    let mut x = Mat::<f64>::zeros(pixels.len(), n);
+    let mut kept = TileRows {
+        t: Vec::with_capacity(pixels.len() * s),
+        s,
+        norm2: Vec::with_capacity(pixels.len()),
+        est: Vec::with_capacity(pixels.len()),
+    };
+    let mut flops = 0u64;
+    for (c, chunk) in pixels.chunks(CHUNK).enumerate() {
+        let rows = fetch_timed(source, chunk, timers)?;
+        let t1 = Instant::now();
+        let at = kept.t.len();
+        let mut big = 0.0f32;
+        for row in rows.chunks_exact(l).take(chunk.len()) {
+            kept.norm2.push(sum_squares(row));
+            kept.t.extend(support.iter().map(|&j| row[j]));
+        }
+        let t = &kept.t[at..];
+        for &v in t {
+            big = big.max(v.abs());
+        }
+        let mut any = vec![false; s];
+        for row in t.chunks_exact(s) {
+            for (a, &v) in any.iter_mut().zip(row) {
+                *a |= v != 0.0;
+            }
+        }
+        let runs = runs_of(&any);
+        let width: usize = runs.iter().map(|r| r.1 - r.0).sum();
+        // The lit runs side by side, scaled to a largest entry in [½, 1) (see `Basis32`).
+        let exponent = if big > 0.0 {
+            (big.log2().floor() as i32 + 1).clamp(-100, 100)
+        } else {
+            0
+        };
+        let scale = 2f32.powi(-exponent);
+        let floor = 2f32.powi(-60);
+        let mut t_data = Vec::with_capacity(chunk.len() * width);
+        for row in t.chunks_exact(s) {
+            for &(a, b) in &runs {
+                t_data.extend(row[a..b].iter().map(|&v| {
+                    let v = v * scale;
+                    if v.abs() < floor { 0.0 } else { v }
+                }));
+            }
+        }
+        let tm = MatRef::from_row_major_slice(&t_data, chunk.len(), width);
+        let mut x32 = Mat::<f32>::zeros(chunk.len(), n);
+        add_run_products(x32.as_mut(), tm, b32.v.as_ref(), &runs, 1.0f32);
+        let unscale = 2f64.powi(exponent);
+        let mut xc = x.as_mut().subrows_mut(c * CHUNK, chunk.len());
+        let mut xx = vec![0.0f64; chunk.len()];
+        for j in 0..n {
+            let from = col_slice(x32.col(j));
+            let to = col_slice_mut(xc.as_mut().col_mut(j));
+            for ((d, &v), q) in to.iter_mut().zip(from).zip(xx.iter_mut()) {
+                let v = v as f64 * unscale;
+                *d = v;
+                *q += v * v;
+            }
+        }
+        let first = kept.est.len();
+        kept.est.extend(
+            xx.iter()
+                .enumerate()
+                .map(|(i, q)| kept.norm2[first + i] - q),
+        );
+        flops += 2 * (chunk.len() * width * n) as u64;
+        Timers::add(&timers.projection, t1);
+    }
+    timers.projection_flops.fetch_add(flops, Ordering::Relaxed);
+    Ok((x, kept))
 }

@@ -72,6 +72,9 @@ pub(crate) struct BlockCtx<'a> {
     pub n_global: usize,
     /// `V_gᵀ V_g` of the stored basis, for the exact loss accounting of [`Leaf`].
     pub gram: &'a crate::basis::BasisGram,
+    /// The stored basis on its support (`V_g[support, :]`), for the exact errors of leaves
+    /// whose tile kept its rows ([`crate::rows::TileData::rows`]).
+    pub v: Option<MatRef<'a, f64>>,
     /// Per-pixel squared-error budget the split decisions use.
     pub tau: f64,
     /// Per-pixel budget whose vectors a leaf keeps (`≤ tau`).
@@ -252,6 +255,9 @@ fn leaf_of(tile: &TileData, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
     let p = nd.rows.len();
     let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
     let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
+    if let (Some(rows), Some(v)) = (&tile.rows, ctx.v) {
+        return Leaf::exact(nd.rect, pixels, &nd.rows, rows, &nd.spec, k, ctx.gram, v);
+    }
     let quad = nd.rows.iter().map(|&i| tile.quad[i]).sum();
     Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k, ctx.gram, quad)
 }
@@ -533,6 +539,7 @@ mod tests {
             norm2,
             loss2: 0.0,
             quad,
+            rows: None,
         }
     }
 
@@ -548,6 +555,7 @@ mod tests {
         let ctx = BlockCtx {
             n_global: n,
             gram: &gram,
+            v: None,
             tau,
             tau_keep: tau * 0.25,
             min_block: 2,
