@@ -94,7 +94,8 @@ impl Leaf {
     /// (`rows` of the tile's kept `tile`), so that the tails are the exact errors of the stored
     /// factors whatever the rounding of `X̃`:
     /// - the coefficients are `C = Ûᵀ T V_g` (`(Ûᵀ T) V_g`: `2k(p + N)s` flops for `s` lit
-    ///   lights, a tenth of the tile's projection at the default scene's block sizes), the
+    ///   lights: on the default scene, with 4687 vectors kept over 125 leaves, about a sixth of
+    ///   the projection's flops, 1.2–1.4 thread-seconds), the
     ///   optimal ones for `Û` against the true `X = T V_g`, stored as the f32 `Ŵ`;
     /// - keeping `n` vectors reconstructs `T̃ = Û_n Ŵ_n V_gᵀ`, whose error
     ///   `‖T‖² − 2⟨C_n, Ŵ_n⟩ + ⟨(Û_nᵀ Û_n) ∘ (Ŵ_n G Ŵ_nᵀ), 1⟩` (with `G = V_gᵀ V_g`) holds the
