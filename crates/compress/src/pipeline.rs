@@ -51,7 +51,8 @@ pub struct Flops {
     /// The global basis, summed over every attempt.
     pub global_basis: crate::BasisFlops,
     /// `X = T V_g` and the exact global loss of every pass over the rows (summed over
-    /// threads, as [`Seconds::projection`]).
+    /// threads, as [`Seconds::projection`]): f32 products on the streamed methods' f32 route
+    /// (tolerances from 0.01), whose exact leaf errors count with the blocks' time instead.
     pub projection: f64,
 }
 
