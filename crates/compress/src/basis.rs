@@ -54,7 +54,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::linalg::{col_slice, col_slice_mut, gather_rows, map_columns, matmul, par};
-use crate::rows::fetch_rows;
+use crate::rows::{fetch_rows, fetch_rows_into};
 
 use crate::{CompressError, TransportSource};
 
@@ -219,6 +219,11 @@ pub(crate) struct BasisCache {
     /// allocated, zeroed and faulted in 16 times); freed before each eigen problem, whose
     /// operator copies would otherwise sit beside it at the peak.
     gram_scratch: Vec<f32>,
+    /// The last batch's fetched rows and its scaled fitted rows, whose allocations the next
+    /// batch reuses (50 and 24 MB per 2048-row batch on the default scene, faulted in again
+    /// for each batch when fresh); freed before each eigen problem.
+    fetch_buf: Vec<f32>,
+    fa_buf: Vec<f32>,
     /// Time split.
     pub seconds: BasisSeconds,
     /// Work split.
@@ -254,6 +259,8 @@ impl BasisCache {
             warm: None,
             history: Vec::new(),
             gram_scratch: Vec::new(),
+            fetch_buf: Vec::new(),
+            fa_buf: Vec::new(),
             seconds: BasisSeconds::default(),
             flops: BasisFlops::default(),
         }
@@ -338,7 +345,8 @@ impl BasisCache {
     ) -> Result<(), CompressError> {
         let l = self.lights;
         let t0 = Instant::now();
-        let rows = fetch_rows(source, pixels)?;
+        let mut rows = std::mem::take(&mut self.fetch_buf);
+        fetch_rows_into(source, pixels, &mut rows)?;
         self.seconds.rows += t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let base = self.sample.len();
@@ -405,7 +413,10 @@ impl BasisCache {
         // default scene that showed no time difference: 0.44–0.46 s with the column scan,
         // beside 2.0 s of products).
         let mut data = vec![0.0f32; pixels.len() * a];
-        let mut fa = vec![0.0f32; if gram_rows { fit_idx.len() * a } else { 0 }];
+        // (Reused from batch to batch, as the fetched rows: every entry is written below.)
+        let mut fa = std::mem::take(&mut self.fa_buf);
+        fa.clear();
+        fa.resize(if gram_rows { fit_idx.len() * a } else { 0 }, 0.0);
         let mut row_norm2 = vec![0.0f64; pixels.len()];
         if a > 0 {
             let mut fa_rows = fa.chunks_mut(a);
@@ -487,6 +498,8 @@ impl BasisCache {
         };
         self.kept_bytes += 4 * kept.data.len();
         self.kept.push(kept);
+        self.fetch_buf = rows;
+        self.fa_buf = fa;
         self.seconds.gram += t0.elapsed().as_secs_f64();
 
         Ok(())
@@ -615,6 +628,9 @@ impl BasisCache {
     /// Returns the basis (`l × N`, orthonormal) and `N`.
     fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
         let scratch = std::mem::take(&mut self.gram_scratch);
+        // Not beside the operator copies at the eigen problem's peak.
+        self.fetch_buf = Vec::new();
+        self.fa_buf = Vec::new();
         let l = self.lights;
         let rows_in_op = if cv {
             self.fit_rows

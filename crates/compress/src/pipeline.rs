@@ -799,6 +799,9 @@ fn streamed(
                         norm2: td.norm2,
                         loss2: td.loss2,
                     };
+                    if let (Some(f), Some(rows)) = (&fast, td.rows) {
+                        f.recycle(rows);
+                    }
                     let r = (leaves, sums, stats);
                     if let Some(s) = &store {
                         s.save_leaves(i, rect, &r);

@@ -38,13 +38,34 @@ pub(crate) fn fetch_rows(
     source: &dyn TransportSource,
     pixels: &[u32],
 ) -> Result<Vec<f32>, CompressError> {
+    let mut out = Vec::new();
+    fetch_rows_into(source, pixels, &mut out)?;
+    Ok(out)
+}
+
+/// [`fetch_rows`] into `out`, resized to the rows and zeroed first (a source need not write
+/// the entries of a row it leaves at zero): a buffer reused from batch to batch is mapped
+/// once, where a fresh one per batch is faulted in page by page again (the global basis's
+/// 2048-row batches of the default scene are 50 MB each, 800 MB of page faults in all).
+pub(crate) fn fetch_rows_into(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+    out: &mut Vec<f32>,
+) -> Result<(), CompressError> {
     let l = source.lights();
-    let mut out = vec![0.0f32; pixels.len() * l];
+    let len = pixels.len() * l;
+    if out.capacity() < len {
+        // Fresh zeroed pages, faulted in by the source's (parallel) writes.
+        *out = vec![0.0f32; len];
+    } else {
+        out.clear();
+        out.resize(len, 0.0);
+    }
     if pixels.is_empty() {
-        return Ok(out);
+        return Ok(());
     }
     source
-        .rows(pixels, &mut out)
+        .rows(pixels, out.as_mut_slice())
         .map_err(|e| CompressError::Source {
             pixel: pixels[0],
             source: e,
@@ -61,7 +82,7 @@ pub(crate) fn fetch_rows(
             value: out[pos],
         });
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Thread-summed stage timers (nanoseconds).
@@ -130,6 +151,10 @@ pub(crate) struct TileRows {
 /// blocks and their vectors.
 pub(crate) struct Basis32 {
     v: Mat<f32>,
+    /// Allocations of finished tiles' kept rows ([`TileRows::t`], 59 MB for a full 64² tile of
+    /// the default scene), handed to the next tile ([`Basis32::recycle`]) instead of a fresh one
+    /// faulted in page by page for every tile: at most one per tile in flight.
+    spare: std::sync::Mutex<Vec<Vec<f32>>>,
 }
 
 impl Basis32 {
@@ -140,7 +165,25 @@ impl Basis32 {
             let x = v[(i, j)];
             if x.abs() < floor { 0.0 } else { x as f32 }
         });
-        Basis32 { v }
+        Basis32 {
+            v,
+            spare: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Returns a finished tile's kept rows for the next tile's.
+    pub(crate) fn recycle(&self, rows: TileRows) {
+        let mut spare = self.spare.lock().unwrap_or_else(|e| e.into_inner());
+        spare.push(rows.t);
+    }
+
+    /// An empty row buffer with room for `len` entries, reusing a recycled one.
+    fn row_buffer(&self, len: usize) -> Vec<f32> {
+        let reused = self.spare.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut t = reused.unwrap_or_default();
+        t.clear();
+        t.reserve(len);
+        t
     }
 }
 
@@ -376,7 +419,7 @@ fn project32(
     let s = support.len();
     let mut x = Mat::<f64>::zeros(pixels.len(), n);
     let mut kept = TileRows {
-        t: Vec::with_capacity(pixels.len() * s),
+        t: b32.row_buffer(pixels.len() * s),
         s,
         norm2: Vec::with_capacity(pixels.len()),
         est: Vec::with_capacity(pixels.len()),
