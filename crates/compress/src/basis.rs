@@ -212,7 +212,7 @@ pub(crate) struct BasisCache {
     /// operator `FᵀF (+ HᵀH)` is zero outside them, so the eigen problem is solved on them.
     lit: Vec<bool>,
     /// The last Ritz basis (warm start) and the N chosen with it.
-    warm: Option<(Mat<f64>, usize)>,
+    warm: Option<Warm>,
     history: Vec<[usize; 2]>,
     /// The f32 partial Gram of [`add_gram_f32`], kept between the batches of one growth of
     /// the sample (a fresh `a²` f32 matrix per batch, 51 MB on the default scene, was
@@ -624,9 +624,9 @@ impl BasisCache {
         out
     }
 
-    /// Chooses N for the current sample; `None` when no `N` meets the held-out target.
-    /// Returns the basis (`l × N`, orthonormal) and `N`.
-    fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<Mat<f64>>, CompressError> {
+    /// Chooses N for the current sample; `None` when no `N` meets the held-out target. The
+    /// fit is kept as the warm start ([`Warm`]), from which [`Self::basis`] forms the basis.
+    fn choose(&mut self, energy: f64, cv: bool) -> Result<Option<usize>, CompressError> {
         let scratch = std::mem::take(&mut self.gram_scratch);
         // Not beside the operator copies at the eigen problem's peak.
         self.fetch_buf = Vec::new();
@@ -676,8 +676,8 @@ impl BasisCache {
         // Warm start: room for N to grow with the sample (by the growth the last sizes measured),
         // since a block too small to hold the new N is thrown away and redone larger.
         let mut b = match &self.warm {
-            Some((_, n)) => {
-                let n = *n as f64 * self.n_growth();
+            Some(w) => {
+                let n = w.n as f64 * self.n_growth();
                 ((n * 1.25) as usize + 16).max(32)
             }
             None => (rows_in_op / 4).max(64),
@@ -691,13 +691,10 @@ impl BasisCache {
                 ITERS_COLD
             };
             let mut rng = Pcg64::seed_from_u64(self.rng.random());
-            let warm = self
-                .warm
-                .as_ref()
-                .map(|w| gather_rows(w.0.as_ref(), &support));
+            let warm = self.warm.as_ref().map(|w| w.start(b, &support, l));
             // `global_basis` only fits a sample with a non-zero entry, so some light is lit.
             debug_assert!(!support.is_empty());
-            let (va, lambda) = ritz(
+            let (qa, u, lambda) = ritz(
                 |q, step| match (&op32, step) {
                     (Some(o), Some(k)) if k < fast_steps => o.apply(q),
                     (Some(o), None) if ritz32 => o.apply(q),
@@ -709,7 +706,6 @@ impl BasisCache {
                 iters,
                 &mut rng,
             )?;
-            let v = scatter_rows(va.as_ref(), &support, l);
             self.seconds.eigen += t0.elapsed().as_secs_f64();
             self.flops.eigen += self.ritz_flops(a, b, iters, cv || ritz32);
             let exact = b == cap;
@@ -720,11 +716,16 @@ impl BasisCache {
             let total = if cv { self.norm2_fit } else { norm2_all };
             let n = count_for_energy(&lambda[..accept], total, energy, exact);
             self.seconds.choose += t0.elapsed().as_secs_f64();
+            let warm = |n| Warm {
+                q: qa,
+                u,
+                support: support.clone(),
+                n,
+            };
             match n {
                 Some(n) => {
-                    let basis = v.as_ref().subcols(0, n).to_owned();
-                    self.warm = Some((v, n));
-                    break Some(basis);
+                    self.warm = Some(warm(n));
+                    break Some(n);
                 }
                 None if !exact => {
                     // Twice as wide: each try costs a whole subspace iteration, and a cold block
@@ -732,10 +733,10 @@ impl BasisCache {
                     // needs 1066 at 4096 rows: 819 → 1638 columns took 8.7 s of subspace
                     // iteration where 819 → 1228 → 1842 took 14.4 s, for the same N and model.
                     b = (2 * b).min(cap);
-                    self.warm = Some((v, accept));
+                    self.warm = Some(warm(accept));
                 }
                 None => {
-                    self.warm = Some((v, accept));
+                    self.warm = Some(warm(accept));
                     break None;
                 }
             }
@@ -752,8 +753,8 @@ impl BasisCache {
     /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps:
     /// `iters + 1` operator products (`2 a² b` through the Gram, `4 s a b` through the rows),
     /// `iters + 1` Cholesky QR passes (`2 a b²` each: one per power step, two for the last; a
-    /// Householder fallback takes about twice that), and the Rayleigh–Ritz products `Qᵀ Z` and
-    /// `Q U` (`2 a b²` each).
+    /// Householder fallback takes about twice that), and the Rayleigh–Ritz product `Qᵀ Z`
+    /// (`2 a b²`; the rotation `Q U` is counted where [`Self::basis`] forms it).
     fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool) -> f64 {
         let (l, b) = (a as f64, b as f64);
         let rows = if cv {
@@ -773,7 +774,19 @@ impl BasisCache {
             Fit::Rows(_) => 4.0 * rows * l * b,
         };
         let k = iters as f64 + 1.0;
-        k * product + k * 2.0 * l * b * b + 4.0 * l * b * b
+        k * product + k * 2.0 * l * b * b + 2.0 * l * b * b
+    }
+
+    /// The first `k` Ritz vectors of the last fit (`l × k`, orthonormal): `Q U` for those
+    /// columns alone, counted with the eigen problem's flops.
+    fn basis(&mut self, k: usize) -> Option<Mat<f64>> {
+        let w = self.warm.as_ref()?;
+        let k = k.min(w.q.ncols());
+        self.flops.eigen += 2.0 * (w.q.nrows() * w.q.ncols() * k) as f64;
+        let t0 = Instant::now();
+        let v = scatter_rows(w.vectors(k).as_ref(), &w.support, self.lights);
+        self.seconds.eigen += t0.elapsed().as_secs_f64();
+        Some(v)
     }
 
     /// The factor by which N is expected to have grown from the last fitted sample to the
@@ -1119,7 +1132,8 @@ fn add_lower_at<T: Copy + Sync>(
 /// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
 /// semi-definite `l × l` operator `apply`: `b` columns (the columns of `warm` first, then
 /// uniform random ones), `iters` power steps with re-orthonormalisation, then a Rayleigh–Ritz
-/// step. Returns `b` orthonormal Ritz vectors and their Ritz values, descending; where the
+/// step. Returns the orthonormal block `Q` (`l × b`), the orthogonal `U` (`b × b`) whose
+/// product `Q U` holds the `b` Ritz vectors, and their Ritz values, descending; where the
 /// Rayleigh–Ritz product (`apply` with step `None`) is exact, the sum of the first `k` Ritz
 /// values is the energy the first `k` vectors capture exactly (and at most the true top-`k`
 /// eigenvalue sum).
@@ -1130,7 +1144,7 @@ pub(crate) fn ritz(
     warm: Option<MatRef<'_, f64>>,
     iters: usize,
     rng: &mut Pcg64,
-) -> Result<(Mat<f64>, Vec<f64>), CompressError> {
+) -> Result<(Mat<f64>, Mat<f64>, Vec<f64>), CompressError> {
     let b = b.clamp(1, l);
     let w = warm.map_or(0, |w| w.ncols().min(b));
     // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
@@ -1185,7 +1199,47 @@ pub(crate) fn ritz(
     let sdiag = evd.S().column_vector();
     let lambda: Vec<f64> = (0..b).rev().map(|k| sdiag[k].max(0.0)).collect();
     let u = Mat::from_fn(b, b, |i, j| evd.U()[(i, b - 1 - j)]);
-    Ok((matmul(q.as_ref(), u.as_ref()), lambda))
+    Ok((q, u, lambda))
+}
+
+/// The last subspace iteration's Ritz basis, kept unrotated: the Ritz vectors are `Q U`, and
+/// forming them costs `2 a b²` flops (0.17 s of each of the default scene's fits), but a fit
+/// whose sample then grows for N's stability only warm-starts the next one, which needs the
+/// span alone, and that is `Q`'s. The basis that is used forms its `N` vectors only
+/// ([`BasisCache::basis`]).
+struct Warm {
+    /// Orthonormal `a × b`, on `support`.
+    q: Mat<f64>,
+    /// `b × b` orthogonal, columns by descending Ritz value.
+    u: Mat<f64>,
+    /// The lit lights of the fit, ascending.
+    support: Vec<usize>,
+    /// The N chosen with it.
+    n: usize,
+}
+
+impl Warm {
+    /// The first `k` Ritz vectors, on the fit's support.
+    fn vectors(&self, k: usize) -> Mat<f64> {
+        matmul(self.q.as_ref(), self.u.as_ref().subcols(0, k))
+    }
+
+    /// The start block of a fit of `b` columns on the lights `to` (which contain the fit's:
+    /// lights only become lit as the sample grows): `Q` where all of it fits, any basis of
+    /// its span serving, else the first `b` Ritz vectors.
+    fn start(&self, b: usize, to: &[usize], l: usize) -> Mat<f64> {
+        let m = if b >= self.q.ncols() {
+            None
+        } else {
+            Some(self.vectors(b))
+        };
+        let m = m.as_ref().map_or(self.q.as_ref(), |m| m.as_ref());
+        if to == self.support.as_slice() {
+            m.to_owned()
+        } else {
+            gather_rows(scatter_rows(m, &self.support, l).as_ref(), to)
+        }
+    }
 }
 
 /// Number of leading terms of `lambda` (descending energies, a prefix of a spectrum whose
@@ -1240,7 +1294,7 @@ pub(crate) fn global_basis(
             if cache.max_abs > 0.0 {
                 let n = cache.sample.len();
                 let chosen = cache.choose(energy, held_out && n >= 64 && n < p)?;
-                cache.history.push([n, chosen.map_or(0, |v| v.ncols())]);
+                cache.history.push([n, chosen.unwrap_or(0)]);
             }
             s *= 2;
         }
@@ -1257,15 +1311,11 @@ pub(crate) fn global_basis(
         let s = cache.sample.len();
         let cv = held_out && s >= 64 && s < p;
         let chosen = cache.choose(energy, cv)?;
-        cache
-            .history
-            .push([s, chosen.as_ref().map_or(0, |v| v.ncols())]);
-        let v = chosen.unwrap_or_else(|| {
-            cache.warm.as_ref().map_or_else(
-                || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
-                |w| w.0.clone(),
-            )
-        });
+        cache.history.push([s, chosen.unwrap_or(0)]);
+        // No N met the target: every vector of the last fit.
+        let v = cache
+            .basis(chosen.unwrap_or(usize::MAX))
+            .unwrap_or_else(|| Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }));
         (v, cv)
     };
 
@@ -1754,6 +1804,76 @@ impl BasisGram {
 mod tests {
     use super::*;
 
+    /// A warm start kept unrotated ([`Warm`]) hands the next fit the span of the Ritz vectors
+    /// where all of it fits and the leading Ritz vectors `Q U` where it does not, on a support
+    /// that has grown by lights the fit did not see (zero rows there); the same start rotated
+    /// or not gives the next fit the same Ritz values.
+    #[test]
+    fn a_warm_start_is_the_span_or_the_leading_ritz_vectors() -> Result<(), CompressError> {
+        let (a, b, l) = (60, 24, 80);
+        let f = conditioned(200, a, 1e4, 11);
+        let g = matmul(f.as_ref().transpose(), f.as_ref());
+        let mut rng = Pcg64::seed_from_u64(2);
+        let (q, u, _) = ritz(|q, _| matmul(g.as_ref(), q), a, b, None, 2, &mut rng)?;
+        // The fit saw 60 of the 80 lights (every even one, and the odd ones below 40); the
+        // next fit sees all of them.
+        let mut support: Vec<usize> = (0..a).map(|i| i * 2 % l + i * 2 / l).collect();
+        support.sort_unstable();
+        let grown: Vec<usize> = (0..l).collect();
+        let w = Warm {
+            q: q.clone(),
+            u: u.clone(),
+            support: support.clone(),
+            n: 10,
+        };
+        let v = matmul(q.as_ref(), u.as_ref());
+        let on_grown =
+            |m: MatRef<'_, f64>| gather_rows(scatter_rows(m, &support, l).as_ref(), &grown);
+        // Fewer columns than the fit: the leading Ritz vectors themselves.
+        let lead = w.start(8, &grown, l);
+        let want = on_grown(v.as_ref().subcols(0, 8));
+        assert!((&lead - &want).norm_max() < 1e-14);
+        // All of it: `Q`, whose span is that of `Q U` (equal projectors), and zero on the lights
+        // the fit did not see.
+        let all = w.start(b + 5, &grown, l);
+        assert_eq!(all.ncols(), b);
+        let va = on_grown(v.as_ref());
+        let p1 = matmul(all.as_ref(), all.as_ref().transpose());
+        let p2 = matmul(va.as_ref(), va.as_ref().transpose());
+        assert!((&p1 - &p2).norm_max() < 1e-12);
+        for (i, &light) in grown.iter().enumerate() {
+            if !support.contains(&light) {
+                assert_eq!(all.row(i).norm_max(), 0.0, "light {light}");
+            }
+        }
+        // The next fit from either start: the same Ritz values to rounding.
+        let g2 = {
+            let big = gather_rows(
+                scatter_rows(f.as_ref().transpose(), &support, l).as_ref(),
+                &grown,
+            );
+            matmul(big.as_ref(), big.as_ref().transpose())
+        };
+        let next = |start: MatRef<'_, f64>| {
+            let mut rng = Pcg64::seed_from_u64(3);
+            ritz(
+                |q, _| matmul(g2.as_ref(), q),
+                l,
+                b + 5,
+                Some(start),
+                2,
+                &mut rng,
+            )
+        };
+        let (_, _, l1) = next(all.as_ref())?;
+        let (_, _, l2) = next(va.as_ref())?;
+        for (x, y) in l1.iter().zip(&l2) {
+            assert!((x - y).abs() <= 1e-10 * l1[0], "{x} against {y}");
+        }
+        assert_eq!(w.vectors(3).ncols(), 3);
+        Ok(())
+    }
+
     /// `m × n` with singular values from 1 down to `1/kappa` (geometric), random singular
     /// vectors.
     fn conditioned(m: usize, n: usize, kappa: f64, seed: u64) -> Mat<f64> {
@@ -1826,7 +1946,7 @@ mod tests {
             // three products in f32.
             for fast in [0, 1, 2, 3] {
                 let mut rng = Pcg64::seed_from_u64(5);
-                let (_, lambda) = ritz(
+                let (_, _, lambda) = ritz(
                     |q, step| match step {
                         Some(k) if k < fast => g32.apply(q),
                         None if fast == 3 => g32.apply(q),
