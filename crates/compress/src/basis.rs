@@ -694,7 +694,7 @@ impl BasisCache {
             let warm = self.warm.as_ref().map(|w| w.start(b, &support, l));
             // `global_basis` only fits a sample with a non-zero entry, so some light is lit.
             debug_assert!(!support.is_empty());
-            let (qa, u, lambda) = ritz(
+            let RitzBlock { q: qa, u, lambda } = ritz(
                 |q, step| match (&op32, step) {
                     (Some(o), Some(k)) if k < fast_steps => o.apply(q),
                     (Some(o), None) if ritz32 => o.apply(q),
@@ -1144,7 +1144,7 @@ pub(crate) fn ritz(
     warm: Option<MatRef<'_, f64>>,
     iters: usize,
     rng: &mut Pcg64,
-) -> Result<(Mat<f64>, Mat<f64>, Vec<f64>), CompressError> {
+) -> Result<RitzBlock, CompressError> {
     let b = b.clamp(1, l);
     let w = warm.map_or(0, |w| w.ncols().min(b));
     // Only the basis the Rayleigh–Ritz step projects on must be orthonormal to rounding; the
@@ -1199,7 +1199,17 @@ pub(crate) fn ritz(
     let sdiag = evd.S().column_vector();
     let lambda: Vec<f64> = (0..b).rev().map(|k| sdiag[k].max(0.0)).collect();
     let u = Mat::from_fn(b, b, |i, j| evd.U()[(i, b - 1 - j)]);
-    Ok((q, u, lambda))
+    Ok(RitzBlock { q, u, lambda })
+}
+
+/// What [`ritz`] returns: the Ritz vectors are `Q U`.
+pub(crate) struct RitzBlock {
+    /// Orthonormal, `l × b`.
+    pub q: Mat<f64>,
+    /// Orthogonal, `b × b`, columns by descending Ritz value.
+    pub u: Mat<f64>,
+    /// The Ritz values, descending.
+    pub lambda: Vec<f64>,
 }
 
 /// The last subspace iteration's Ritz basis, kept unrotated: the Ritz vectors are `Q U`, and
@@ -1814,7 +1824,7 @@ mod tests {
         let f = conditioned(200, a, 1e4, 11);
         let g = matmul(f.as_ref().transpose(), f.as_ref());
         let mut rng = Pcg64::seed_from_u64(2);
-        let (q, u, _) = ritz(|q, _| matmul(g.as_ref(), q), a, b, None, 2, &mut rng)?;
+        let RitzBlock { q, u, .. } = ritz(|q, _| matmul(g.as_ref(), q), a, b, None, 2, &mut rng)?;
         // The fit saw 60 of the 80 lights (every even one, and the odd ones below 40); the
         // next fit sees all of them.
         let mut support: Vec<usize> = (0..a).map(|i| i * 2 % l + i * 2 / l).collect();
@@ -1865,8 +1875,8 @@ mod tests {
                 &mut rng,
             )
         };
-        let (_, _, l1) = next(all.as_ref())?;
-        let (_, _, l2) = next(va.as_ref())?;
+        let l1 = next(all.as_ref())?.lambda;
+        let l2 = next(va.as_ref())?.lambda;
         for (x, y) in l1.iter().zip(&l2) {
             assert!((x - y).abs() <= 1e-10 * l1[0], "{x} against {y}");
         }
@@ -1946,7 +1956,7 @@ mod tests {
             // three products in f32.
             for fast in [0, 1, 2, 3] {
                 let mut rng = Pcg64::seed_from_u64(5);
-                let (_, _, lambda) = ritz(
+                let lambda = ritz(
                     |q, step| match step {
                         Some(k) if k < fast => g32.apply(q),
                         None if fast == 3 => g32.apply(q),
@@ -1957,7 +1967,8 @@ mod tests {
                     None,
                     2,
                     &mut rng,
-                )?;
+                )?
+                .lambda;
                 routes.push(lambda);
             }
             let total: f64 = exact.iter().sum::<f64>() * scale * scale;
