@@ -505,7 +505,7 @@ impl Enc {
             self.usize(b);
         }
     }
-    fn mat(&mut self, m: &Mat<f64>) {
+    fn mat(&mut self, m: faer::MatRef<'_, f64>) {
         self.usize(m.nrows());
         self.usize(m.ncols());
         for j in 0..m.ncols() {
@@ -669,7 +669,7 @@ impl<'a> Attempt<'a> {
         } = b;
         let mut e = Enc::default();
         e.mat32(v);
-        e.mat(&gram.g);
+        e.mat(gram.g.as_ref());
         e.u32s(sample);
         e.f64(*norm2_est);
         e.f64(*loss2_est);
@@ -915,7 +915,7 @@ impl Tiles<'_> {
             Ok(TileData {
                 rect,
                 pixels,
-                x,
+                x: crate::rows::TileX::Columns(x),
                 norm2,
                 loss2,
                 quad,
@@ -930,7 +930,7 @@ impl Tiles<'_> {
         let mut e = Enc::default();
         e.rect(t.rect);
         e.u32s(&t.pixels);
-        e.mat(&t.x);
+        e.mat(t.x.view());
         e.f64(t.norm2);
         e.f64(t.loss2);
         e.f64s(&t.quad);

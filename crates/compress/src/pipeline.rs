@@ -799,8 +799,8 @@ fn streamed(
                         norm2: td.norm2,
                         loss2: td.loss2,
                     };
-                    if let (Some(f), Some(rows)) = (&fast, td.rows) {
-                        f.recycle(rows);
+                    if let Some(f) = &fast {
+                        f.recycle(td);
                     }
                     let r = (leaves, sums, stats);
                     if let Some(s) = &store {
@@ -884,7 +884,7 @@ pub(crate) fn project_all(
     for t in parts {
         x.as_mut()
             .subrows_mut(pixels.len(), t.pixels.len())
-            .copy_from(t.x.as_ref());
+            .copy_from(t.x.view());
         pixels.extend_from_slice(&t.pixels);
         sums.norm2 += t.norm2;
         sums.loss2 += t.loss2;

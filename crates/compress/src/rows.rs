@@ -7,7 +7,7 @@ use std::time::Instant;
 use faer::{Accum, Mat, MatRef};
 
 use crate::basis::{BasisGram, GlobalBasis};
-use crate::linalg::{col_slice, col_slice_mut, par};
+use crate::linalg::{col_slice, par};
 use crate::{CompressError, TransportSource};
 
 /// Rows fetched and projected per source call: bounds the f32/f64 buffers of one tile (12.6 MB
@@ -112,7 +112,7 @@ pub(crate) struct TileData {
     /// Active pixels in raster order within the tile.
     pub pixels: Vec<u32>,
     /// `X = T V_g`, one row per pixel.
-    pub x: Mat<f64>,
+    pub x: TileX,
     /// `‖T_tile‖²_F`.
     pub norm2: f64,
     /// `‖T_tile − X V_gᵀ‖²_F`, exact for the stored (rounded) basis.
@@ -123,6 +123,25 @@ pub(crate) struct TileData {
     /// The fetched rows, kept where `x` came from f32 products ([`project_tile`] with a
     /// [`Basis32`]): a leaf's errors are then computed from them ([`crate::leaf::Leaf::exact`]).
     pub rows: Option<TileRows>,
+}
+
+/// A tile's `X = T V_g` (`p × N`), in the layout its route writes and its readers want.
+pub(crate) enum TileX {
+    /// Column-major: the f64 route, which the clustered methods concatenate.
+    Columns(Mat<f64>),
+    /// Row-major (`p · N` entries, each pixel's row contiguous): the f32 route, whose reader
+    /// is the blocks' gather of their rows (`tree::PixelRows`).
+    Rows { data: Vec<f64>, n: usize },
+}
+
+impl TileX {
+    /// `X` as a matrix view, in either layout.
+    pub(crate) fn view(&self) -> MatRef<'_, f64> {
+        match self {
+            TileX::Columns(m) => m.as_ref(),
+            TileX::Rows { data, n } => MatRef::from_row_major_slice(data, data.len() / n, *n),
+        }
+    }
 }
 
 /// A tile's fetched rows on the basis support, kept for the exact errors of its leaves where
@@ -152,9 +171,11 @@ pub(crate) struct TileRows {
 pub(crate) struct Basis32 {
     v: Mat<f32>,
     /// Allocations of finished tiles' kept rows ([`TileRows::t`], 59 MB for a full 64² tile of
-    /// the default scene), handed to the next tile ([`Basis32::recycle`]) instead of a fresh one
-    /// faulted in page by page for every tile: at most one per tile in flight.
-    spare: std::sync::Mutex<Vec<Vec<f32>>>,
+    /// the default scene) and of their `X` (24 MB), handed to the next tile
+    /// ([`Basis32::recycle`]) instead of fresh ones faulted in page by page for every tile: at
+    /// most one of each per tile in flight.
+    spare_rows: std::sync::Mutex<Vec<Vec<f32>>>,
+    spare_x: std::sync::Mutex<Vec<Vec<f64>>>,
 }
 
 impl Basis32 {
@@ -167,24 +188,48 @@ impl Basis32 {
         });
         Basis32 {
             v,
-            spare: std::sync::Mutex::new(Vec::new()),
+            spare_rows: std::sync::Mutex::new(Vec::new()),
+            spare_x: std::sync::Mutex::new(Vec::new()),
         }
     }
 
-    /// Returns a finished tile's kept rows for the next tile's.
-    pub(crate) fn recycle(&self, rows: TileRows) {
-        let mut spare = self.spare.lock().unwrap_or_else(|e| e.into_inner());
-        spare.push(rows.t);
+    /// Returns a finished tile's buffers for the next tile's.
+    pub(crate) fn recycle(&self, tile: TileData) {
+        if let Some(rows) = tile.rows {
+            lock(&self.spare_rows).push(rows.t);
+        }
+        if let TileX::Rows { data, .. } = tile.x {
+            lock(&self.spare_x).push(data);
+        }
     }
 
     /// An empty row buffer with room for `len` entries, reusing a recycled one.
     fn row_buffer(&self, len: usize) -> Vec<f32> {
-        let reused = self.spare.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let reused = lock(&self.spare_rows).pop();
         let mut t = reused.unwrap_or_default();
         t.clear();
         t.reserve(len);
         t
     }
+
+    /// `len` zeros for a tile's `X`, in a recycled buffer where there is one.
+    fn x_buffer(&self, len: usize) -> Vec<f64> {
+        let reused = lock(&self.spare_x).pop();
+        match reused {
+            Some(mut x) => {
+                x.clear();
+                x.resize(len, 0.0);
+                x
+            }
+            None => vec![0.0; len],
+        }
+    }
+}
+
+/// The pool's lock (a pool is only a cache of allocations: one a panicking thread held is
+/// still usable).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Tolerances from this up take the f32 route of the projection ([`Basis32`]) in the streamed
@@ -372,6 +417,10 @@ pub(crate) fn project_tile(
     let pixels = active_in(source, rect);
     if let Some(b32) = fast {
         let (x, rows) = project32(source, &pixels, basis, b32, timers)?;
+        let x = TileX::Rows {
+            data: x,
+            n: basis.n(),
+        };
         return Ok(TileData {
             rect,
             norm2: rows.norm2.iter().sum(),
@@ -396,7 +445,7 @@ pub(crate) fn project_tile(
     Ok(TileData {
         rect,
         pixels,
-        x,
+        x: TileX::Columns(x),
         norm2,
         loss2,
         quad,
@@ -412,12 +461,13 @@ fn project32(
     basis: &GlobalBasis,
     b32: &Basis32,
     timers: &Timers,
-) -> Result<(Mat<f64>, TileRows), CompressError> {
+) -> Result<(Vec<f64>, TileRows), CompressError> {
     let l = source.lights();
     let n = basis.n();
     let support = &basis.support;
     let s = support.len();
-    let mut x = Mat::<f64>::zeros(pixels.len(), n);
+    // Row-major (`TileX::Rows`).
+    let mut x = b32.x_buffer(pixels.len() * n);
     let mut kept = TileRows {
         t: b32.row_buffer(pixels.len() * s),
         s,
@@ -464,15 +514,20 @@ fn project32(
             }
         }
         let tm = MatRef::from_row_major_slice(&t_data, chunk.len(), width);
-        let mut x32 = Mat::<f32>::zeros(chunk.len(), n);
-        add_run_products(x32.as_mut(), tm, b32.v.as_ref(), &runs, 1.0f32);
+        // The chunk's rows of `X̃` as the columns of `x32` (`N × rows`), i.e. row-major.
+        let mut x32 = Mat::<f32>::zeros(n, chunk.len());
+        add_run_products(
+            x32.as_mut().transpose_mut(),
+            tm,
+            b32.v.as_ref(),
+            &runs,
+            1.0f32,
+        );
         let unscale = 2f64.powi(exponent);
-        let mut xc = x.as_mut().subrows_mut(c * CHUNK, chunk.len());
+        let xc = &mut x[c * CHUNK * n..(c * CHUNK + chunk.len()) * n];
         let mut xx = vec![0.0f64; chunk.len()];
-        for j in 0..n {
-            let from = col_slice(x32.col(j));
-            let to = col_slice_mut(xc.as_mut().col_mut(j));
-            for ((d, &v), q) in to.iter_mut().zip(from).zip(xx.iter_mut()) {
+        for ((to, q), i) in xc.chunks_exact_mut(n).zip(xx.iter_mut()).zip(0..) {
+            for (d, &v) in to.iter_mut().zip(col_slice(x32.col(i))) {
                 let v = v as f64 * unscale;
                 *d = v;
                 *q += v * v;

@@ -6,10 +6,10 @@ use faer::MatRef;
 use crate::CompressError;
 use crate::leaf::Leaf;
 use crate::linalg::{
-    FactorPath, Spectrum, energies, energy_tails, factor, factor_leading, factor_to, gather_rows,
-    matmul, smallest_n,
+    FactorPath, Spectrum, col_slice, col_slice_mut, energies, energy_tails, factor, factor_leading,
+    factor_to, matmul, smallest_n,
 };
-use crate::rows::{Rect, TileData};
+use crate::rows::{Rect, TileData, TileX};
 
 /// Cost of a block, paper eq. (19): `c = n (p + N)` multiply-adds per frame.
 pub fn cost(n: usize, p: usize, n_global: usize) -> f64 {
@@ -126,9 +126,98 @@ struct Node {
     rect: Rect,
     rows: Vec<usize>,
     spec: Spectrum,
-    x: faer::Mat<f64>,
+    /// The block's rows of `X`, for the nodes factored from them (a merged node's are only
+    /// gathered if it becomes a leaf that needs them, [`leaf_of`]).
+    x: Option<faer::Mat<f64>>,
     /// `U_kᵀ X` for the first `k` vectors the parent merges (`k × N`).
     w: faer::Mat<f64>,
+}
+
+/// A tile's `X` pixel by pixel for its blocks: each pixel's row contiguous, with its largest
+/// magnitude and its squared norm.
+///
+/// A block's rows gathered from a column-major `X` (`p × N`) read `N` columns 32 KB apart for
+/// every 2 × 2 block, each read a cache miss: a quarter of the default scene's quadtree time.
+/// From rows stored contiguously they are `p` streams. The f32 route's projection writes `X`
+/// row-major ([`TileX::Rows`]), which is read in place; the f64 route's column-major `X` is
+/// copied once, by 64 × 64 tiles. A merged block ([`merged`]) reads no rows at all: it needs
+/// only its energy, the sum of its rows' squared norms.
+pub(crate) struct PixelRows<'a> {
+    /// `p · N`, row-major.
+    data: std::borrow::Cow<'a, [f64]>,
+    n: usize,
+    max: Vec<f64>,
+    norm2: Vec<f64>,
+}
+
+impl<'a> PixelRows<'a> {
+    pub(crate) fn of(tile: &'a TileData) -> PixelRows<'a> {
+        let x = tile.x.view();
+        let (p, n) = (x.nrows(), x.ncols());
+        let data = match &tile.x {
+            TileX::Rows { data, .. } => std::borrow::Cow::Borrowed(data.as_slice()),
+            TileX::Columns(m) => {
+                let mut d = vec![0.0; p * n];
+                const T: usize = 64;
+                for i0 in (0..p).step_by(T) {
+                    let i1 = (i0 + T).min(p);
+                    for j in 0..n {
+                        let from = &col_slice(m.col(j))[i0..i1];
+                        for (i, &v) in (i0..i1).zip(from) {
+                            d[i * n + j] = v;
+                        }
+                    }
+                }
+                std::borrow::Cow::Owned(d)
+            }
+        };
+        let (max, norm2) = if n == 0 {
+            (vec![0.0; p], vec![0.0; p])
+        } else {
+            data.chunks_exact(n)
+                .map(|r| {
+                    let m = r.iter().fold(0.0f64, |m, &v| m.max(v.abs()));
+                    (m, r.iter().map(|&v| v * v).sum::<f64>())
+                })
+                .unzip()
+        };
+        PixelRows {
+            data,
+            n,
+            max,
+            norm2,
+        }
+    }
+
+    fn row(&self, i: usize) -> &[f64] {
+        &self.data[i * self.n..(i + 1) * self.n]
+    }
+
+    /// The rows `rows` of `X` (`rows.len() × N`, column-major), eight at a time.
+    fn gather(&self, rows: &[usize]) -> faer::Mat<f64> {
+        const B: usize = 8;
+        let mut out = faer::Mat::<f64>::zeros(rows.len(), self.n);
+        for (b, block) in rows.chunks(B).enumerate() {
+            let src: Vec<&[f64]> = block.iter().map(|&r| self.row(r)).collect();
+            for j in 0..self.n {
+                let to = &mut col_slice_mut(out.as_mut().col_mut(j))[b * B..b * B + block.len()];
+                for (t, s) in to.iter_mut().zip(&src) {
+                    *t = s[j];
+                }
+            }
+        }
+        out
+    }
+
+    /// Whether every entry of the rows is zero.
+    fn zero(&self, rows: &[usize]) -> bool {
+        rows.iter().all(|&i| self.max[i] == 0.0)
+    }
+
+    /// `‖X_rows‖²`, summed in row order.
+    fn energy(&self, rows: &[usize]) -> f64 {
+        rows.iter().map(|&i| self.norm2[i]).sum()
+    }
 }
 
 fn rows_in(tile: &TileData, width: u32, rect: Rect) -> Vec<usize> {
@@ -148,6 +237,7 @@ fn merge_rows(spec: &Spectrum, x: MatRef<'_, f64>, p: usize, ctx: &BlockCtx<'_>)
 
 fn node(
     tile: &TileData,
+    px: &PixelRows,
     width: u32,
     rect: Rect,
     ctx: &BlockCtx<'_>,
@@ -156,24 +246,24 @@ fn node(
     if rows.is_empty() {
         return Ok(None);
     }
-    direct(tile, rect, rows, ctx).map(Some)
+    direct(px, rect, rows, ctx).map(Some)
 }
 
 /// A node factored from its own rows, with nothing for a parent to merge.
 fn direct(
-    tile: &TileData,
+    px: &PixelRows,
     rect: Rect,
     rows: Vec<usize>,
     ctx: &BlockCtx<'_>,
 ) -> Result<Node, CompressError> {
-    let x = gather_rows(tile.x.as_ref(), &rows);
+    let x = px.gather(&rows);
     let spec = factor(x.as_ref(), ctx.path)?;
     let w = faer::Mat::zeros(0, x.ncols());
     Ok(Node {
         rect,
         rows,
         spec,
-        x,
+        x: Some(x),
         w,
     })
 }
@@ -195,13 +285,12 @@ fn direct(
 fn merged(
     rect: Rect,
     rows: Vec<usize>,
-    x: faer::Mat<f64>,
+    e: f64,
     children: &[&Node],
     ctx: &BlockCtx<'_>,
     root: bool,
 ) -> Result<Node, CompressError> {
-    let z = stacked(children, x.ncols());
-    let e = x.squared_norm_l2();
+    let z = stacked(children, ctx.n_global);
     let p = rows.len();
     let sz = if root {
         // The smallest budget asked of the root, less what `Z` does not hold (its tails add
@@ -246,12 +335,12 @@ fn merged(
         rect,
         rows,
         spec: Spectrum { u, sigma, tails },
-        x,
+        x: None,
         w,
     })
 }
 
-fn leaf_of(tile: &TileData, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
+fn leaf_of(tile: &TileData, px: &PixelRows, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
     let p = nd.rows.len();
     let k = nd.spec.smallest_n(ctx.tau_keep * p as f64);
     let pixels = nd.rows.iter().map(|&i| tile.pixels[i]).collect();
@@ -259,7 +348,15 @@ fn leaf_of(tile: &TileData, nd: &Node, ctx: &BlockCtx<'_>) -> Leaf {
         return Leaf::exact(nd.rect, pixels, &nd.rows, rows, &nd.spec, k, ctx.gram, v);
     }
     let quad = nd.rows.iter().map(|&i| tile.quad[i]).sum();
-    Leaf::new(nd.rect, pixels, nd.x.as_ref(), &nd.spec, k, ctx.gram, quad)
+    let gathered;
+    let x = match &nd.x {
+        Some(x) => x,
+        None => {
+            gathered = px.gather(&nd.rows);
+            &gathered
+        }
+    };
+    Leaf::new(nd.rect, pixels, x.as_ref(), &nd.spec, k, ctx.gram, quad)
 }
 
 /// Adaptive quadtree over one tile (paper §4.2). A block is split when `d = c − c′ > 0`, where
@@ -275,13 +372,17 @@ pub(crate) fn quadtree(
 ) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
     let mut stats = TreeStats::default();
     let rows = rows_in(tile, width, tile.rect);
-    let Some(root) = subtree(tile, width, tile.rect, rows, ctx, &mut stats, MERGE_MIN)? else {
+    let px = PixelRows::of(tile);
+    let Some(root) = subtree(
+        tile, &px, width, tile.rect, rows, ctx, &mut stats, MERGE_MIN,
+    )?
+    else {
         return Ok((Vec::new(), stats));
     };
     let mut leaves: Vec<Leaf> = root
         .chosen
         .iter()
-        .map(|nd| leaf_of(tile, nd, ctx))
+        .map(|nd| leaf_of(tile, &px, nd, ctx))
         .collect();
     leaves.sort_by_key(|l| (l.rect.y0, l.rect.x0));
     Ok((leaves, stats))
@@ -303,8 +404,13 @@ impl Sub {
     }
 }
 
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the recursion's state, passed down as is"
+)]
 fn subtree(
     tile: &TileData,
+    px: &PixelRows,
     width: u32,
     rect: Rect,
     rows: Vec<usize>,
@@ -315,8 +421,7 @@ fn subtree(
     if rows.is_empty() {
         return Ok(None);
     }
-    let x = gather_rows(tile.x.as_ref(), &rows);
-    let kids = if x.norm_max() == 0.0 {
+    let kids = if px.zero(&rows) {
         Vec::new()
     } else {
         quadrants(rect, ctx.min_block)
@@ -331,25 +436,28 @@ fn subtree(
                 r.contains(p % width, p / width)
             })
             .collect();
-        if let Some(ch) = subtree(tile, width, r, child_rows, ctx, stats, merge_min)? {
+        if let Some(ch) = subtree(tile, px, width, r, child_rows, ctx, stats, merge_min)? {
             children.push(ch);
         }
     }
     let p = rows.len();
     if rect == tile.rect && p > merge_min && !children.is_empty() {
-        return root(rect, rows, x, children, ctx, stats);
+        let e = px.energy(&rows);
+        return root(rect, rows, e, children, ctx, stats);
     }
     let nd = if p > merge_min && !children.is_empty() {
         let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
-        merged(rect, rows, x, &refs, ctx, rect == tile.rect)?
+        let e = px.energy(&rows);
+        merged(rect, rows, e, &refs, ctx, rect == tile.rect)?
     } else {
+        let x = px.gather(&rows);
         let spec = factor(x.as_ref(), ctx.path)?;
         let w = merge_rows(&spec, x.as_ref(), p, ctx);
         Node {
             rect,
             rows,
             spec,
-            x,
+            x: Some(x),
             w,
         }
     };
@@ -428,15 +536,15 @@ fn stacked(children: &[&Node], big_n: usize) -> faer::Mat<f64> {
 fn root(
     rect: Rect,
     rows: Vec<usize>,
-    x: faer::Mat<f64>,
+    e: f64,
     children: Vec<Sub>,
     ctx: &BlockCtx<'_>,
     stats: &mut TreeStats,
 ) -> Result<Option<Sub>, CompressError> {
     let p = rows.len();
     let refs: Vec<&Node> = children.iter().map(Sub::node).collect();
-    let z = stacked(&refs, x.ncols());
-    let resid = (x.squared_norm_l2() - z.squared_norm_l2()).max(0.0);
+    let z = stacked(&refs, ctx.n_global);
+    let resid = (e - z.squared_norm_l2()).max(0.0);
     let tails = energy_tails(&energies(z.as_ref())?, resid);
     let n = smallest_n(&tails, ctx.tau * p as f64);
     let c = cost(n, p, ctx.n_global);
@@ -448,7 +556,7 @@ fn root(
             chosen,
         }));
     }
-    let nd = merged(rect, rows, x, &refs, ctx, true)?;
+    let nd = merged(rect, rows, e, &refs, ctx, true)?;
     Ok(Some(Sub {
         own: None,
         cost: c,
@@ -466,6 +574,7 @@ pub(crate) fn fixed_blocks(
 ) -> Result<Vec<Leaf>, CompressError> {
     let mut leaves = Vec::new();
     let r = tile.rect;
+    let px = PixelRows::of(tile);
     for y0 in (r.y0..r.y0 + r.h).step_by(b) {
         for x0 in (r.x0..r.x0 + r.w).step_by(b) {
             let rect = Rect {
@@ -474,8 +583,8 @@ pub(crate) fn fixed_blocks(
                 w: (b as u32).min(r.x0 + r.w - x0),
                 h: (b as u32).min(r.y0 + r.h - y0),
             };
-            if let Some(nd) = node(tile, width, rect, ctx)? {
-                leaves.push(leaf_of(tile, &nd, ctx));
+            if let Some(nd) = node(tile, &px, width, rect, ctx)? {
+                leaves.push(leaf_of(tile, &px, &nd, ctx));
             }
         }
     }
@@ -535,11 +644,48 @@ mod tests {
                 h: 64,
             },
             pixels,
-            x,
+            x: TileX::Columns(x),
             norm2,
             loss2: 0.0,
             quad,
             rows: None,
+        }
+    }
+
+    /// A block's rows read from either layout of a tile's `X` are the rows themselves, in the
+    /// order asked, with their energy and whether they are all zero.
+    #[test]
+    fn pixel_rows_gather_a_blocks_rows_from_either_layout() {
+        let (p, n) = (37, 11);
+        let mut x = faer::Mat::from_fn(p, n, |i, j| ((i * 31 + j * 17) % 23) as f64 - 11.0);
+        for j in 0..n {
+            x[(5, j)] = 0.0;
+            x[(6, j)] = 0.0;
+        }
+        let mut data = vec![0.0; p * n];
+        for i in 0..p {
+            for j in 0..n {
+                data[i * n + j] = x[(i, j)];
+            }
+        }
+        let mut td = tile(4);
+        td.pixels = (0..p as u32).collect();
+        for layout in [TileX::Columns(x.clone()), TileX::Rows { data, n }] {
+            td.x = layout;
+            let px = PixelRows::of(&td);
+            for rows in [
+                vec![3usize],
+                vec![0, 1, 2, 3],
+                (0..p).rev().step_by(2).collect(),
+            ] {
+                let want = crate::linalg::gather_rows(x.as_ref(), &rows);
+                assert_eq!(px.gather(&rows), want);
+                let e = px.energy(&rows);
+                assert!((e - want.squared_norm_l2()).abs() <= 1e-12 * e);
+                assert!(!px.zero(&rows));
+            }
+            assert!(px.zero(&[5, 6]));
+            assert_eq!(px.energy(&[5, 6]), 0.0);
         }
     }
 
@@ -564,12 +710,13 @@ mod tests {
         let run = |merge_min| -> Result<Vec<(Rect, usize, f64)>, CompressError> {
             let mut stats = TreeStats::default();
             let rows: Vec<usize> = (0..td.pixels.len()).collect();
-            let sub = subtree(&td, 64, td.rect, rows, &ctx, &mut stats, merge_min)?
+            let px = PixelRows::of(&td);
+            let sub = subtree(&td, &px, 64, td.rect, rows, &ctx, &mut stats, merge_min)?
                 .ok_or(CompressError::NoActivePixels)?;
             let mut out: Vec<(Rect, usize, f64)> = sub
                 .chosen
                 .iter()
-                .map(|nd| leaf_of(&td, nd, &ctx))
+                .map(|nd| leaf_of(&td, &px, nd, &ctx))
                 .map(|l| {
                     let p = l.pixels.len() as f64;
                     let k = smallest_n(&l.tails, tau * p);
