@@ -1279,9 +1279,10 @@ fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> 
 /// module doc for the route and the choice of N). `progress(rows, of)` is told the sample
 /// rows fetched so far and those of the sample being reached. The basis is finished only
 /// where `used` says it will be used: a sample that will be grown for N's stability is not
-/// used for anything but its N and its history, so its basis comes back without its Gram
-/// `VᵀV` and its support (empty) and without the loss estimate (`loss2_est` NaN); that saves
-/// 0.05–0.1 s per growing attempt on the default scene.
+/// used for anything but its N and its history, so its basis comes back without its vectors
+/// (`v` has no columns: its N is the last of `n_by_sample`), its Gram `VᵀV` and its support
+/// (empty) and without the loss estimate (`loss2_est` NaN); that saves 0.15–0.2 s per growing
+/// attempt on the default scene.
 pub(crate) fn global_basis(
     cache: &mut BasisCache,
     source: &dyn TransportSource,
@@ -1310,31 +1311,25 @@ pub(crate) fn global_basis(
         }
     }
     cache.grow_to(source, target, progress)?;
-    let (v, cv) = if energy >= 1.0 - 1e-8 {
-        (exact_basis(cache, source, energy)?, false)
+    let first = || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 });
+    // The basis, or (for the subspace iteration's, formed only if used) how many of the last
+    // fit's Ritz vectors it takes.
+    let (v, fitted, cv) = if energy >= 1.0 - 1e-8 {
+        (Some(exact_basis(cache, source, energy)?), None, false)
     } else if cache.max_abs == 0.0 {
-        (
-            Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }),
-            false,
-        )
+        (Some(first()), None, false)
     } else {
         let s = cache.sample.len();
         let cv = held_out && s >= 64 && s < p;
         let chosen = cache.choose(energy, cv)?;
         cache.history.push([s, chosen.unwrap_or(0)]);
         // No N met the target: every vector of the last fit.
-        let v = cache
-            .basis(chosen.unwrap_or(usize::MAX))
-            .unwrap_or_else(|| Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 }));
-        (v, cv)
+        (None, Some(chosen.unwrap_or(usize::MAX)), cv)
     };
-
-    // Round to the f32 values the model stores; all error accounting uses these.
-    let v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
     let s = cache.sample.len();
     let norm2_all = cache.norm2_fit + cache.norm2_hold;
     let mut basis = GlobalBasis {
-        v,
+        v: Mat::zeros(l, 0),
         gram: BasisGram::new(Mat::zeros(0, 0)),
         sample: cache.sample.clone(),
         norm2_est: norm2_all * p as f64 / s as f64,
@@ -1345,6 +1340,13 @@ pub(crate) fn global_basis(
         v_support: Mat::zeros(0, 0),
     };
     if used(&basis) {
+        let v = match (v, fitted) {
+            (Some(v), _) => v,
+            (None, Some(k)) => cache.basis(k).unwrap_or_else(first),
+            (None, None) => first(),
+        };
+        // Round to the f32 values the model stores; all error accounting uses these.
+        basis.v = Mat::from_fn(v.nrows(), v.ncols(), |i, j| v[(i, j)] as f32 as f64);
         // No Gram update follows a basis that is used (a retry for the budget regrows it).
         cache.gram_scratch = Vec::new();
         basis.gram = BasisGram::of(basis.v.as_ref());
