@@ -139,7 +139,9 @@ impl TileX {
     pub(crate) fn view(&self) -> MatRef<'_, f64> {
         match self {
             TileX::Columns(m) => m.as_ref(),
-            TileX::Rows { data, n } => MatRef::from_row_major_slice(data, data.len() / n, *n),
+            TileX::Rows { data, n } => {
+                MatRef::from_row_major_slice(data, data.len().checked_div(*n).unwrap_or(0), *n)
+            }
         }
     }
 }
