@@ -7,7 +7,7 @@ use crate::CompressError;
 use crate::leaf::Leaf;
 use crate::linalg::{
     FactorPath, Spectrum, col_slice, col_slice_mut, energies, energy_tails, factor, factor_leading,
-    factor_to, matmul, smallest_n,
+    factor_rows, factor_to, matmul, smallest_n,
 };
 use crate::rows::{Rect, TileData, TileX};
 
@@ -249,6 +249,37 @@ fn node(
     direct(px, rect, rows, ctx).map(Some)
 }
 
+/// Blocks of at most this many pixels (and no more than `N`) that the quadtree factors from
+/// their own rows take [`factor_rows`]: the Gram route on the rows in place. Both routes timed
+/// on every small block of the default scene in one run: 11.6 against 33.8 µs for its 31 677
+/// blocks of 4 pixels, 24.6 against 41.2 µs at 8, but 96 against 84 µs at 16 and 2.9 against
+/// 0.7 ms at 64, where faer's vectorised products win.
+const ROWS_ROUTE_MAX: usize = 8;
+
+/// A block below [`MERGE_MIN`] factored from its own rows, with the coefficients its parent
+/// merges ([`merge_rows`]) and its gathered rows where the route needed them.
+#[expect(clippy::type_complexity, reason = "a private helper's three results")]
+fn factor_small(
+    px: &PixelRows<'_>,
+    rows: &[usize],
+    ctx: &BlockCtx<'_>,
+) -> Result<(Spectrum, faer::Mat<f64>, Option<faer::Mat<f64>>), CompressError> {
+    let (p, n) = (rows.len(), px.n);
+    if ctx.path != FactorPath::Svd && p <= ROWS_ROUTE_MAX && p <= n {
+        let slices: Vec<&[f64]> = rows.iter().map(|&r| px.row(r)).collect();
+        let scale = rows.iter().fold(0.0f64, |m, &r| m.max(px.max[r]));
+        if let Some((spec, w)) = factor_rows(&slices, scale)? {
+            let k = spec.smallest_n(MERGE_DELTA * ctx.tau_keep * p as f64);
+            let w = faer::Mat::from_fn(k, n, |r, j| w[r * n + j]);
+            return Ok((spec, w, None));
+        }
+    }
+    let x = px.gather(rows);
+    let spec = factor(x.as_ref(), ctx.path)?;
+    let w = merge_rows(&spec, x.as_ref(), p, ctx);
+    Ok((spec, w, Some(x)))
+}
+
 /// A node factored from its own rows, with nothing for a parent to merge.
 fn direct(
     px: &PixelRows,
@@ -450,14 +481,12 @@ fn subtree(
         let e = px.energy(&rows);
         merged(rect, rows, e, &refs, ctx, rect == tile.rect)?
     } else {
-        let x = px.gather(&rows);
-        let spec = factor(x.as_ref(), ctx.path)?;
-        let w = merge_rows(&spec, x.as_ref(), p, ctx);
+        let (spec, w, x) = factor_small(px, &rows, ctx)?;
         Node {
             rect,
             rows,
             spec,
-            x: Some(x),
+            x,
             w,
         }
     };
