@@ -161,11 +161,7 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let scale = x.norm_max();
     let xs = divided(x, scale);
     let g = matmul(xs.as_ref(), xs.as_ref().transpose());
-    let evd = g
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| CompressError::Factorization {
-            what: "Gram eigen decomposition",
-        })?;
+    let evd = gram_eigen(&g)?;
     let vecs = evd.U();
     // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones). Summed
     // column by column (contiguous; a strided robust norm per row cost 2 % of the default
@@ -178,11 +174,25 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
         }
     }
     let norms: Vec<f64> = sq.iter().map(|&s2| s2.sqrt() * scale).collect();
-    let order = descending(&norms);
+    Ok(by_norms(vecs, &norms).0)
+}
+
+/// The eigen decomposition of a block's Gram matrix `X Xᵀ` (both Gram routes).
+fn gram_eigen(g: &Mat<f64>) -> Result<faer::linalg::solvers::SelfAdjointEigen<f64>, CompressError> {
+    g.self_adjoint_eigen(Side::Lower)
+        .map_err(|_| CompressError::Factorization {
+            what: "Gram eigen decomposition",
+        })
+}
+
+/// The Gram routes' spectrum from the eigenvectors `vecs` and the norms of the rows of
+/// `W = vecsᵀ X`, which are the singular values: both by descending norm, and that order.
+fn by_norms(vecs: MatRef<'_, f64>, norms: &[f64]) -> (Spectrum, Vec<usize>) {
+    let order = descending(norms);
     let u = columns(vecs, &order);
     let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
     let tails = tails_of(&sigma);
-    Ok(Spectrum { u, sigma, tails })
+    (Spectrum { u, sigma, tails }, order)
 }
 
 /// The Gram route of [`factor`] for a small block whose rows are given one by one, each a
@@ -222,11 +232,7 @@ pub(crate) fn factor_rows(
             g[(k, i)] = d;
         }
     }
-    let evd = g
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| CompressError::Factorization {
-            what: "Gram eigen decomposition",
-        })?;
+    let evd = gram_eigen(&g)?;
     let vecs = evd.U();
     // W = Uᵀ X, row by row: w_r = Σ_i U[i, r] x_i.
     let mut w = vec![0.0f64; p * n];
@@ -241,15 +247,12 @@ pub(crate) fn factor_rows(
         }
     }
     let norms: Vec<f64> = w.chunks_exact(n).map(|wr| dot(wr, wr).sqrt()).collect();
-    let order = descending(&norms);
-    let u = columns(vecs, &order);
-    let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
+    let (spec, order) = by_norms(vecs, &norms);
     let mut sorted = Vec::with_capacity(p * n);
     for &k in &order {
         sorted.extend_from_slice(&w[k * n..(k + 1) * n]);
     }
-    let tails = tails_of(&sigma);
-    Ok(Some((Spectrum { u, sigma, tails }, sorted)))
+    Ok(Some((spec, sorted)))
 }
 
 /// `Σ a_j b_j` with eight partial sums (which the compiler keeps in vector registers).
