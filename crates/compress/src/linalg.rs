@@ -532,24 +532,19 @@ pub(crate) fn to_f32_rows(m: MatRef<'_, f64>, k: usize) -> Vec<f32> {
 mod tests {
     use super::*;
 
-    /// The Gram route on rows in place gives the Gram route's spectrum on hard small blocks
-    /// (integer patterns, rows spanning 10¹⁰, a diagonal, rank one, a single row, an all-zero
-    /// block, and all of them scaled by 10^±30): the same singular values and tails to 10⁻¹²
+    include!("../tests/common/hard_blocks.rs");
+
+    /// The Gram route on rows in place gives the Gram route's spectrum on the hard small blocks
+    /// (integer patterns, rows spanning 10¹⁰, a diagonal, rank one, a single row, a tall and an
+    /// all-zero block, and all of them scaled by 10^±30): the same singular values and tails to 10⁻¹²
     /// of the largest, orthonormal vectors, and `W = Uᵀ X` in the spectrum's order; a scale
     /// outside its range is left to `factor`.
     #[test]
     fn factor_rows_matches_the_gram_route() -> Result<(), CompressError> {
-        let cases: Vec<Mat<f64>> = vec![
-            Mat::from_fn(6, 20, |i, j| ((i * 3 + j * 5) % 7) as f64),
-            Mat::from_fn(6, 20, |i, j| {
-                10f64.powi(i as i32 * 2 - 5) * (1.0 + ((i + j) % 3) as f64)
-            }),
-            Mat::from_fn(5, 12, |i, j| if i == j { 2.0 } else { 0.0 }),
-            Mat::from_fn(7, 9, |_, j| j as f64),
-            Mat::from_fn(1, 9, |_, j| j as f64 + 1.0),
-            Mat::from_fn(4, 25, |i, j| ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.3),
-            Mat::zeros(4, 6),
-        ];
+        let mut cases = hard_small_blocks();
+        cases.push(Mat::from_fn(4, 25, |i, j| {
+            ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.3
+        }));
         for base in &cases {
             for f in [1.0, 1e-30, 1e30] {
                 let x = Mat::from_fn(base.nrows(), base.ncols(), |i, j| base[(i, j)] * f);

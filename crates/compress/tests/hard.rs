@@ -5,7 +5,6 @@ mod common;
 use common::{measured_error, orthonormality_defect};
 use compress::linalg::{FactorPath, factor};
 use compress::{CompressError, CompressSettings, DenseSource, Method, compress};
-use faer::Mat;
 
 fn dense(w: usize, h: usize, r: usize, f: impl Fn(usize, usize) -> f32) -> DenseSource {
     let l = 6 * r * r;
@@ -279,18 +278,7 @@ fn method_names_round_trip() -> anyhow::Result<()> {
 /// Gram/eigen and thin SVD routes agree on the hard shapes, and U stays orthonormal.
 #[test]
 fn factor_paths_agree_on_hard_blocks() -> anyhow::Result<()> {
-    let cases: Vec<Mat<f64>> = vec![
-        Mat::from_fn(6, 20, |i, j| ((i * 3 + j * 5) % 7) as f64),
-        Mat::from_fn(6, 20, |i, j| {
-            10f64.powi(i as i32 * 2 - 5) * (1.0 + ((i + j) % 3) as f64)
-        }),
-        Mat::from_fn(5, 12, |i, j| if i == j { 2.0 } else { 0.0 }),
-        Mat::from_fn(7, 9, |_, j| j as f64),
-        Mat::from_fn(1, 9, |_, j| j as f64 + 1.0),
-        Mat::from_fn(30, 8, |i, j| ((i * j) % 5) as f64 - 2.0),
-        Mat::zeros(4, 6),
-    ];
-    for x in &cases {
+    for x in &common::hard_small_blocks() {
         let a = factor(x.as_ref(), FactorPath::Gram)?;
         let b = factor(x.as_ref(), FactorPath::Svd)?;
         let top = b.sigma.first().copied().unwrap_or(0.0);

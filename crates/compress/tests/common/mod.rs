@@ -3,6 +3,8 @@
 
 use compress::{DenseSource, Model, TransportSource};
 
+include!("hard_blocks.rs");
+
 /// Unit direction of cubemap-like texel `j` of `l = 6 R²` (a deterministic spread over the
 /// sphere; the exact cubemap geometry is irrelevant to compression).
 pub(crate) fn light_dir(j: usize, l: usize) -> [f64; 3] {
