@@ -251,9 +251,9 @@ fn node(
 
 /// Blocks of at most this many pixels (and no more than `N`) that the quadtree factors from
 /// their own rows take [`factor_rows`]: the Gram route on the rows in place. Both routes timed
-/// on every small block of the default scene in one run: 11.6 against 33.8 µs for its 31 677
-/// blocks of 4 pixels, 24.6 against 41.2 µs at 8, but 96 against 84 µs at 16 and 2.9 against
-/// 0.7 ms at 64, where faer's vectorised products win.
+/// three times on every small block of the default scene in one run: 11.6 against 33.8 µs for
+/// its 10 559 blocks of 4 pixels, 24.6 against 41.2 µs at 8, but 96 against 84 µs at 16 and
+/// 2.9 against 0.7 ms at 64, where faer's vectorised products win.
 const ROWS_ROUTE_MAX: usize = 8;
 
 /// A block below [`MERGE_MIN`] factored from its own rows, with the coefficients its parent
