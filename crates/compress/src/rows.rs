@@ -130,8 +130,14 @@ pub(crate) enum TileX {
     /// Column-major: the f64 route, which the clustered methods concatenate.
     Columns(Mat<f64>),
     /// Row-major (`p · N` entries, each pixel's row contiguous): the f32 route, whose reader
-    /// is the blocks' gather of their rows (`tree::PixelRows`).
-    Rows { data: Vec<f64>, n: usize },
+    /// is the blocks' gather of their rows (`tree::PixelRows`), with each row's largest
+    /// magnitude and squared norm (summed in column order), which the projection has at hand.
+    Rows {
+        data: Vec<f64>,
+        n: usize,
+        max: Vec<f64>,
+        norm2: Vec<f64>,
+    },
 }
 
 impl TileX {
@@ -139,7 +145,7 @@ impl TileX {
     pub(crate) fn view(&self) -> MatRef<'_, f64> {
         match self {
             TileX::Columns(m) => m.as_ref(),
-            TileX::Rows { data, n } => {
+            TileX::Rows { data, n, .. } => {
                 MatRef::from_row_major_slice(data, data.len().checked_div(*n).unwrap_or(0), *n)
             }
         }
@@ -419,10 +425,6 @@ pub(crate) fn project_tile(
     let pixels = active_in(source, rect);
     if let Some(b32) = fast {
         let (x, rows) = project32(source, &pixels, basis, b32, timers)?;
-        let x = TileX::Rows {
-            data: x,
-            n: basis.n(),
-        };
         return Ok(TileData {
             rect,
             norm2: rows.norm2.iter().sum(),
@@ -463,13 +465,15 @@ fn project32(
     basis: &GlobalBasis,
     b32: &Basis32,
     timers: &Timers,
-) -> Result<(Vec<f64>, TileRows), CompressError> {
+) -> Result<(TileX, TileRows), CompressError> {
     let l = source.lights();
     let n = basis.n();
     let support = &basis.support;
     let s = support.len();
     // Row-major (`TileX::Rows`).
     let mut x = b32.x_buffer(pixels.len() * n);
+    let mut x_max = Vec::with_capacity(pixels.len());
+    let mut x_norm2 = Vec::with_capacity(pixels.len());
     let mut kept = TileRows {
         t: b32.row_buffer(pixels.len() * s),
         s,
@@ -527,23 +531,28 @@ fn project32(
         );
         let unscale = 2f64.powi(exponent);
         let xc = &mut x[c * CHUNK * n..(c * CHUNK + chunk.len()) * n];
-        let mut xx = vec![0.0f64; chunk.len()];
-        for ((to, q), i) in xc.chunks_exact_mut(n).zip(xx.iter_mut()).zip(0..) {
+        let first = kept.est.len();
+        for (to, i) in xc.chunks_exact_mut(n).zip(0..) {
+            let (mut q, mut m) = (0.0f64, 0.0f64);
             for (d, &v) in to.iter_mut().zip(col_slice(x32.col(i))) {
                 let v = v as f64 * unscale;
                 *d = v;
-                *q += v * v;
+                q += v * v;
+                m = m.max(v.abs());
             }
+            kept.est.push(kept.norm2[first + i] - q);
+            x_max.push(m);
+            x_norm2.push(q);
         }
-        let first = kept.est.len();
-        kept.est.extend(
-            xx.iter()
-                .enumerate()
-                .map(|(i, q)| kept.norm2[first + i] - q),
-        );
         flops += 2 * (chunk.len() * width * n) as u64;
         Timers::add(&timers.projection, t1);
     }
     timers.projection_flops.fetch_add(flops, Ordering::Relaxed);
+    let x = TileX::Rows {
+        data: x,
+        n,
+        max: x_max,
+        norm2: x_norm2,
+    };
     Ok((x, kept))
 }

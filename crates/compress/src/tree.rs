@@ -10,6 +10,7 @@ use crate::linalg::{
     factor_rows, factor_to, matmul, smallest_n,
 };
 use crate::rows::{Rect, TileData, TileX};
+use std::borrow::Cow;
 
 /// Cost of a block, paper eq. (19): `c = n (p + N)` multiply-adds per frame.
 pub fn cost(n: usize, p: usize, n_global: usize) -> f64 {
@@ -144,18 +145,24 @@ struct Node {
 /// only its energy, the sum of its rows' squared norms.
 pub(crate) struct PixelRows<'a> {
     /// `p · N`, row-major.
-    data: std::borrow::Cow<'a, [f64]>,
+    data: Cow<'a, [f64]>,
     n: usize,
-    max: Vec<f64>,
-    norm2: Vec<f64>,
+    max: Cow<'a, [f64]>,
+    norm2: Cow<'a, [f64]>,
 }
 
 impl<'a> PixelRows<'a> {
     pub(crate) fn of(tile: &'a TileData) -> PixelRows<'a> {
-        let x = tile.x.view();
-        let (p, n) = (x.nrows(), x.ncols());
-        let data = match &tile.x {
-            TileX::Rows { data, .. } => std::borrow::Cow::Borrowed(data.as_slice()),
+        let (p, n) = (tile.x.view().nrows(), tile.x.view().ncols());
+        match &tile.x {
+            TileX::Rows {
+                data, max, norm2, ..
+            } => PixelRows {
+                data: Cow::Borrowed(data),
+                n,
+                max: Cow::Borrowed(max),
+                norm2: Cow::Borrowed(norm2),
+            },
             TileX::Columns(m) => {
                 let mut d = vec![0.0; p * n];
                 const T: usize = 64;
@@ -168,24 +175,23 @@ impl<'a> PixelRows<'a> {
                         }
                     }
                 }
-                std::borrow::Cow::Owned(d)
+                let (max, norm2) = if n == 0 {
+                    (vec![0.0; p], vec![0.0; p])
+                } else {
+                    d.chunks_exact(n)
+                        .map(|r| {
+                            let m = r.iter().fold(0.0f64, |m, &v| m.max(v.abs()));
+                            (m, r.iter().map(|&v| v * v).sum::<f64>())
+                        })
+                        .unzip()
+                };
+                PixelRows {
+                    data: Cow::Owned(d),
+                    n,
+                    max: Cow::Owned(max),
+                    norm2: Cow::Owned(norm2),
+                }
             }
-        };
-        let (max, norm2) = if n == 0 {
-            (vec![0.0; p], vec![0.0; p])
-        } else {
-            data.chunks_exact(n)
-                .map(|r| {
-                    let m = r.iter().fold(0.0f64, |m, &v| m.max(v.abs()));
-                    (m, r.iter().map(|&v| v * v).sum::<f64>())
-                })
-                .unzip()
-        };
-        PixelRows {
-            data,
-            n,
-            max,
-            norm2,
         }
     }
 
@@ -699,7 +705,19 @@ mod tests {
         }
         let mut td = tile(4);
         td.pixels = (0..p as u32).collect();
-        for layout in [TileX::Columns(x.clone()), TileX::Rows { data, n }] {
+        let max = (0..p)
+            .map(|i| (0..n).fold(0.0f64, |m, j| m.max(x[(i, j)].abs())))
+            .collect();
+        let norm2 = (0..p)
+            .map(|i| (0..n).map(|j| x[(i, j)] * x[(i, j)]).sum())
+            .collect();
+        let rows = TileX::Rows {
+            data,
+            n,
+            max,
+            norm2,
+        };
+        for layout in [TileX::Columns(x.clone()), rows] {
             td.x = layout;
             let px = PixelRows::of(&td);
             for rows in [
