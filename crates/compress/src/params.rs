@@ -1,6 +1,7 @@
 //! Parameter setting (paper §5.1): the slope `s` of log n versus log p around sample points,
 //! `μ = r^(−s)`, and the optimal patch size `p* = N (rμ − 1)/(1 − μ)` (eq. 27).
 
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::basis::GlobalBasis;
@@ -175,38 +176,48 @@ pub(crate) fn estimate_mu(
             h: side.min(h),
         }
     };
-    for &c in centres {
-        let (cx, cy) = (c % w, c / w);
-        let outer = clip(cx, cy, max_side as u32);
-        let pixels = active_in(source, outer);
-        let (x, _) = project(source, &pixels, basis, timers)?;
-        let mut pts = Vec::new();
-        // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
-        let mut side = 4u32.min(max_side as u32);
-        while side as usize <= max_side {
-            let r = clip(cx, cy, side);
-            let rows: Vec<usize> = pixels
-                .iter()
-                .enumerate()
-                .filter(|&(_, &p)| r.contains(p % w, p / w))
-                .map(|(i, _)| i)
-                .collect();
-            if !rows.is_empty() {
-                let xr = gather_rows(x.as_ref(), &rows);
-                let floor = tau * rows.len() as f64;
-                // Only the dimensionality: the spectrum's values, no vectors.
-                let n = dimension(xr.as_ref(), FactorPath::Auto, floor)?;
-                pts.push((rows.len(), n));
+    // The centres in parallel: each one's projection is parallel already, but its patches'
+    // eigenvalue problems (a 733² one for the default scene's 32 × 32 patch) barely are.
+    // Results in centre order, so neither the estimate nor which error is reported (the first
+    // centre's that failed) depends on the schedule.
+    let per_centre = centres
+        .par_iter()
+        .map(|&c| -> Result<_, CompressError> {
+            let (cx, cy) = (c % w, c / w);
+            let outer = clip(cx, cy, max_side as u32);
+            let pixels = active_in(source, outer);
+            let (x, _) = project(source, &pixels, basis, timers)?;
+            let mut pts = Vec::new();
+            // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
+            let mut side = 4u32.min(max_side as u32);
+            while side as usize <= max_side {
+                let r = clip(cx, cy, side);
+                let rows: Vec<usize> = pixels
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &p)| r.contains(p % w, p / w))
+                    .map(|(i, _)| i)
+                    .collect();
+                if !rows.is_empty() {
+                    let xr = gather_rows(x.as_ref(), &rows);
+                    let floor = tau * rows.len() as f64;
+                    // Only the dimensionality: the spectrum's values, no vectors.
+                    let n = dimension(xr.as_ref(), FactorPath::Auto, floor)?;
+                    pts.push((rows.len(), n));
+                }
+                side *= 2;
             }
-            side *= 2;
-        }
-        let fp: Vec<(f64, f64)> = pts.iter().map(|&(p, n)| (p as f64, n as f64)).collect();
-        if let Some(s) = loglog_slope(&fp) {
-            // Weighted by the centre's largest dimensionality: the complex patches dominate
-            // the cost, and the optimal size is set where the cost is.
-            let weight = pts.iter().map(|&(_, n)| n).max().unwrap_or(0) as f64;
-            slopes.push((s, weight));
-        }
+            let fp: Vec<(f64, f64)> = pts.iter().map(|&(p, n)| (p as f64, n as f64)).collect();
+            // Weighted by the centre's largest dimensionality: the complex patches dominate the
+            // cost, and the optimal size is set where the cost is.
+            let slope = loglog_slope(&fp)
+                .map(|s| (s, pts.iter().map(|&(_, n)| n).max().unwrap_or(0) as f64));
+            Ok((pts, slope))
+        })
+        .collect::<Vec<_>>();
+    for r in per_centre {
+        let (pts, slope) = r?;
+        slopes.extend(slope);
         est.points.push(pts);
     }
     if !slopes.is_empty() {
