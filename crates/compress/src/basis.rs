@@ -1281,8 +1281,9 @@ fn count_for_energy(lambda: &[f64], total: f64, energy: f64, complete: bool) -> 
 /// where `used` says it will be used: a sample that will be grown for N's stability is not
 /// used for anything but its N and its history, so its basis comes back without its vectors
 /// (`v` has no columns: its N is the last of `n_by_sample`), its Gram `VᵀV` and its support
-/// (empty) and without the loss estimate (`loss2_est` NaN); that saves 0.15–0.2 s per growing
-/// attempt on the default scene.
+/// (empty) and without the loss estimate (`loss2_est` NaN); on the default scene that saves
+/// 0.05–0.1 s of `VᵀV` and 7.9·10⁹ flops of `Q U` (the report's eigen flops) per growing
+/// attempt.
 pub(crate) fn global_basis(
     cache: &mut BasisCache,
     source: &dyn TransportSource,

@@ -235,10 +235,15 @@ fn rows_in(tile: &TileData, width: u32, rect: Rect) -> Vec<usize> {
         .collect()
 }
 
+/// How many vectors of a block of `p` pixels its parent merges: those for a per-pixel budget
+/// [`MERGE_DELTA`] times the one its leaves keep.
+fn merge_count(spec: &Spectrum, p: usize, ctx: &BlockCtx<'_>) -> usize {
+    spec.smallest_n(MERGE_DELTA * ctx.tau_keep * p as f64)
+}
+
 /// `U_kᵀ X` for the vectors a parent merges.
 fn merge_rows(spec: &Spectrum, x: MatRef<'_, f64>, p: usize, ctx: &BlockCtx<'_>) -> faer::Mat<f64> {
-    let k = spec.smallest_n(MERGE_DELTA * ctx.tau_keep * p as f64);
-    spec.coefficients(x, k)
+    spec.coefficients(x, merge_count(spec, p, ctx))
 }
 
 fn node(
@@ -275,7 +280,7 @@ fn factor_small(
         let slices: Vec<&[f64]> = rows.iter().map(|&r| px.row(r)).collect();
         let scale = rows.iter().fold(0.0f64, |m, &r| m.max(px.max[r]));
         if let Some((spec, w)) = factor_rows(&slices, scale)? {
-            let k = spec.smallest_n(MERGE_DELTA * ctx.tau_keep * p as f64);
+            let k = merge_count(&spec, p, ctx);
             let w = faer::Mat::from_fn(k, n, |r, j| w[r * n + j]);
             return Ok((spec, w, None));
         }
