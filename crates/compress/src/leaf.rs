@@ -20,8 +20,13 @@ use crate::rows::Rect;
 use crate::rows::TileRows;
 
 /// The ratio between the estimated per-pixel budget and the one whose vectors a streamed leaf
-/// keeps (room for the sample to underestimate the global loss by up to 75 %).
-pub(crate) const KEEP: f64 = 0.25;
+/// keeps: room for the sample to underestimate the global loss by up to half of the blocks'
+/// budget (about half of itself, since the two shares are near equal). The held-out estimate
+/// was 11 % above the exact loss on the default scene (256², R = 32), and a sample of every row
+/// makes it exact; beyond that the pass runs again with the exact budget. 0.5 rather than 0.25:
+/// the leaves' exact tails ([`Leaf::exact`]) cost in proportion to the vectors kept, 4687 of
+/// which the default scene's 125 leaves kept for the 2212 they use at 0.25.
+pub(crate) const KEEP: f64 = 0.5;
 
 /// One block or cluster with its first `k` vectors.
 #[derive(Clone, Debug)]

@@ -118,10 +118,13 @@ pub const MERGE_MIN: usize = 64;
 /// A child passes its parent the components it needs for a per-pixel budget this many times
 /// smaller than the one leaves keep: what it leaves out (at most this fraction of the keep
 /// budget, per level) only loosens the parent's tails, never the exact accounting. 0.1 rather
-/// than 0.02: the merges of the default scene (256², R = 32) take 9.2 instead of 14.5
-/// thread-seconds for 0.04 % more multiply-adds per pixel (0.06 % at 128², R = 16 on the three
-/// analysis scenes; 0.25 cost 0.1–0.3 % for little more speed).
-pub const MERGE_DELTA: f64 = 0.1;
+/// than 0.02: the merges of the default scene (256², R = 32) took 9.2 instead of 14.5
+/// thread-seconds for 0.04 % more multiply-adds per pixel. 0.125 with the leaves' `KEEP` of
+/// 0.5 (a merge budget of 1/16 of the estimated per-pixel one, where 0.1 with 0.25 was 1/40):
+/// the 32 × 32 merges, whose eigen problems grow with the cube of the rows their children
+/// stack, were 1.9 of the default scene's 6.3 quadtree thread-seconds; see the README for the
+/// cost of each setting.
+pub const MERGE_DELTA: f64 = 0.125;
 
 struct Node {
     rect: Rect,
