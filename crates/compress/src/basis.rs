@@ -19,7 +19,9 @@
 //! **Route.** Only the leading `N ≪ l` eigenvectors of `FᵀF` are needed, so there is no dense
 //! `l × l` eigen decomposition (≈ 9 l³ flops, 2·10¹² at l = 6144): a randomized block subspace
 //! iteration ([`ritz`]) with a few power steps and a Rayleigh–Ritz step costs
-//! `(q + 1) · 2 l² b` flops for `b ≈ 1.25 N` columns, warm-started from the previous sample's
+//! `(q + 1) · 2 l² b` flops for `b ≈ 1.25 N` columns (`q · 2 l² b` where a Nyström step on the
+//! last power step's product replaces the Rayleigh–Ritz one, [`nystrom_block`]; the default
+//! route), warm-started from the previous sample's
 //! basis; its bases are orthonormalised by Cholesky QR ([`chol_qr`]), Householder where that is
 //! unstable. The operator is the explicit light Gram while `l ≤` [`LIGHT_GRAM_MAX`]: it is built
 //! incrementally in `l²/2` flops per row (linear in the sample, so a doubling only pays for its
@@ -27,8 +29,9 @@
 //! going through the rows twice (`2 l² b` against `4 s l b`). The Gram's products run in f32
 //! over up to 2048 rows at a time, summed in f64 ([`add_gram_f32`]: twice the f64 rate; the rows
 //! are f32 as traced, and non-negative, so each partial sum is good to a few 10⁻⁶ of its entry);
-//! the power steps run in f32, the Rayleigh–Ritz product in f32 or f64 (see
-//! [`F32_LAST_STEP_MIN_BUDGET`]) and the small eigen problem in f64. Above that size (`l²` f64
+//! the power steps run in f32, the Rayleigh–Ritz product in f64 or, where those steps are all
+//! f32, none (the Nyström step; see [`F32_LAST_STEP_MIN_BUDGET`]), and the small eigen problem
+//! in f64. Above that size (`l²` f64
 //! would pass 512 MiB) the rows are kept and applied as `Fᵀ (F Q)`.
 //!
 //! **N.** `N` keeps the fraction `energy` of the fitted rows' energy (paper §5.1: "the number
@@ -144,7 +147,8 @@ const BATCH: usize = 2048;
 /// Power steps of a cold / warm-started subspace iteration. Two warm steps with `b ≈ 1.25 N`
 /// columns find as good a basis as one step with twice the columns (the same N on the default
 /// scene) for two thirds of the products. The steps' products run in f32, the Rayleigh–Ritz
-/// one in f64 (see [`F32_LAST_STEP_MIN_BUDGET`]); with that one in f32 too, the directions
+/// one in f64, or under the default tolerance none (the Nyström step, see
+/// [`F32_LAST_STEP_MIN_BUDGET`]); with the Rayleigh–Ritz one in f32 too, the directions
 /// whose eigenvalues are below ~1e-7 of the largest are lost in rounding and the basis needs
 /// more vectors (tried: the 4096-row attempt no longer met the energy with 819 columns).
 const ITERS_COLD: usize = 2;
@@ -641,8 +645,8 @@ impl BasisCache {
         let a = support.len().max(1);
         // How many power steps run in f32 (see `F32_LAST_STEP_MIN_BUDGET`), on an f32 copy of
         // the operator where that is the fitted rows' Gram alone (with `cv`). Where every step
-        // does, the Rayleigh–Ritz product runs in f32 as well and no f64 copy of the operator
-        // is made.
+        // does, the Nyström step finishes the iteration (or, where it breaks down, a
+        // Rayleigh–Ritz product in f32) and no f64 copy of the operator is made.
         let fast_steps = if 1.0 - energy >= F32_LAST_STEP_MIN_BUDGET {
             usize::MAX
         } else {
@@ -694,7 +698,12 @@ impl BasisCache {
             let warm = self.warm.as_ref().map(|w| w.start(b, &support, l));
             // `global_basis` only fits a sample with a non-zero entry, so some light is lit.
             debug_assert!(!support.is_empty());
-            let RitzBlock { q: qa, u, lambda } = ritz(
+            let RitzBlock {
+                q: qa,
+                u,
+                lambda,
+                products,
+            } = ritz(
                 |q, step| match (&op32, step) {
                     (Some(o), Some(k)) if k < fast_steps => o.apply(q),
                     (Some(o), None) if ritz32 => o.apply(q),
@@ -704,10 +713,11 @@ impl BasisCache {
                 b,
                 warm.as_ref().map(|w| w.as_ref()),
                 iters,
+                ritz32,
                 &mut rng,
             )?;
             self.seconds.eigen += t0.elapsed().as_secs_f64();
-            self.flops.eigen += self.ritz_flops(a, b, iters, cv || ritz32);
+            self.flops.eigen += self.ritz_flops(a, b, iters, cv || ritz32, products);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -750,12 +760,14 @@ impl BasisCache {
 }
 
 impl BasisCache {
-    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps:
-    /// `iters + 1` operator products (`2 a² b` through the Gram, `4 s a b` through the rows),
-    /// `iters + 1` Cholesky QR passes (`2 a b²` each: one per power step, two for the last; a
-    /// Householder fallback takes about twice that), and the Rayleigh–Ritz product `Qᵀ Z`
+    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps
+    /// that made `products` operator products (`2 a² b` each through the Gram, `4 s a b`
+    /// through the rows): `iters + 1`, or `iters` where the Nyström step finished it, which
+    /// adds about `3 b³` of `b × b` factorisations and products; `iters + 1` Cholesky QR passes
+    /// (`2 a b²` each: one per power step, two for the last; a Householder fallback takes about
+    /// twice that), and the Rayleigh–Ritz product `Qᵀ Z` or the Nyström step's `Q₁ᵀ Y`
     /// (`2 a b²`; the rotation `Q U` is counted where [`Self::basis`] forms it).
-    fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool) -> f64 {
+    fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool, products: usize) -> f64 {
         let (l, b) = (a as f64, b as f64);
         let rows = if cv {
             self.fit_rows
@@ -774,7 +786,12 @@ impl BasisCache {
             Fit::Rows(_) => 4.0 * rows * l * b,
         };
         let k = iters as f64 + 1.0;
-        k * product + k * 2.0 * l * b * b + 2.0 * l * b * b
+        let nystrom = if products == iters {
+            3.0 * b * b * b
+        } else {
+            0.0
+        };
+        products as f64 * product + k * 2.0 * l * b * b + 2.0 * l * b * b + nystrom
     }
 
     /// The first `k` Ritz vectors of the last fit (`l × k`, orthonormal): `Q U` for those
@@ -836,6 +853,15 @@ impl BasisCache {
 /// product stays in f64, so the Ritz values are the exact energies of the computed vectors
 /// whatever the steps' rounding. On the default scene at 256², R = 32 every route gives the
 /// same N at every sample size, and the same model cost.
+///
+/// Where every step is f32 the iteration now ends without that product: the Nyström step
+/// ([`nystrom_block`]) takes the vectors and values from the last power step's product, one
+/// operator product fewer per fit (2.7·10¹⁰ f32 flops at the default scene's b = 1052). Its
+/// values are lower bounds on the energies its vectors capture, pessimistic by a few vectors'
+/// worth: on the default scene N is 457, 698 and 734 where the Rayleigh–Ritz values gave 455,
+/// 696 and 733, the model 51.478 multiply-adds per pixel against 51.386 (+0.18 %), and the
+/// subspace iterations' flops fall from 3.20 to 2.54·10¹¹ (in four alternating pairs on the
+/// dump, 3.48–4.66 s against 3.82–5.62 s, 0.37 s less at the median pair).
 const F32_LAST_STEP_MIN_BUDGET: f64 = 1e-4;
 
 /// A symmetric non-negative operator in f32 for the power steps of the subspace iteration,
@@ -1132,17 +1158,20 @@ fn add_lower_at<T: Copy + Sync>(
 /// Randomized block subspace iteration for the leading eigenpairs of a symmetric positive
 /// semi-definite `l × l` operator `apply`: `b` columns (the columns of `warm` first, then
 /// uniform random ones), `iters` power steps with re-orthonormalisation, then a Rayleigh–Ritz
-/// step. Returns the orthonormal block `Q` (`l × b`), the orthogonal `U` (`b × b`) whose
-/// product `Q U` holds the `b` Ritz vectors, and their Ritz values, descending; where the
-/// Rayleigh–Ritz product (`apply` with step `None`) is exact, the sum of the first `k` Ritz
-/// values is the energy the first `k` vectors capture exactly (and at most the true top-`k`
-/// eigenvalue sum).
+/// step, or with `nystrom` (and `iters ≥ 1`) a Nyström step on the last power step's product
+/// instead ([`nystrom_block`]: no product with step `None`, unless it breaks down). Returns the
+/// orthonormal block `Q` (`l × b`), the orthogonal `U` (`b × b`) whose product `Q U` holds the
+/// `b` Ritz vectors, and their Ritz values, descending; where the Rayleigh–Ritz product
+/// (`apply` with step `None`) is exact, the sum of the first `k` Ritz values is the energy the
+/// first `k` vectors capture exactly (and at most the true top-`k` eigenvalue sum); the
+/// Nyström values are at most those energies where the power steps are exact.
 pub(crate) fn ritz(
     apply: impl Fn(MatRef<'_, f64>, Option<usize>) -> Mat<f64>,
     l: usize,
     b: usize,
     warm: Option<MatRef<'_, f64>>,
     iters: usize,
+    nystrom: bool,
     rng: &mut Pcg64,
 ) -> Result<RitzBlock, CompressError> {
     let b = b.clamp(1, l);
@@ -1182,6 +1211,13 @@ pub(crate) fn ritz(
     };
     for k in 0..iters {
         let y = apply(q.as_ref(), Some(k));
+        if nystrom
+            && k + 1 == iters
+            && let Some(mut block) = nystrom_block(q.as_ref(), y.as_ref())?
+        {
+            block.products = iters;
+            return Ok(block);
+        }
         q = if k + 1 == iters {
             orthonormalise(y.as_ref())
         } else {
@@ -1190,6 +1226,15 @@ pub(crate) fn ritz(
     }
     let z = apply(q.as_ref(), None);
     let small = matmul(q.as_ref().transpose(), z.as_ref());
+    let mut block = ritz_of(q, small, 0.0)?;
+    block.products = iters + 1;
+    Ok(block)
+}
+
+/// The Ritz block of `q` (orthonormal, `l × b`) from the `b × b` projected operator `small`
+/// (symmetrised here), its eigenvalues less `shift`, clamped at 0; `products` is left 0.
+fn ritz_of(q: Mat<f64>, small: Mat<f64>, shift: f64) -> Result<RitzBlock, CompressError> {
+    let b = small.nrows();
     let small = Mat::from_fn(b, b, |i, j| 0.5 * (small[(i, j)] + small[(j, i)]));
     let evd = small
         .self_adjoint_eigen(Side::Lower)
@@ -1197,9 +1242,63 @@ pub(crate) fn ritz(
             what: "Rayleigh–Ritz eigen decomposition",
         })?;
     let sdiag = evd.S().column_vector();
-    let lambda: Vec<f64> = (0..b).rev().map(|k| sdiag[k].max(0.0)).collect();
+    let lambda: Vec<f64> = (0..b).rev().map(|k| (sdiag[k] - shift).max(0.0)).collect();
     let u = Mat::from_fn(b, b, |i, j| evd.U()[(i, b - 1 - j)]);
-    Ok(RitzBlock { q, u, lambda })
+    Ok(RitzBlock {
+        q,
+        u,
+        lambda,
+        products: 0,
+    })
+}
+
+/// The shift of [`nystrom_block`], as a fraction of the largest column norm of `Y = A Q₁`
+/// (about the largest eigenvalue): `2⁻²³`, a unit in the last place of an f32 entry, which is
+/// the size of the f32 products' rounding in `Q₁ᵀ Y` that would otherwise leave it indefinite.
+const NYSTROM_SHIFT: f64 = 1.0 / (1u64 << 23) as f64;
+
+/// The Ritz block from the last power step's product `Y = A Q₁` alone, without the
+/// Rayleigh–Ritz product `A Q₂` (one of the subspace iteration's three operator products):
+/// the Nyström approximation `A ≈ Y (Q₁ᵀ Y)⁻¹ Yᵀ` of the positive semi-definite `A`
+/// (Halko, Martinsson & Tropp 2011, §5.4), taken of `A + νI` for a small shift ν and ν then
+/// subtracted from its eigenvalues (Tropp et al. 2017, Alg. 3), so that the rounding of the
+/// f32 products cannot make `Q₁ᵀ Y` indefinite. With `Y_ν = Q₂ R` (Cholesky QR) and
+/// `Q₁ᵀ Y_ν = L Lᵀ`, the approximation is `Q₂ K Kᵀ Q₂ᵀ` with `K = R L⁻ᵀ`, so its eigenvectors
+/// are `Q₂ U` for the eigenvectors `U` of `K Kᵀ` (`b × b`): vectors in the span the
+/// Rayleigh–Ritz step would use, `range(A Q₁)`, whose values bound the energies the vectors
+/// capture from below in exact arithmetic (`A ⪰` its Nyström approximation), so `N` chosen on
+/// them is never too small. `Q₁` need not be orthonormal (only of full rank). `None` where a
+/// Cholesky factorisation breaks down: the caller then takes the Rayleigh–Ritz route.
+fn nystrom_block(
+    q1: MatRef<'_, f64>,
+    y: MatRef<'_, f64>,
+) -> Result<Option<RitzBlock>, CompressError> {
+    let b = q1.ncols();
+    let big = (0..b).map(|j| y.col(j).norm_l2()).fold(0.0f64, f64::max);
+    if !(big.is_finite() && big > 0.0) {
+        return Ok(None);
+    }
+    let nu = NYSTROM_SHIFT * big;
+    let mut yn = y.to_owned();
+    for j in 0..b {
+        let from = col_slice(q1.col(j));
+        for (d, &v) in col_slice_mut(yn.as_mut().col_mut(j)).iter_mut().zip(from) {
+            *d += nu * v;
+        }
+    }
+    let Some((q2, r)) = chol_qr_r(yn.as_ref(), 2, true) else {
+        return Ok(None);
+    };
+    let bn = matmul(q1.transpose(), yn.as_ref());
+    let bn = Mat::from_fn(b, b, |i, j| 0.5 * (bn[(i, j)] + bn[(j, i)]));
+    let Ok(llt) = bn.llt(Side::Lower) else {
+        return Ok(None);
+    };
+    // Kᵀ = L⁻¹ Rᵀ.
+    let mut kt = r.transpose().to_owned();
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(llt.L(), kt.as_mut(), par());
+    let m = matmul(kt.as_ref().transpose(), kt.as_ref());
+    ritz_of(q2, m, nu).map(Some)
 }
 
 /// What [`ritz`] returns: the Ritz vectors are `Q U`.
@@ -1210,6 +1309,8 @@ pub(crate) struct RitzBlock {
     pub u: Mat<f64>,
     /// The Ritz values, descending.
     pub lambda: Vec<f64>,
+    /// Operator products made: `iters + 1`, or `iters` where the Nyström step finished.
+    pub products: usize,
 }
 
 /// The last subspace iteration's Ritz basis, kept unrotated: the Ritz vectors are `Q U`, and
@@ -1641,11 +1742,22 @@ fn condition(a: MatRef<'_, f64>) -> Mat<f64> {
 /// deficient blocks, such as the hard cases' rank-one rows, end here), or when the second
 /// pass is not close to the identity (its factor's diagonal outside [0.9, 1.1]).
 fn chol_qr(a: MatRef<'_, f64>, passes: usize) -> Option<Mat<f64>> {
+    chol_qr_r(a, passes, false).map(|(q, _)| q)
+}
+
+/// [`chol_qr`], with the upper triangular `R` of `A = Q R` (the product of the passes'
+/// factors `Lᵀ`) where `with_r`, else an empty matrix.
+fn chol_qr_r(a: MatRef<'_, f64>, passes: usize, with_r: bool) -> Option<(Mat<f64>, Mat<f64>)> {
     if a.ncols() == 0 || a.nrows() < a.ncols() {
         return None;
     }
     let n = a.ncols();
     let mut q = a.to_owned();
+    let mut r = if with_r {
+        Mat::<f64>::identity(n, n)
+    } else {
+        Mat::zeros(0, 0)
+    };
     for pass in 0..passes {
         let mut g = Mat::<f64>::zeros(n, n);
         triangular::matmul(
@@ -1681,8 +1793,18 @@ fn chol_qr(a: MatRef<'_, f64>, passes: usize) -> Option<Mat<f64>> {
             q.as_mut().transpose_mut(),
             par(),
         );
+        if with_r {
+            // A = Q_new Lᵀ R_old.
+            let mut lt = Mat::<f64>::zeros(n, n);
+            for j in 0..n {
+                for i in j..n {
+                    lt[(j, i)] = l[(i, j)];
+                }
+            }
+            r = matmul(lt.as_ref(), r.as_ref());
+        }
     }
-    Some(q)
+    Some((q, r))
 }
 
 /// The Q factor of a Householder thin QR of `a`, column signs kept (R's diagonal positive).
@@ -1827,7 +1949,8 @@ mod tests {
         let f = conditioned(200, a, 1e4, 11);
         let g = matmul(f.as_ref().transpose(), f.as_ref());
         let mut rng = Pcg64::seed_from_u64(2);
-        let RitzBlock { q, u, .. } = ritz(|q, _| matmul(g.as_ref(), q), a, b, None, 2, &mut rng)?;
+        let RitzBlock { q, u, .. } =
+            ritz(|q, _| matmul(g.as_ref(), q), a, b, None, 2, false, &mut rng)?;
         // The fit saw 60 of the 80 lights (every even one, and the odd ones below 40); the
         // next fit sees all of them.
         let mut support: Vec<usize> = (0..a).map(|i| i * 2 % l + i * 2 / l).collect();
@@ -1875,6 +1998,7 @@ mod tests {
                 b + 5,
                 Some(start),
                 2,
+                false,
                 &mut rng,
             )
         };
@@ -1969,6 +2093,7 @@ mod tests {
                     b,
                     None,
                     2,
+                    false,
                     &mut rng,
                 )?
                 .lambda;
@@ -1996,6 +2121,74 @@ mod tests {
                     .map(|r| count_for_energy(r, total, energy, false))
                     .collect();
                 assert!(n[0].is_some() && n[1..].iter().all(|&m| m == n[0]), "{n:?}");
+            }
+        }
+        Ok(())
+    }
+
+    /// The Nyström step ([`nystrom_block`]) against the Rayleigh–Ritz one on the same
+    /// subspace iteration, with the power steps in f32 as in the default route, on the Gram of
+    /// non-negative rows whose spectrum falls over 10¹⁰ (at scales 1, 10⁻³⁰ and 10³⁰) and on
+    /// a rank-deficient one (rank 20, 40 columns, where `Q₁ᵀ A Q₁` is singular but for the
+    /// shift): it makes one operator product fewer, its basis is orthonormal, its values are
+    /// non-negative and, up to the f32 products' rounding (10⁻⁷ of the total), at most the
+    /// energies its vectors capture of the exact operator, so that an `N` chosen on them is
+    /// never short; and it needs at most 2 % more vectors than the Rayleigh–Ritz values for an
+    /// energy fraction.
+    #[test]
+    fn the_nystrom_step_bounds_the_captured_energies_from_below() -> Result<(), CompressError> {
+        let (rows, l, b, k) = (900, 300, 90, 200);
+        let mut rng = Pcg64::seed_from_u64(11);
+        let pat = Mat::from_fn(k, l, |_, _| rng.random_range(0.0..1.0f64).powi(3));
+        let coef = Mat::from_fn(rows, k, |_, j| {
+            rng.random_range(0.0..1.0f64) * 10f64.powf(-5.0 * j as f64 / (k - 1) as f64)
+        });
+        let full = matmul(coef.as_ref(), pat.as_ref());
+        let low = matmul(coef.as_ref().subcols(0, 20), pat.as_ref().subrows(0, 20));
+        let cases = [
+            (&full * faer::Scale(1e-30), b, 1e-30),
+            (&full * faer::Scale(1e30), b, 1e30),
+            (full, b, 1.0),
+            (low, 40, 1.0),
+        ];
+        for (f, b, scale) in cases {
+            let g = matmul(f.as_ref().transpose(), f.as_ref());
+            let g32 = Op32::from_lower(g.as_ref(), Vec::new());
+            let run = |nystrom: bool| {
+                let mut rng = Pcg64::seed_from_u64(5);
+                ritz(|q, _| g32.apply(q), l, b, None, 2, nystrom, &mut rng)
+            };
+            let rr = run(false)?;
+            let ny = run(true)?;
+            assert_eq!((rr.products, ny.products), (3, 2));
+            let v = matmul(ny.q.as_ref(), ny.u.as_ref());
+            let gram = matmul(v.as_ref().transpose(), v.as_ref());
+            assert!((&gram - Mat::<f64>::identity(b, b)).norm_max() < 1e-10);
+            let captured = matmul(
+                v.as_ref().transpose(),
+                matmul(g.as_ref(), v.as_ref()).as_ref(),
+            );
+            let total: f64 = (0..l).map(|i| g[(i, i)]).sum();
+            assert!(ny.lambda.iter().all(|&x| x >= 0.0));
+            let mut sum = (0.0, 0.0);
+            for (i, &x) in ny.lambda.iter().enumerate() {
+                sum.0 += x;
+                sum.1 += captured[(i, i)];
+                assert!(
+                    sum.0 <= sum.1 + 1e-7 * total,
+                    "scale {scale:e}, {i}: {sum:?}"
+                );
+            }
+            for energy in [0.99, 0.999, 1.0 - 1e-4] {
+                let n_rr = count_for_energy(&rr.lambda, total, energy, false);
+                let n_ny = count_for_energy(&ny.lambda, total, energy, false);
+                let (Some(n_rr), Some(n_ny)) = (n_rr, n_ny) else {
+                    panic!("scale {scale:e}, energy {energy}: {n_rr:?} {n_ny:?}");
+                };
+                assert!(
+                    n_ny as f64 <= (n_rr as f64 * 1.02).ceil(),
+                    "scale {scale:e}, energy {energy}: {n_ny} against {n_rr}"
+                );
             }
         }
         Ok(())
