@@ -2045,14 +2045,8 @@ mod tests {
     /// bit, as the one built from the symmetric matrix.
     #[test]
     fn f32_power_steps_find_the_f64_ritz_values() -> Result<(), CompressError> {
-        let (rows, l, b, k) = (900, 300, 90, 200);
-        let mut rng = Pcg64::seed_from_u64(11);
-        // Rows mixing `k` non-negative light patterns with random weights whose scale falls
-        // geometrically to 10⁻⁵ (eigenvalues to about 10⁻¹⁰ of the largest).
-        let pat = Mat::from_fn(k, l, |_, _| rng.random_range(0.0..1.0f64).powi(3));
-        let coef = Mat::from_fn(rows, k, |_, j| {
-            rng.random_range(0.0..1.0f64) * 10f64.powf(-5.0 * j as f64 / (k - 1) as f64)
-        });
+        let (l, b) = (300, 90);
+        let (coef, pat) = falling_rows(l);
         let f = matmul(coef.as_ref(), pat.as_ref());
         let exact = {
             let g = matmul(f.as_ref().transpose(), f.as_ref());
@@ -2126,6 +2120,19 @@ mod tests {
         Ok(())
     }
 
+    /// 900 rows on `l` lights mixing 200 non-negative light patterns with random weights whose
+    /// scale falls geometrically to 10⁻⁵ (eigenvalues to about 10⁻¹⁰ of the largest): the
+    /// weights (`900 × 200`) and the patterns (`200 × l`).
+    fn falling_rows(l: usize) -> (Mat<f64>, Mat<f64>) {
+        let (rows, k) = (900, 200);
+        let mut rng = Pcg64::seed_from_u64(11);
+        let pat = Mat::from_fn(k, l, |_, _| rng.random_range(0.0..1.0f64).powi(3));
+        let coef = Mat::from_fn(rows, k, |_, j| {
+            rng.random_range(0.0..1.0f64) * 10f64.powf(-5.0 * j as f64 / (k - 1) as f64)
+        });
+        (coef, pat)
+    }
+
     /// The Nyström step ([`nystrom_block`]) against the Rayleigh–Ritz one on the same
     /// subspace iteration, with the power steps in f32 as in the default route, on the Gram of
     /// non-negative rows whose spectrum falls over 10¹⁰ (at scales 1, 10⁻³⁰ and 10³⁰) and on
@@ -2137,12 +2144,8 @@ mod tests {
     /// energy fraction.
     #[test]
     fn the_nystrom_step_bounds_the_captured_energies_from_below() -> Result<(), CompressError> {
-        let (rows, l, b, k) = (900, 300, 90, 200);
-        let mut rng = Pcg64::seed_from_u64(11);
-        let pat = Mat::from_fn(k, l, |_, _| rng.random_range(0.0..1.0f64).powi(3));
-        let coef = Mat::from_fn(rows, k, |_, j| {
-            rng.random_range(0.0..1.0f64) * 10f64.powf(-5.0 * j as f64 / (k - 1) as f64)
-        });
+        let (l, b) = (300, 90);
+        let (coef, pat) = falling_rows(l);
         let full = matmul(coef.as_ref(), pat.as_ref());
         let low = matmul(coef.as_ref().subcols(0, 20), pat.as_ref().subrows(0, 20));
         let cases = [
