@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::basis::GlobalBasis;
 use crate::linalg::{FactorPath, dimension, gather_rows};
-use crate::rows::{Rect, Timers, active_in, project};
+use crate::rows::{Basis32, Rect, TileX, Timers, active_in, project, project32};
 use crate::{CompressError, TransportSource};
 
 /// Least-squares slope of `ln y` against `ln x` over the points with `x, y > 0`; `None` with
@@ -150,7 +150,15 @@ pub fn p_star_scale_local(n_global: usize, areas: &[f64], mu4: &[f64], r: f64) -
 }
 
 /// Estimates μ from square patches of sides 2, 4, … up to `max_side` around `centres`, each
-/// truncated to the per-pixel squared budget `tau`.
+/// truncated to the per-pixel squared budget `tau`. With `fast` the patches are projected
+/// by f32 products as the tile pass's (`X̃`, [`project32`]): the estimate only counts
+/// dimensions against a budget, which the products' rounding (~10⁻⁷ of an entry) does not
+/// move, at half the f64 projection's time (the f64 products were most of the stage: 4 × 1024
+/// rows by 3590 × 734 on the default scene, 2.2·10¹⁰ flops).
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the estimate's inputs and its route"
+)]
 pub(crate) fn estimate_mu(
     source: &dyn TransportSource,
     basis: &GlobalBasis,
@@ -159,7 +167,9 @@ pub(crate) fn estimate_mu(
     tau: f64,
     active_count: usize,
     timers: &Timers,
+    fast: bool,
 ) -> Result<MuEstimate, CompressError> {
+    let b32 = fast.then(|| Basis32::new(basis));
     let (w, h) = (source.width() as u32, source.height() as u32);
     let mut est = MuEstimate {
         centres: centres.to_vec(),
@@ -186,7 +196,11 @@ pub(crate) fn estimate_mu(
             let (cx, cy) = (c % w, c / w);
             let outer = clip(cx, cy, max_side as u32);
             let pixels = active_in(source, outer);
-            let (x, _) = project(source, &pixels, basis, timers)?;
+            let x = match &b32 {
+                Some(b32) => project32(source, &pixels, basis, b32, timers)?.0,
+                None => TileX::Columns(project(source, &pixels, basis, timers)?.0),
+            };
+            let x = x.view();
             let mut pts = Vec::new();
             // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
             let mut side = 4u32.min(max_side as u32);
@@ -199,7 +213,7 @@ pub(crate) fn estimate_mu(
                     .map(|(i, _)| i)
                     .collect();
                 if !rows.is_empty() {
-                    let xr = gather_rows(x.as_ref(), &rows);
+                    let xr = gather_rows(x, &rows);
                     let floor = tau * rows.len() as f64;
                     // Only the dimensionality: the spectrum's values, no vectors.
                     let n = dimension(xr.as_ref(), FactorPath::Auto, floor)?;

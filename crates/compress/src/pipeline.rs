@@ -375,7 +375,10 @@ fn compress_once(
             None => {
                 // The patches' unsampled rows are kept for the pass over the tiles.
                 source.stash.keep(true);
-                let m = estimate_mu(source, &basis, &centres, max_side, tau_est, big_p, &timers);
+                let fast = settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE;
+                let m = estimate_mu(
+                    source, &basis, &centres, max_side, tau_est, big_p, &timers, fast,
+                );
                 source.stash.keep(false);
                 let m = m?;
                 if let Some(a) = &saved {

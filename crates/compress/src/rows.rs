@@ -459,7 +459,7 @@ pub(crate) fn project_tile(
 
 /// The f32 route of [`project`]: `X̃ = T V_g` by f32 products on each chunk's rows scaled by a
 /// power of two, the rows kept on the basis support ([`TileRows`]).
-fn project32(
+pub(crate) fn project32(
     source: &dyn TransportSource,
     pixels: &[u32],
     basis: &GlobalBasis,
