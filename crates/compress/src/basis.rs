@@ -1253,8 +1253,11 @@ fn ritz_of(q: Mat<f64>, small: Mat<f64>, shift: f64) -> Result<RitzBlock, Compre
 }
 
 /// The shift of [`nystrom_block`], as a fraction of the largest column norm of `Y = A Q₁`
-/// (about the largest eigenvalue): `2⁻²³`, a unit in the last place of an f32 entry, which is
-/// the size of the f32 products' rounding in `Q₁ᵀ Y` that would otherwise leave it indefinite.
+/// (about the largest eigenvalue): `2⁻²³`, the relative rounding of one f32 entry. It kept
+/// `Q₁ᵀ Y_ν` positive definite on the default scene's fits and in the unit test's
+/// rank-deficient case; where it does not, the Cholesky factorisation fails and the
+/// Rayleigh–Ritz route serves. The eigenvalues it shifts below about `2⁻²³ λ₁` are clamped at
+/// 0: they lie far below any `N`'s (the default scene's b-th is 5·10⁻⁶ λ₁).
 const NYSTROM_SHIFT: f64 = 1.0 / (1u64 << 23) as f64;
 
 /// The Ritz block from the last power step's product `Y = A Q₁` alone, without the
@@ -1753,11 +1756,7 @@ fn chol_qr_r(a: MatRef<'_, f64>, passes: usize, with_r: bool) -> Option<(Mat<f64
     }
     let n = a.ncols();
     let mut q = a.to_owned();
-    let mut r = if with_r {
-        Mat::<f64>::identity(n, n)
-    } else {
-        Mat::zeros(0, 0)
-    };
+    let mut r = Mat::<f64>::zeros(0, 0);
     for pass in 0..passes {
         let mut g = Mat::<f64>::zeros(n, n);
         triangular::matmul(
@@ -1801,7 +1800,11 @@ fn chol_qr_r(a: MatRef<'_, f64>, passes: usize, with_r: bool) -> Option<(Mat<f64
                     lt[(j, i)] = l[(i, j)];
                 }
             }
-            r = matmul(lt.as_ref(), r.as_ref());
+            r = if pass == 0 {
+                lt
+            } else {
+                matmul(lt.as_ref(), r.as_ref())
+            };
         }
     }
     Some((q, r))
