@@ -703,6 +703,8 @@ impl BasisCache {
                 u,
                 lambda,
                 products,
+                passes,
+                orthonormal,
             } = ritz(
                 |q, step| match (&op32, step) {
                     (Some(o), Some(k)) if k < fast_steps => o.apply(q),
@@ -717,7 +719,8 @@ impl BasisCache {
                 &mut rng,
             )?;
             self.seconds.eigen += t0.elapsed().as_secs_f64();
-            self.flops.eigen += self.ritz_flops(a, b, iters, cv || ritz32, products);
+            let nystrom = products < iters + 1;
+            self.flops.eigen += self.ritz_flops(a, b, cv || ritz32, products, passes, nystrom);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -731,6 +734,7 @@ impl BasisCache {
                 u,
                 support: support.clone(),
                 n,
+                orthonormal,
             };
             match n {
                 Some(n) => {
@@ -760,14 +764,22 @@ impl BasisCache {
 }
 
 impl BasisCache {
-    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns and `iters` power steps
-    /// that made `products` operator products (`2 a² b` each through the Gram, `4 s a b`
-    /// through the rows): `iters + 1`, or `iters` where the Nyström step finished it, which
-    /// adds about `3 b³` of `b × b` factorisations and products; `iters + 1` Cholesky QR passes
-    /// (`2 a b²` each: one per power step, two for the last; a Householder fallback takes about
-    /// twice that), and the Rayleigh–Ritz product `Qᵀ Z` or the Nyström step's `Q₁ᵀ Y`
-    /// (`2 a b²`; the rotation `Q U` is counted where [`Self::basis`] forms it).
-    fn ritz_flops(&self, a: usize, b: usize, iters: usize, cv: bool, products: usize) -> f64 {
+    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns: its `products` operator
+    /// products (`2 a² b` each through the Gram, `4 s a b` through the rows), one per power
+    /// step plus the Rayleigh–Ritz one unless the Nyström step (`nystrom`) finished it, which
+    /// adds about `3 b³` of `b × b` factorisations and products; its `passes` Cholesky QR
+    /// passes (`2 a b²` each; a Householder fallback takes about twice that); and the
+    /// Rayleigh–Ritz product `Qᵀ Z` or the Nyström step's `Q₁ᵀ Y` (`2 a b²`; the rotation `Q U`
+    /// is counted where [`Self::basis`] forms it).
+    fn ritz_flops(
+        &self,
+        a: usize,
+        b: usize,
+        cv: bool,
+        products: usize,
+        passes: usize,
+        nystrom: bool,
+    ) -> f64 {
         let (l, b) = (a as f64, b as f64);
         let rows = if cv {
             self.fit_rows
@@ -785,13 +797,8 @@ impl BasisCache {
             }
             Fit::Rows(_) => 4.0 * rows * l * b,
         };
-        let k = iters as f64 + 1.0;
-        let nystrom = if products == iters {
-            3.0 * b * b * b
-        } else {
-            0.0
-        };
-        products as f64 * product + k * 2.0 * l * b * b + 2.0 * l * b * b + nystrom
+        let small = if nystrom { 3.0 * b * b * b } else { 0.0 };
+        products as f64 * product + passes as f64 * 2.0 * l * b * b + 2.0 * l * b * b + small
     }
 
     /// The first `k` Ritz vectors of the last fit (`l × k`, orthonormal): `Q U` for those
@@ -801,7 +808,14 @@ impl BasisCache {
         let k = k.min(w.q.ncols());
         self.flops.eigen += 2.0 * (w.q.nrows() * w.q.ncols() * k) as f64;
         let t0 = Instant::now();
-        let v = scatter_rows(w.vectors(k).as_ref(), &w.support, self.lights);
+        let mut v = w.vectors(k);
+        if !w.orthonormal && k > 0 {
+            // One Cholesky QR pass on the N columns: from within NYSTROM_ORTH_MAX of
+            // orthonormal to rounding.
+            v = chol_qr(v.as_ref(), 1).unwrap_or_else(|| householder_q(v.as_ref()));
+            self.flops.eigen += 2.0 * (w.q.nrows() * k * k) as f64;
+        }
+        let v = scatter_rows(v.as_ref(), &w.support, self.lights);
         self.seconds.eigen += t0.elapsed().as_secs_f64();
         Some(v)
     }
@@ -1216,6 +1230,8 @@ pub(crate) fn ritz(
             && let Some(mut block) = nystrom_block(q.as_ref(), y.as_ref())?
         {
             block.products = iters;
+            // The power steps' passes before the Nyström step's own.
+            block.passes += iters - 1;
             return Ok(block);
         }
         q = if k + 1 == iters {
@@ -1228,6 +1244,7 @@ pub(crate) fn ritz(
     let small = matmul(q.as_ref().transpose(), z.as_ref());
     let mut block = ritz_of(q, small, 0.0)?;
     block.products = iters + 1;
+    block.passes = iters + 1;
     Ok(block)
 }
 
@@ -1249,6 +1266,8 @@ fn ritz_of(q: Mat<f64>, small: Mat<f64>, shift: f64) -> Result<RitzBlock, Compre
         u,
         lambda,
         products: 0,
+        passes: 0,
+        orthonormal: true,
     })
 }
 
@@ -1289,7 +1308,7 @@ fn nystrom_block(
             *d += nu * v;
         }
     }
-    let Some((q2, r)) = chol_qr_r(yn.as_ref(), 2, true) else {
+    let Some((q2, r, probe)) = chol_qr_r(yn.as_ref(), 2, true, Some(NYSTROM_ORTH_MAX)) else {
         return Ok(None);
     };
     let bn = matmul(q1.transpose(), yn.as_ref());
@@ -1301,8 +1320,27 @@ fn nystrom_block(
     let mut kt = r.transpose().to_owned();
     faer::linalg::triangular_solve::solve_lower_triangular_in_place(llt.L(), kt.as_mut(), par());
     let m = matmul(kt.as_ref().transpose(), kt.as_ref());
-    ritz_of(q2, m, nu).map(Some)
+    let mut block = ritz_of(q2, m, nu)?;
+    block.orthonormal = probe <= ORTHONORMAL_PROBE;
+    block.passes = if probe == 0.0 { 2 } else { 1 };
+    Ok(Some(block))
 }
+
+/// How far from orthonormal ([`orthogonality_probe`]) the Nyström step lets its `Q₂` be after
+/// one Cholesky QR pass, skipping the second (a fifth of a fit's `a b²` work; the default
+/// scene's fits, 0.39–1.19 s less subspace iteration in three alternating pairs on the dump,
+/// with the same N and cost). Its values are then those of `Q₂ M Q₂ᵀ` to a relative
+/// `‖Q₂ᵀQ₂ − I‖`, and its vectors `Q₂ U` orthonormal to the same: both far inside what choosing
+/// N and warm-starting the next fit need. Where the probe is above [`ORTHONORMAL_PROBE`] the
+/// basis that is used is made orthonormal again from its `N` columns ([`BasisCache::basis`]).
+/// On the default scene one pass already leaves 10⁻¹³–10⁻¹⁵ at each of the three fits (the
+/// power step's product is graded, and Cholesky QR is accurate on graded columns), where
+/// `u κ²` would allow far more.
+const NYSTROM_ORTH_MAX: f64 = 1e-5;
+
+/// A `Q` whose [`orthogonality_probe`] is at most this counts as orthonormal to rounding: the
+/// model stores the basis in f32, whose rounding leaves ~10⁻⁸.
+const ORTHONORMAL_PROBE: f64 = 1e-10;
 
 /// What [`ritz`] returns: the Ritz vectors are `Q U`.
 pub(crate) struct RitzBlock {
@@ -1314,6 +1352,12 @@ pub(crate) struct RitzBlock {
     pub lambda: Vec<f64>,
     /// Operator products made: `iters + 1`, or `iters` where the Nyström step finished.
     pub products: usize,
+    /// Cholesky QR passes made: one per power step and two for the last, or one for the last
+    /// where the Nyström step stopped after it.
+    pub passes: usize,
+    /// Whether `Q` is orthonormal to rounding ([`ORTHONORMAL_PROBE`]; else to
+    /// [`NYSTROM_ORTH_MAX`]).
+    pub orthonormal: bool,
 }
 
 /// The last subspace iteration's Ritz basis, kept unrotated: the Ritz vectors are `Q U`, and
@@ -1322,7 +1366,7 @@ pub(crate) struct RitzBlock {
 /// span alone, and that is `Q`'s. The basis that is used forms its `N` vectors only
 /// ([`BasisCache::basis`]).
 struct Warm {
-    /// Orthonormal `a × b`, on `support`.
+    /// Orthonormal `a × b` (to [`NYSTROM_ORTH_MAX`] where not `orthonormal`), on `support`.
     q: Mat<f64>,
     /// `b × b` orthogonal, columns by descending Ritz value.
     u: Mat<f64>,
@@ -1330,6 +1374,8 @@ struct Warm {
     support: Vec<usize>,
     /// The N chosen with it.
     n: usize,
+    /// Whether `q` is orthonormal to rounding.
+    orthonormal: bool,
 }
 
 impl Warm {
@@ -1745,12 +1791,19 @@ fn condition(a: MatRef<'_, f64>) -> Mat<f64> {
 /// deficient blocks, such as the hard cases' rank-one rows, end here), or when the second
 /// pass is not close to the identity (its factor's diagonal outside [0.9, 1.1]).
 fn chol_qr(a: MatRef<'_, f64>, passes: usize) -> Option<Mat<f64>> {
-    chol_qr_r(a, passes, false).map(|(q, _)| q)
+    chol_qr_r(a, passes, false, None).map(|(q, _, _)| q)
 }
 
 /// [`chol_qr`], with the upper triangular `R` of `A = Q R` (the product of the passes'
-/// factors `Lᵀ`) where `with_r`, else an empty matrix.
-fn chol_qr_r(a: MatRef<'_, f64>, passes: usize, with_r: bool) -> Option<(Mat<f64>, Mat<f64>)> {
+/// factors `Lᵀ`) where `with_r`, else an empty matrix. With `enough = Some(t)` the passes stop
+/// after the first where [`orthogonality_probe`] puts `Q` within `t` of orthonormal; the
+/// last result is that probe where they stopped early, else 0.
+fn chol_qr_r(
+    a: MatRef<'_, f64>,
+    passes: usize,
+    with_r: bool,
+    enough: Option<f64>,
+) -> Option<(Mat<f64>, Mat<f64>, f64)> {
     if a.ncols() == 0 || a.nrows() < a.ncols() {
         return None;
     }
@@ -1806,8 +1859,29 @@ fn chol_qr_r(a: MatRef<'_, f64>, passes: usize, with_r: bool) -> Option<(Mat<f64
                 matmul(lt.as_ref(), r.as_ref())
             };
         }
+        if let Some(t) = enough.filter(|_| pass + 1 < passes) {
+            let probe = orthogonality_probe(q.as_ref());
+            if probe <= t {
+                return Some((q, r, probe));
+            }
+        }
     }
-    Some((q, r))
+    Some((q, r, 0.0))
+}
+
+/// An estimate of `‖QᵀQ − I‖₂` from four fixed ±1 probe vectors `x`: the largest
+/// `‖Qᵀ(Q x) − x‖ / ‖x‖`, a lower bound that is near the norm for the diffuse errors a
+/// Cholesky QR pass leaves (`4 · 4 m n` flops, against the `2 m n²` of a pass).
+fn orthogonality_probe(q: MatRef<'_, f64>) -> f64 {
+    let n = q.ncols();
+    let x = Mat::<f64>::from_fn(n, 4, |i, j| {
+        let h = (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15) >> (13 + 7 * j);
+        if h & 1 == 0 { 1.0 } else { -1.0 }
+    });
+    let z = matmul(q.transpose(), matmul(q, x.as_ref()).as_ref()) - &x;
+    (0..4)
+        .map(|j| z.col(j).norm_l2() / x.col(j).norm_l2())
+        .fold(0.0, f64::max)
 }
 
 /// The Q factor of a Householder thin QR of `a`, column signs kept (R's diagonal positive).
@@ -1964,6 +2038,7 @@ mod tests {
             u: u.clone(),
             support: support.clone(),
             n: 10,
+            orthonormal: true,
         };
         let v = matmul(q.as_ref(), u.as_ref());
         let on_grown =
@@ -2169,7 +2244,13 @@ mod tests {
             assert_eq!((rr.products, ny.products), (3, 2));
             let v = matmul(ny.q.as_ref(), ny.u.as_ref());
             let gram = matmul(v.as_ref().transpose(), v.as_ref());
-            assert!((&gram - Mat::<f64>::identity(b, b)).norm_max() < 1e-10);
+            let dev = (&gram - Mat::<f64>::identity(b, b)).norm_max();
+            let limit = if ny.orthonormal {
+                1e-10
+            } else {
+                10.0 * NYSTROM_ORTH_MAX
+            };
+            assert!(dev < limit, "scale {scale:e}: {dev:e}");
             let captured = matmul(
                 v.as_ref().transpose(),
                 matmul(g.as_ref(), v.as_ref()).as_ref(),
@@ -2318,6 +2399,44 @@ mod tests {
             }
         }
         e
+    }
+
+    /// A Cholesky QR told to stop once one pass is within `t` of orthonormal
+    /// ([`orthogonality_probe`], as the Nyström step does): after one pass on a block with
+    /// κ = 10² (orthogonal to ~10⁻¹²), both passes on κ = 3·10⁶ (one leaves ~10⁻⁴), `Q R = A` to
+    /// rounding either way; the probe is within a factor 10 below the largest entry of
+    /// `QᵀQ − I` and never above its 2-norm; and the N columns a used basis takes are made
+    /// orthonormal to rounding by one more pass ([`BasisCache::basis`]).
+    #[test]
+    fn a_cholesky_qr_stops_at_the_first_pass_that_is_orthonormal_enough() {
+        for (kappa, passes) in [(1e2, 1), (3e6, 2)] {
+            let a = conditioned(600, 80, kappa, 4);
+            let (q, r, probe) = chol_qr_r(a.as_ref(), 2, true, Some(NYSTROM_ORTH_MAX)).unwrap();
+            assert_eq!(probe == 0.0, passes == 2, "κ {kappa:e}");
+            assert!(
+                (matmul(q.as_ref(), r.as_ref()) - &a).norm_max() < 1e-13,
+                "κ {kappa:e}"
+            );
+            let one = chol_qr(a.as_ref(), 1).unwrap();
+            let (dev, probe) = (
+                orthogonality(one.as_ref()),
+                orthogonality_probe(one.as_ref()),
+            );
+            let g = matmul(one.as_ref().transpose(), one.as_ref()) - Mat::<f64>::identity(80, 80);
+            let two_norm = g.singular_values().unwrap()[0];
+            assert!(
+                probe <= two_norm * (1.0 + 1e-6) && probe >= dev / 10.0,
+                "{probe:e} {dev:e}"
+            );
+            if passes == 1 {
+                assert!(dev < 1e-10 && orthogonality(q.as_ref()) < 1e-10);
+            } else {
+                assert!(dev > NYSTROM_ORTH_MAX, "{dev:e}");
+                assert!(orthogonality(q.as_ref()) < 1e-13);
+            }
+            let v = chol_qr(one.as_ref().subcols(0, 50), 1).unwrap();
+            assert!(orthogonality(v.as_ref()) < 1e-13, "κ {kappa:e}");
+        }
     }
 
     /// Up to κ = 10⁶ two Cholesky passes give Householder's Q (same signs) to rounding; one
