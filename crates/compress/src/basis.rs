@@ -1308,11 +1308,14 @@ fn nystrom_block(
             *d += nu * v;
         }
     }
-    let Some((q2, r, probe)) = chol_qr_r(yn.as_ref(), 2, true, Some(NYSTROM_ORTH_MAX)) else {
+    if b == 0 || yn.nrows() < b {
         return Ok(None);
-    };
+    }
     let bn = matmul(q1.transpose(), yn.as_ref());
     let bn = Mat::from_fn(b, b, |i, j| 0.5 * (bn[(i, j)] + bn[(j, i)]));
+    let Some((q2, r, passes, probe)) = chol_qr_r(yn, 2, true, Some(NYSTROM_ORTH_MAX)) else {
+        return Ok(None);
+    };
     let Ok(llt) = bn.llt(Side::Lower) else {
         return Ok(None);
     };
@@ -1321,14 +1324,14 @@ fn nystrom_block(
     faer::linalg::triangular_solve::solve_lower_triangular_in_place(llt.L(), kt.as_mut(), par());
     let m = matmul(kt.as_ref().transpose(), kt.as_ref());
     let mut block = ritz_of(q2, m, nu)?;
-    block.orthonormal = probe <= ORTHONORMAL_PROBE;
-    block.passes = if probe == 0.0 { 2 } else { 1 };
+    block.orthonormal = probe.is_none_or(|p| p <= ORTHONORMAL_PROBE);
+    block.passes = passes;
     Ok(Some(block))
 }
 
 /// How far from orthonormal ([`orthogonality_probe`]) the Nyström step lets its `Q₂` be after
 /// one Cholesky QR pass, skipping the second (a fifth of a fit's `a b²` work; the default
-/// scene's fits, 0.39–1.19 s less subspace iteration in three alternating pairs on the dump,
+/// scene's fits, 0.26–0.48 s less subspace iteration in three alternating pairs on the dump,
 /// with the same N and cost). Its values are then those of `Q₂ M Q₂ᵀ` to a relative
 /// `‖Q₂ᵀQ₂ − I‖`, and its vectors `Q₂ U` orthonormal to the same: both far inside what choosing
 /// N and warm-starting the next fit need. Where the probe is above [`ORTHONORMAL_PROBE`] the
@@ -1791,24 +1794,26 @@ fn condition(a: MatRef<'_, f64>) -> Mat<f64> {
 /// deficient blocks, such as the hard cases' rank-one rows, end here), or when the second
 /// pass is not close to the identity (its factor's diagonal outside [0.9, 1.1]).
 fn chol_qr(a: MatRef<'_, f64>, passes: usize) -> Option<Mat<f64>> {
-    chol_qr_r(a, passes, false, None).map(|(q, _, _)| q)
-}
-
-/// [`chol_qr`], with the upper triangular `R` of `A = Q R` (the product of the passes'
-/// factors `Lᵀ`) where `with_r`, else an empty matrix. With `enough = Some(t)` the passes stop
-/// after the first where [`orthogonality_probe`] puts `Q` within `t` of orthonormal; the
-/// last result is that probe where they stopped early, else 0.
-fn chol_qr_r(
-    a: MatRef<'_, f64>,
-    passes: usize,
-    with_r: bool,
-    enough: Option<f64>,
-) -> Option<(Mat<f64>, Mat<f64>, f64)> {
     if a.ncols() == 0 || a.nrows() < a.ncols() {
         return None;
     }
-    let n = a.ncols();
-    let mut q = a.to_owned();
+    chol_qr_r(a.to_owned(), passes, false, None).map(|(q, ..)| q)
+}
+
+/// [`chol_qr`] on `a` in place (`a` at least as tall as wide, with a column), with the upper
+/// triangular `R` of `A = Q R` (the product of the passes' factors `Lᵀ`) where `with_r`, else
+/// an empty matrix. With `enough = Some(t)` the passes stop after the first where
+/// [`orthogonality_probe`] puts `Q` within `t` of orthonormal. Also returns the passes made
+/// and, where they stopped early, that probe.
+#[expect(clippy::type_complexity, reason = "a private helper's four results")]
+fn chol_qr_r(
+    mut q: Mat<f64>,
+    passes: usize,
+    with_r: bool,
+    enough: Option<f64>,
+) -> Option<(Mat<f64>, Mat<f64>, usize, Option<f64>)> {
+    debug_assert!(q.ncols() > 0 && q.nrows() >= q.ncols());
+    let n = q.ncols();
     let mut r = Mat::<f64>::zeros(0, 0);
     for pass in 0..passes {
         let mut g = Mat::<f64>::zeros(n, n);
@@ -1862,11 +1867,11 @@ fn chol_qr_r(
         if let Some(t) = enough.filter(|_| pass + 1 < passes) {
             let probe = orthogonality_probe(q.as_ref());
             if probe <= t {
-                return Some((q, r, probe));
+                return Some((q, r, pass + 1, Some(probe)));
             }
         }
     }
-    Some((q, r, 0.0))
+    Some((q, r, passes, None))
 }
 
 /// An estimate of `‖QᵀQ − I‖₂` from four fixed ±1 probe vectors `x`: the largest
@@ -2411,8 +2416,13 @@ mod tests {
     fn a_cholesky_qr_stops_at_the_first_pass_that_is_orthonormal_enough() {
         for (kappa, passes) in [(1e2, 1), (3e6, 2)] {
             let a = conditioned(600, 80, kappa, 4);
-            let (q, r, probe) = chol_qr_r(a.as_ref(), 2, true, Some(NYSTROM_ORTH_MAX)).unwrap();
-            assert_eq!(probe == 0.0, passes == 2, "κ {kappa:e}");
+            let (q, r, made, probe) =
+                chol_qr_r(a.clone(), 2, true, Some(NYSTROM_ORTH_MAX)).unwrap();
+            assert_eq!(
+                (made, probe.is_some()),
+                (passes, passes == 1),
+                "κ {kappa:e}"
+            );
             assert!(
                 (matmul(q.as_ref(), r.as_ref()) - &a).norm_max() < 1e-13,
                 "κ {kappa:e}"
