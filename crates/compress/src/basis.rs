@@ -57,7 +57,9 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::linalg::{col_slice, col_slice_mut, gather_rows, map_columns, matmul, par};
-use crate::rows::{fetch_rows, fetch_rows_into};
+use crate::rows::{
+    IndexRun, fetch_rows, fetch_rows_into, gather_runs, index_runs, scatter_runs, sum_squares,
+};
 
 use crate::{CompressError, TransportSource};
 
@@ -178,6 +180,8 @@ enum Fit {
 struct Kept {
     /// The lights with a non-zero entry in some row of the batch, ascending.
     cols: Vec<usize>,
+    /// `cols` as runs of consecutive lights.
+    runs: Vec<IndexRun>,
     /// `rows × cols.len()`, row-major.
     data: Vec<f32>,
     /// The rows of the batch that are held out.
@@ -422,6 +426,7 @@ impl BasisCache {
         fa.clear();
         fa.resize(if gram_rows { fit_idx.len() * a } else { 0 }, 0.0);
         let mut row_norm2 = vec![0.0f64; pixels.len()];
+        let col_runs = index_runs(&cols);
         if a > 0 {
             let mut fa_rows = fa.chunks_mut(a);
             let mut next_fit = fit_idx.iter().peekable();
@@ -437,10 +442,8 @@ impl BasisCache {
                 .zip(fa_of.into_par_iter())
                 .zip(row_norm2.par_iter_mut())
                 .for_each(|(((d, row), f), n2)| {
-                    for (d, &j) in d.iter_mut().zip(&cols) {
-                        *d = row[j];
-                    }
-                    *n2 = d.iter().map(|&x| x as f64 * x as f64).sum();
+                    gather_runs(row, &col_runs, d);
+                    *n2 = sum_squares(d);
                     if let Some(f) = f {
                         for (y, &x) in f.iter_mut().zip(d.iter()) {
                             let v = x * scale;
@@ -485,6 +488,7 @@ impl BasisCache {
             }
             Kept {
                 cols,
+                runs: col_runs,
                 data,
                 hold: hold_idx,
             }
@@ -496,6 +500,7 @@ impl BasisCache {
             }
             Kept {
                 cols,
+                runs: col_runs,
                 data: held,
                 hold: (0..hold_idx.len()).collect(),
             }
@@ -571,15 +576,41 @@ impl BasisCache {
         };
         let k = &self.kept[b as usize];
         let a = k.cols.len();
-        out.fill(0.0);
-        for (&j, &x) in k
-            .cols
-            .iter()
-            .zip(&k.data[r as usize * a..(r as usize + 1) * a])
-        {
-            out[j] = x;
-        }
+        scatter_runs(&k.data[r as usize * a..(r as usize + 1) * a], &k.runs, out);
         true
+    }
+
+    /// The cached row of `pixel` on the lights of `support_runs`, written into `row` (which
+    /// must be zero: only the row's lit runs are written), and its squared norm as
+    /// [`sum_squares`] of the whole row; `None` when the row is not cached.
+    fn kept_on_support(
+        &self,
+        pixel: u32,
+        support_runs: &[IndexRun],
+        l: usize,
+        row: &mut [f32],
+    ) -> Option<f64> {
+        let &(b, r) = self.kept_at.get(&pixel)?;
+        let k = &self.kept[b as usize];
+        let a = k.cols.len();
+        let vals = &k.data[r as usize * a..(r as usize + 1) * a];
+        // The intersection of the batch's runs with the support's, both ascending in light.
+        let (mut i, mut j) = (0, 0);
+        while i < k.runs.len() && j < support_runs.len() {
+            let (x, y) = (k.runs[i], support_runs[j]);
+            let lo = x.from.max(y.from);
+            let hi = (x.from + x.len).min(y.from + y.len);
+            if lo < hi {
+                row[y.at + lo - y.from..y.at + hi - y.from]
+                    .copy_from_slice(&vals[x.at + lo - x.from..x.at + hi - x.from]);
+            }
+            if x.from + x.len <= y.from + y.len {
+                i += 1;
+            } else {
+                j += 1;
+            }
+        }
+        Some(sum_squares_on_runs(vals, &k.runs, l))
     }
 
     /// `H Q` over the held-out batches (`h × b`), for `q` given on the lit lights `support`.
@@ -1751,6 +1782,96 @@ impl TransportSource for CachedRows<'_> {
     }
 }
 
+impl CachedRows<'_> {
+    /// The rows of `pixels` on the lights of `support` (ascending, as its runs
+    /// `support_runs`): row `k` at `t[k s .. (k + 1) s]` (`t` must be zero), and each whole
+    /// row's squared norm
+    /// pushed onto `norm2`, bit for bit as [`sum_squares`] of the full row gives it. A cached
+    /// row goes from its batch's lights to the support directly, where the full row of `l`
+    /// entries (zeroed, scattered, checked for non-finite entries again and read once more
+    /// for its norm and its support) was four passes over 24 KB per row on the default scene;
+    /// the others are fetched from the source (`buf` holds them). Returns the time spent in
+    /// that fetch, which the caller counts as the source's rather than its own.
+    pub(crate) fn rows_on_support(
+        &self,
+        pixels: &[u32],
+        support_runs: &[IndexRun],
+        t: &mut [f32],
+        norm2: &mut Vec<f64>,
+        buf: &mut Vec<f32>,
+    ) -> Result<std::time::Duration, CompressError> {
+        let l = self.inner.lights();
+        let s: usize = support_runs.iter().map(|r| r.len).sum();
+        debug_assert_eq!(t.len(), pixels.len() * s);
+        let first = norm2.len();
+        norm2.resize(first + pixels.len(), 0.0);
+        let mut missing = Vec::new();
+        for (k, &p) in pixels.iter().enumerate() {
+            let row = &mut t[k * s..(k + 1) * s];
+            match self
+                .cache
+                .and_then(|c| c.kept_on_support(p, support_runs, l, row))
+            {
+                Some(n2) => norm2[first + k] = n2,
+                None => missing.push(k),
+            }
+        }
+        if missing.is_empty() {
+            return Ok(std::time::Duration::ZERO);
+        }
+        let wanted: Vec<u32> = missing.iter().map(|&k| pixels[k]).collect();
+        let t0 = Instant::now();
+        fetch_rows_into(self, &wanted, buf)?;
+        let fetching = t0.elapsed();
+        for (row, &k) in buf.chunks_exact(l).zip(&missing) {
+            norm2[first + k] = sum_squares(row);
+            gather_runs(row, support_runs, &mut t[k * s..(k + 1) * s]);
+        }
+        Ok(fetching)
+    }
+}
+
+/// `Σ x²` of a row of `l` entries that is zero outside the lights of `runs` (`vals` on them,
+/// as [`gather_runs`] lays them out), bit for bit as [`sum_squares`] of the whole row: the
+/// same eight lanes by light index (zeros add nothing exactly), each summed in light order,
+/// and the entries past the last multiple of eight summed apart, as there.
+fn sum_squares_on_runs(vals: &[f32], runs: &[IndexRun], l: usize) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let body = l - l % 8;
+    let mut tail = 0.0f64;
+    for r in runs {
+        let (mut j, end) = (r.from, r.from + r.len);
+        let v = &vals[r.at..r.at + r.len];
+        let mut i = 0;
+        // Up to the next multiple of eight, one lane at a time.
+        while j < end && j % 8 != 0 && j < body {
+            acc[j % 8] += v[i] as f64 * v[i] as f64;
+            j += 1;
+            i += 1;
+        }
+        // Whole groups of eight, lane k taking light 8m + k.
+        let whole = (end.min(body).saturating_sub(j)) / 8 * 8;
+        for c in v[i..i + whole].chunks_exact(8) {
+            for (a, &x) in acc.iter_mut().zip(c) {
+                *a += x as f64 * x as f64;
+            }
+        }
+        j += whole;
+        i += whole;
+        while j < end && j < body {
+            acc[j % 8] += v[i] as f64 * v[i] as f64;
+            j += 1;
+            i += 1;
+        }
+        while j < end {
+            tail += v[i] as f64 * v[i] as f64;
+            j += 1;
+            i += 1;
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
 /// The columns `cols` of `m`.
 pub(crate) fn gather_cols(m: MatRef<'_, f64>, cols: &[usize]) -> Mat<f64> {
     Mat::from_fn(m.nrows(), cols.len(), |i, j| m[(i, cols[j])])
@@ -2721,6 +2842,56 @@ mod tests {
             let q = orthonormalise(a.as_ref());
             assert!(q.norm_max().is_finite());
             assert!(orthogonality(q.as_ref()) < 1e-12, "{name}");
+        }
+    }
+
+    /// A cached row served on the basis support ([`CachedRows::rows_on_support`]) is the
+    /// full row gathered, and its squared norm is [`sum_squares`] of the full row to the bit:
+    /// for lit runs that start and end anywhere among the eight lanes and in the tail past the
+    /// last multiple of eight (`l = 75`), entries from 10⁻²⁰ to 10¹⁰, lights the support
+    /// lacks and support lights no row reaches; rows the sample did not take come from the
+    /// source, as they are.
+    #[test]
+    fn rows_on_the_support_are_the_full_rows_gathered_to_the_bit() {
+        let (w, h, l) = (8usize, 6usize, 75usize);
+        let mut rng = Pcg64::seed_from_u64(8);
+        let lit = |p: usize, j: usize| match j {
+            3..9 | 13..=39 | 71..75 => true,
+            41..43 => p.is_multiple_of(3),
+            60..66 => p % 2 == 1,
+            _ => false,
+        };
+        let src = dense(w, h, l, |p, j| {
+            if !lit(p, j) {
+                return 0.0;
+            }
+            let e = rng.random_range(-20.0f32..10.0);
+            rng.random_range(0.5f32..1.0) * 10f32.powf(e)
+        });
+        let active: Vec<u32> = (0..(w * h) as u32).collect();
+        let mut c = BasisCache::new(&active, l, 3);
+        c.grow_to(&src, 20, &|_, _| {}).expect("rows");
+        let cached = c.kept_at.len();
+        assert!(cached > 0 && cached < w * h, "{cached} rows cached");
+        let rows = CachedRows {
+            inner: &src,
+            cache: Some(&c),
+            stash: Default::default(),
+        };
+        // Lights 41 and 42 are off the support; 50–55 are on it but lit by no row.
+        let support: Vec<usize> = (0..l).filter(|j| !(41..43).contains(j)).collect();
+        let runs = index_runs(&support);
+        let s = support.len();
+        let mut t = vec![0.0f32; w * h * s];
+        let mut norm2 = Vec::new();
+        let mut buf = Vec::new();
+        rows.rows_on_support(&active, &runs, &mut t, &mut norm2, &mut buf)
+            .expect("rows");
+        for (p, (got, &n2)) in t.chunks_exact(s).zip(&norm2).enumerate() {
+            let full = &src.t[p * l..(p + 1) * l];
+            let want: Vec<f32> = support.iter().map(|&j| full[j]).collect();
+            assert_eq!(got, want.as_slice(), "pixel {p}");
+            assert_eq!(n2.to_bits(), sum_squares(full).to_bits(), "pixel {p}");
         }
     }
 }

@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::basis::GlobalBasis;
+use crate::basis::{CachedRows, GlobalBasis};
 use crate::linalg::{FactorPath, dimension, gather_rows};
 use crate::rows::{Basis32, Rect, TileX, Timers, active_in, project, project32};
 use crate::{CompressError, TransportSource};
@@ -160,7 +160,7 @@ pub fn p_star_scale_local(n_global: usize, areas: &[f64], mu4: &[f64], r: f64) -
     reason = "the estimate's inputs and its route"
 )]
 pub(crate) fn estimate_mu(
-    source: &dyn TransportSource,
+    source: &CachedRows<'_>,
     basis: &GlobalBasis,
     centres: &[u32],
     max_side: usize,

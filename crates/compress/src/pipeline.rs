@@ -757,7 +757,7 @@ fn longest_first<R: Send, E: Send>(
 /// The bounded-memory pass of the adaptive and fixed-block methods: tiles in parallel, each
 /// projected and factored, only its leaves kept.
 fn streamed(
-    source: &dyn TransportSource,
+    source: &CachedRows<'_>,
     settings: &CompressSettings,
     basis: &GlobalBasis,
     ctx: &BlockCtx<'_>,
@@ -840,7 +840,7 @@ pub(crate) struct Projected {
 }
 
 pub(crate) fn project_all(
-    source: &dyn TransportSource,
+    source: &CachedRows<'_>,
     tile: usize,
     basis: &GlobalBasis,
     timers: &Timers,

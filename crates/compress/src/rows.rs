@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use faer::{Accum, Mat, MatRef};
 
-use crate::basis::{BasisGram, GlobalBasis};
+use crate::basis::{BasisGram, CachedRows, GlobalBasis};
 use crate::linalg::{col_slice, par};
 use crate::{CompressError, TransportSource};
 
@@ -358,7 +358,7 @@ fn add_run_products<T: faer::traits::ComplexField + Copy>(
 
 /// `Σ x²` in f64, in eight interleaved partial sums (one add chain per lane, which the compiler
 /// vectorises; a single running sum waits on each add's latency), added in a fixed order.
-fn sum_squares(x: &[f32]) -> f64 {
+pub(crate) fn sum_squares(x: &[f32]) -> f64 {
     let mut acc = [0.0f64; 8];
     let mut chunks = x.chunks_exact(8);
     for c in &mut chunks {
@@ -372,6 +372,53 @@ fn sum_squares(x: &[f32]) -> f64 {
         .map(|&v| v as f64 * v as f64)
         .sum();
     acc.iter().sum::<f64>() + tail
+}
+
+/// A run of consecutive indices in an ascending index list: `idx[at..at + len]` is
+/// `from..from + len`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct IndexRun {
+    pub from: usize,
+    pub at: usize,
+    pub len: usize,
+}
+
+/// The maximal runs of consecutive values in the ascending `idx`. The lights a batch of rows
+/// or the basis reaches are whole stretches of cube texels (the default scene's 3591 lit
+/// lights are 7 runs, each 2048-row batch's 5 to 8), so a gather or scatter by runs is a few
+/// slice copies per row instead of an indexed load or store per entry.
+pub(crate) fn index_runs(idx: &[usize]) -> Vec<IndexRun> {
+    let mut runs: Vec<IndexRun> = Vec::new();
+    for (at, &j) in idx.iter().enumerate() {
+        match runs.last_mut() {
+            Some(r) if r.from + r.len == j => r.len += 1,
+            _ => runs.push(IndexRun {
+                from: j,
+                at,
+                len: 1,
+            }),
+        }
+    }
+    runs
+}
+
+/// `out[k] = row[idx[k]]` for the index list whose runs are `runs` (`out` as long as it).
+pub(crate) fn gather_runs(row: &[f32], runs: &[IndexRun], out: &mut [f32]) {
+    for r in runs {
+        out[r.at..r.at + r.len].copy_from_slice(&row[r.from..r.from + r.len]);
+    }
+}
+
+/// `row[idx[k]] = vals[k]` for the index list whose runs are `runs`, every other entry of
+/// `row` zero.
+pub(crate) fn scatter_runs(vals: &[f32], runs: &[IndexRun], row: &mut [f32]) {
+    let mut end = 0;
+    for r in runs {
+        row[end..r.from].fill(0.0);
+        row[r.from..r.from + r.len].copy_from_slice(&vals[r.at..r.at + r.len]);
+        end = r.from + r.len;
+    }
+    row[end..].fill(0.0);
 }
 
 /// Zero columns shorter than this between lit ones are multiplied rather than skipped (a
@@ -416,7 +463,7 @@ fn loss2_of(norm2: f64, x: MatRef<'_, f64>, quad: f64) -> f64 {
 /// Fetches and projects one tile: in f64 with its exact global loss, or with `fast` in f32
 /// keeping its rows ([`Basis32`]).
 pub(crate) fn project_tile(
-    source: &dyn TransportSource,
+    source: &CachedRows<'_>,
     rect: Rect,
     basis: &GlobalBasis,
     timers: &Timers,
@@ -460,13 +507,12 @@ pub(crate) fn project_tile(
 /// The f32 route of [`project`]: `X̃ = T V_g` by f32 products on each chunk's rows scaled by a
 /// power of two, the rows kept on the basis support ([`TileRows`]).
 pub(crate) fn project32(
-    source: &dyn TransportSource,
+    source: &CachedRows<'_>,
     pixels: &[u32],
     basis: &GlobalBasis,
     b32: &Basis32,
     timers: &Timers,
 ) -> Result<(TileX, TileRows), CompressError> {
-    let l = source.lights();
     let n = basis.n();
     let support = &basis.support;
     let s = support.len();
@@ -481,25 +527,43 @@ pub(crate) fn project32(
         est: Vec::with_capacity(pixels.len()),
     };
     let mut flops = 0u64;
+    let support_runs = index_runs(support);
+    let mut buf = Vec::new();
     for (c, chunk) in pixels.chunks(CHUNK).enumerate() {
-        let rows = fetch_timed(source, chunk, timers)?;
         let t1 = Instant::now();
         let at = kept.t.len();
-        let mut big = 0.0f32;
-        for row in rows.chunks_exact(l).take(chunk.len()) {
-            kept.norm2.push(sum_squares(row));
-            kept.t.extend(support.iter().map(|&j| row[j]));
-        }
+        kept.t.resize(at + chunk.len() * s, 0.0);
+        let fetching = source.rows_on_support(
+            chunk,
+            &support_runs,
+            &mut kept.t[at..],
+            &mut kept.norm2,
+            &mut buf,
+        )?;
+        timers
+            .rows
+            .fetch_add(fetching.as_nanos() as u64, Ordering::Relaxed);
         let t = &kept.t[at..];
-        for &v in t {
-            big = big.max(v.abs());
-        }
-        let mut any = vec![false; s];
+        // The chunk's largest magnitude and the lights some row reaches, in lanes the
+        // compiler vectorises (one running maximum waits on each comparison's latency).
+        let mut lanes = [0.0f32; 16];
+        let mut reached = vec![0u8; s];
         for row in t.chunks_exact(s) {
-            for (a, &v) in any.iter_mut().zip(row) {
-                *a |= v != 0.0;
+            for (a, &v) in reached.iter_mut().zip(row) {
+                *a |= u8::from(v != 0.0);
+            }
+            let mut parts = row.chunks_exact(16);
+            for part in &mut parts {
+                for (m, &v) in lanes.iter_mut().zip(part) {
+                    *m = m.max(v.abs());
+                }
+            }
+            for (m, &v) in lanes.iter_mut().zip(parts.remainder()) {
+                *m = m.max(v.abs());
             }
         }
+        let big = lanes.iter().fold(0.0f32, |m, &v| m.max(v));
+        let any: Vec<bool> = reached.iter().map(|&a| a != 0).collect();
         let runs = runs_of(&any);
         let width: usize = runs.iter().map(|r| r.1 - r.0).sum();
         // The lit runs side by side, scaled to a largest entry in [½, 1) (see `Basis32`).
@@ -510,13 +574,16 @@ pub(crate) fn project32(
         };
         let scale = 2f32.powi(-exponent);
         let floor = 2f32.powi(-60);
-        let mut t_data = Vec::with_capacity(chunk.len() * width);
-        for row in t.chunks_exact(s) {
+        let mut t_data = vec![0.0f32; chunk.len() * width];
+        // (`max(1)`: a chunk that reaches no light has no runs and an empty `t_data`.)
+        for (row, out) in t.chunks_exact(s).zip(t_data.chunks_exact_mut(width.max(1))) {
+            let mut off = 0;
             for &(a, b) in &runs {
-                t_data.extend(row[a..b].iter().map(|&v| {
+                for (o, &v) in out[off..off + b - a].iter_mut().zip(&row[a..b]) {
                     let v = v * scale;
-                    if v.abs() < floor { 0.0 } else { v }
-                }));
+                    *o = if v.abs() < floor { 0.0 } else { v };
+                }
+                off += b - a;
             }
         }
         let tm = MatRef::from_row_major_slice(&t_data, chunk.len(), width);
@@ -545,7 +612,10 @@ pub(crate) fn project32(
             x_norm2.push(q);
         }
         flops += 2 * (chunk.len() * width * n) as u64;
-        Timers::add(&timers.projection, t1);
+        let own = t1.elapsed().saturating_sub(fetching);
+        timers
+            .projection
+            .fetch_add(own.as_nanos() as u64, Ordering::Relaxed);
     }
     timers.projection_flops.fetch_add(flops, Ordering::Relaxed);
     let x = TileX::Rows {
