@@ -25,6 +25,7 @@
 
 pub mod analysis;
 mod basis;
+mod bf16;
 pub mod checkpoint;
 mod cpca;
 pub mod file;

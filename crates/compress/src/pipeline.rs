@@ -267,7 +267,11 @@ fn compress_once(
     let (basis, fitted) = match saved.as_ref().and_then(|a| a.load_basis(l)) {
         Some(b) => (b, false),
         None => {
-            let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
+            let cache = cache.get_or_insert_with(|| {
+                let mut c = BasisCache::new(&active, l, settings.seed);
+                c.use_bf16(settings.energy_fraction());
+                c
+            });
             // The bar counts sample rows fetched out of the sample being reached (it grows
             // with each doubling of the stability rule).
             let rows_done = |done: usize, total: usize| {

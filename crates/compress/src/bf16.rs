@@ -1,0 +1,205 @@
+//! The sample's Gram update `FᵀF` through bf16 products where the processor has them
+//! (AVX-512 BF16: AMD Zen 4 and later, Intel Cooper Lake and Sapphire Rapids and later).
+//!
+//! `VDPBF16PS` multiplies pairs of bf16 values and adds both products to f32 accumulators: 32
+//! multiply-adds per instruction where an f32 FMA does 16, at the same rate. Measured on this
+//! project's machine (one core, 24 independent accumulators): 112–121 GFLOP/s against 56–61
+//! for f32 FMAs. A 16 × 16 register tile over bf16 pairs of rows ([`syrk_lower`]) computes a
+//! 2048-row batch's Gram on the default scene's 3585 lit lights in 0.076–0.10 s against
+//! 0.14–0.16 s for faer's f32 triangular product, on two threads, packing included.
+//!
+//! Rounding the rows to bf16 (8 significant bits) perturbs each entry by up to 2⁻⁹ of itself,
+//! but the Gram sums 10⁴ such products per entry with errors of both signs: on the default
+//! scene (256², R = 32, numpy on its dense dump) the basis from the bf16-rounded rows' Gram
+//! held the same energy of the true rows as the f64 one, 0.5002 against 0.4999 of ε² left in
+//! the sample at N = 733 and 0.6577 against 0.6574 on the held-out rows, with N = 734 against
+//! 733 chosen on each Gram's own trace. The trace itself is not the rows' energy: rounding to
+//! nearest was biased upwards on those entries (10⁻⁴ of `‖F‖²`, a tenth of the default
+//! tolerance's tail), so N is chosen on the energy of the rounded rows, the trace of the Gram
+//! the Ritz values come from (see `BasisCache::choose`). Every loss the model reports is still
+//! computed from the rows themselves.
+
+/// Whether this processor runs the bf16 route (checked once).
+pub(crate) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bf16")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Columns per panel and register tile: the lanes of one 512-bit register of f32.
+const LANES: usize = 16;
+
+/// `f32` to bf16, rounding to nearest even (the entries are finite).
+fn to_bf16(x: f32) -> u32 {
+    let u = x.to_bits();
+    (u + 0x7FFF + ((u >> 16) & 1)) >> 16
+}
+
+/// The rows of `f` (`k × w`, row-major) as bf16 pairs in panels of [`LANES`] columns: panel
+/// `q` holds, for each pair of rows `t` (rows `2t` and `2t + 1`, the last one alone when `k`
+/// is odd), one 32-bit word per column `16q + i` with row `2t` in its low half and row
+/// `2t + 1` in its high half, the panel's pairs one after another. Columns past `w` and the
+/// missing row of an odd `k` are zero.
+fn pack(f: &[f32], k: usize, w: usize) -> (Vec<u32>, usize) {
+    use rayon::prelude::*;
+    let pairs = k.div_ceil(2);
+    let panels = w.div_ceil(LANES);
+    let mut out = vec![0u32; panels * pairs * LANES];
+    out.par_chunks_mut(pairs * LANES)
+        .enumerate()
+        .for_each(|(q, panel)| {
+            let c0 = q * LANES;
+            let cw = LANES.min(w - c0);
+            for (t, dst) in panel.chunks_exact_mut(LANES).enumerate() {
+                let r0 = &f[2 * t * w + c0..2 * t * w + c0 + cw];
+                if 2 * t + 1 < k {
+                    let r1 = &f[(2 * t + 1) * w + c0..(2 * t + 1) * w + c0 + cw];
+                    for ((d, &a), &b) in dst.iter_mut().zip(r0).zip(r1) {
+                        *d = to_bf16(a) | (to_bf16(b) << 16);
+                    }
+                } else {
+                    for (d, &a) in dst.iter_mut().zip(r0) {
+                        *d = to_bf16(a);
+                    }
+                }
+            }
+        });
+    (out, pairs)
+}
+
+/// The lower triangle of `FᵀF` for the rows `f` (`k × w`, row-major f32, scaled so that no
+/// product leaves the normal range) rounded to bf16, in f32, into `part` (`w × w`,
+/// column-major; entries above the diagonal are left as they were or overwritten). Each
+/// entry sums its `k` products in f32 over pairs of rows, in row order. Parallel over panels
+/// of 16 output columns.
+///
+/// Only call where [`available`] is true.
+pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32]) {
+    use rayon::prelude::*;
+    assert!(available(), "the bf16 route needs AVX-512 BF16");
+    assert_eq!(f.len(), k * w);
+    assert!(part.len() >= w * w);
+    if k == 0 || w == 0 {
+        for j in 0..w {
+            part[j * w + j..(j + 1) * w].fill(0.0);
+        }
+        return;
+    }
+    let (packed, pairs) = pack(f, k, w);
+    let panels = w.div_ceil(LANES);
+    let panel = |q: usize| &packed[q * pairs * LANES..(q + 1) * pairs * LANES];
+    part[..w * w]
+        .par_chunks_mut(LANES * w)
+        .enumerate()
+        .for_each(|(jp, cols)| {
+            let mut tile = [0.0f32; LANES * LANES];
+            let b = panel(jp);
+            let cols_here = LANES.min(w - jp * LANES);
+            for ip in jp..panels {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `available()` (asserted above) says the processor has AVX-512F and
+                // AVX-512 BF16, the features the kernel is compiled for.
+                unsafe {
+                    tile_kernel(panel(ip), b, pairs, &mut tile)
+                };
+                let r0 = ip * LANES;
+                let rows_here = LANES.min(w - r0);
+                for jj in 0..cols_here {
+                    cols[jj * w + r0..jj * w + r0 + rows_here]
+                        .copy_from_slice(&tile[jj * LANES..jj * LANES + rows_here]);
+                }
+            }
+        });
+}
+
+/// `tile[jj · 16 + ii] = Σ_t a[t][ii] · b[t][jj]` over the `pairs` bf16 pairs of two panels
+/// (see [`pack`]): sixteen 512-bit accumulators, one per column of `b`, each holding sixteen
+/// rows of `a`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bf16")]
+fn tile_kernel(a: &[u32], b: &[u32], pairs: usize, tile: &mut [f32; LANES * LANES]) {
+    use std::arch::x86_64::{
+        __m512bh, _mm512_dpbf16_ps, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_ps,
+        _mm512_storeu_ps,
+    };
+    assert!(a.len() >= pairs * LANES && b.len() >= pairs * LANES);
+    let mut acc = [_mm512_setzero_ps(); LANES];
+    for t in 0..pairs {
+        // SAFETY: `a[t·16 .. t·16 + 16]` is in bounds (asserted above); the load is unaligned.
+        let av = unsafe { _mm512_loadu_si512(a.as_ptr().add(t * LANES).cast()) };
+        // SAFETY: 32-bit lanes holding bf16 pairs are what `__m512bh` is.
+        let av: __m512bh = unsafe { std::mem::transmute(av) };
+        let bt = &b[t * LANES..(t + 1) * LANES];
+        for (acc, &bj) in acc.iter_mut().zip(bt) {
+            // SAFETY: as for `av`.
+            let bv: __m512bh = unsafe { std::mem::transmute(_mm512_set1_epi32(bj as i32)) };
+            *acc = _mm512_dpbf16_ps(*acc, av, bv);
+        }
+    }
+    for (jj, acc) in acc.iter().enumerate() {
+        // SAFETY: `tile` has 256 entries; column `jj` is `tile[16 jj .. 16 jj + 16]`.
+        unsafe { _mm512_storeu_ps(tile.as_mut_ptr().add(jj * LANES), *acc) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    /// The bf16 Gram is the exact Gram of the bf16-rounded rows up to its f32 sums: for odd
+    /// and even row counts, widths that are not a multiple of 16 (a partial last panel) and
+    /// entries spanning 10⁻⁶ to 1, its whole lower triangle within the bound of a recursive
+    /// f32 sum of positive terms, `k · 2⁻²⁴` of each entry (the products themselves are exact).
+    #[test]
+    fn the_bf16_gram_is_the_gram_of_the_rounded_rows() {
+        if !available() {
+            eprintln!("no AVX-512 BF16 on this processor: the f32 route serves");
+            return;
+        }
+        let mut rng = Pcg64::seed_from_u64(4);
+        for (k, w) in [(1usize, 1usize), (7, 5), (64, 16), (131, 37), (400, 100)] {
+            let f: Vec<f32> = (0..k * w)
+                .map(|_| rng.random_range(0.5f32..1.0) * 10f32.powf(rng.random_range(-6.0..0.0)))
+                .collect();
+            let mut part = vec![f32::NAN; w * w];
+            syrk_lower(&f, k, w, &mut part);
+            let r: Vec<f64> = f
+                .iter()
+                .map(|&x| f32::from_bits(to_bf16(x) << 16) as f64)
+                .collect();
+            for j in 0..w {
+                for i in j..w {
+                    let want: f64 = (0..k).map(|t| r[t * w + i] * r[t * w + j]).sum();
+                    let got = part[j * w + i] as f64;
+                    assert!(
+                        (got - want).abs() <= k as f64 * 2f64.powi(-24) * want,
+                        "({i}, {j}) of {k} × {w}: {got} against {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Rounding to bf16 is to nearest, ties to even, in the bits the kernel multiplies.
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        let up = f32::from_bits(0x3F80_8001); // just above the midpoint between two bf16
+        assert_eq!(to_bf16(up), 0x3F81);
+        let tie_even = f32::from_bits(0x3F80_8000); // midpoint, even below
+        assert_eq!(to_bf16(tie_even), 0x3F80);
+        let tie_odd = f32::from_bits(0x3F81_8000); // midpoint, odd below
+        assert_eq!(to_bf16(tie_odd), 0x3F82);
+        assert_eq!(to_bf16(1.0), 0x3F80);
+    }
+}
