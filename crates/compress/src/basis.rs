@@ -243,13 +243,6 @@ pub(crate) struct BasisCache {
     pub flops: BasisFlops,
 }
 
-/// The bf16 Gram route ([`crate::bf16`]) serves where the basis may leave at least this
-/// fraction of the sample's energy, `1 − energy` (the default tolerance 0.05 leaves
-/// 1.25·10⁻³): the bf16 rounding of the rows moved the default scene's Gram trace by 10⁻⁴ of
-/// itself, a tenth of that tail, and left the basis's captured energy unchanged to 10⁻⁴ of
-/// the tail. Tighter tolerances keep the f32 route.
-const BF16_MIN_TAIL: f64 = 1e-3;
-
 impl BasisCache {
     /// An empty cache for the active pixels of a source with `lights` lights.
     pub(crate) fn new(active: &[u32], lights: usize, seed: u64) -> BasisCache {
@@ -534,10 +527,11 @@ impl BasisCache {
     }
 
     /// Sends the Gram updates down the bf16 route ([`crate::bf16`]) where the processor has
-    /// it and a basis of `energy` leaves at least [`BF16_MIN_TAIL`] of the energy, else the f32
-    /// route; set before the first rows are added (it only decides the updates after it).
+    /// it and a basis of `energy` leaves at least [`crate::bf16::MIN_TAIL`] of the energy, else
+    /// the f32 route; set before the first rows are added (it only decides the updates after
+    /// it).
     pub(crate) fn use_bf16(&mut self, energy: f64) {
-        self.bf16 = crate::bf16::available() && 1.0 - energy >= BF16_MIN_TAIL;
+        self.bf16 = crate::bf16::serves(1.0 - energy);
     }
 
     /// `‖F‖²` of the fitted rows as the Gram holds them: their squared norms in f64 on the
@@ -2964,7 +2958,7 @@ mod tests {
     /// 6·10⁻⁴ of the first), N within one and the loss of the whole image within 2 % of the
     /// f32 route's, at the default tolerance's energy (N = 31 both, the losses equal to 10⁻⁴);
     /// the f32 route serves where the processor lacks bf16 products or the energy leaves less
-    /// than [`BF16_MIN_TAIL`].
+    /// than [`crate::bf16::MIN_TAIL`].
     #[test]
     fn the_bf16_gram_route_chooses_the_f32_routes_basis() {
         let (w, h, l, k) = (48usize, 48usize, 96usize, 40usize);

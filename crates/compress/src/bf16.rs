@@ -19,6 +19,26 @@
 //! the Ritz values come from (see `BasisCache::choose`). Every loss the model reports is still
 //! computed from the rows themselves.
 
+/// The bf16 Gram route serves where the basis may leave at least this fraction of the
+/// sample's energy, `1 − energy` (the default tolerance 0.05 leaves 1.25·10⁻³): on the default
+/// scene the bf16 rounding of the rows moved the Gram's trace by 10⁻⁴ of itself, a tenth of
+/// that tail, and left the basis's captured energy unchanged to 10⁻⁴ of the tail. Tighter
+/// tolerances keep the f32 route.
+///
+/// (The same products for the tile pass's projection `X̃ = T V` were tried and not kept: they
+/// halved its time, but the model grew, +4.1 % multiply-adds per pixel on the default scene
+/// at 128², R = 16 and +0.8 % on TransmissionTest (−0.5 % on the default scene at 256²,
+/// R = 32). The likely cause, not measured: their rounding, about 2⁻⁹ of each entry of `T`
+/// and `V`, adds noise to each row of `X̃` in proportion to its energy, which on the
+/// brightest pixels is a sizeable part of their share of the budget.)
+pub(crate) const MIN_TAIL: f64 = 1e-3;
+
+/// Whether the bf16 route serves a basis that leaves `tail` of the energy (see
+/// [`MIN_TAIL`]) on this processor.
+pub(crate) fn serves(tail: f64) -> bool {
+    tail >= MIN_TAIL && available()
+}
+
 /// Whether this processor runs the bf16 route (checked once).
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
