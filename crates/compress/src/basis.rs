@@ -237,6 +237,8 @@ pub(crate) struct BasisCache {
     /// Gram's trace ([`BasisCache::fit_energy`]).
     bf16: bool,
     gram_bf16: bool,
+    /// The bf16 route's packed rows, reused from batch to batch (12 MB on the default scene).
+    bf16_packed: Vec<u32>,
     /// Time split.
     pub seconds: BasisSeconds,
     /// Work split.
@@ -276,6 +278,7 @@ impl BasisCache {
             fa_buf: Vec::new(),
             bf16: false,
             gram_bf16: false,
+            bf16_packed: Vec::new(),
             seconds: BasisSeconds::default(),
             flops: BasisFlops::default(),
         }
@@ -477,7 +480,8 @@ impl BasisCache {
                     None => (0..a).collect(),
                 };
                 if self.bf16 {
-                    add_gram_bf16(g.as_mut(), &fa, a, unscale, &at, &mut self.gram_scratch);
+                    let scratch = (&mut self.gram_scratch, &mut self.bf16_packed);
+                    add_gram_bf16(g.as_mut(), &fa, a, unscale, &at, scratch);
                     self.gram_bf16 = true;
                 } else {
                     let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
@@ -697,6 +701,7 @@ impl BasisCache {
         // Not beside the operator copies at the eigen problem's peak.
         self.fetch_buf = Vec::new();
         self.fa_buf = Vec::new();
+        self.bf16_packed = Vec::new();
         let l = self.lights;
         let rows_in_op = if cv {
             self.fit_rows
@@ -1166,7 +1171,7 @@ fn add_gram_bf16(
     w: usize,
     unscale: f64,
     at: &[usize],
-    scratch: &mut Vec<f32>,
+    (scratch, packed): (&mut Vec<f32>, &mut Vec<u32>),
 ) {
     debug_assert_eq!(at.len(), w);
     if scratch.len() < w * w {
@@ -1174,7 +1179,13 @@ fn add_gram_bf16(
     }
     let mut g = g;
     for rows in f.chunks(GRAM_F32_ROWS * w.max(1)) {
-        crate::bf16::syrk_lower(rows, rows.len() / w.max(1), w, &mut scratch[..w * w]);
+        crate::bf16::syrk_lower(
+            rows,
+            rows.len() / w.max(1),
+            w,
+            &mut scratch[..w * w],
+            packed,
+        );
         let part = MatRef::from_column_major_slice(&scratch[..w * w], w, w);
         add_lower_at(g.as_mut(), part, at, |x| x as f64 * unscale);
     }

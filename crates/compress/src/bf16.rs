@@ -67,13 +67,15 @@ fn to_bf16(x: f32) -> u32 {
 /// The rows of `f` (`k × w`, row-major) as bf16 pairs in panels of [`LANES`] columns: panel
 /// `q` holds, for each pair of rows `t` (rows `2t` and `2t + 1`, the last one alone when `k`
 /// is odd), one 32-bit word per column `16q + i` with row `2t` in its low half and row
-/// `2t + 1` in its high half, the panel's pairs one after another. Columns past `w` and the
-/// missing row of an odd `k` are zero.
-fn pack(f: &[f32], k: usize, w: usize) -> (Vec<u32>, usize) {
+/// `2t + 1` in its high half, the panel's pairs one after another, into `out` (resized; a
+/// buffer reused from call to call is not faulted in again). Columns past `w` and the
+/// missing row of an odd `k` are zero. Returns the pairs.
+fn pack(f: &[f32], k: usize, w: usize, out: &mut Vec<u32>) -> usize {
     use rayon::prelude::*;
     let pairs = k.div_ceil(2);
     let panels = w.div_ceil(LANES);
-    let mut out = vec![0u32; panels * pairs * LANES];
+    out.clear();
+    out.resize(panels * pairs * LANES, 0);
     out.par_chunks_mut(pairs * LANES)
         .enumerate()
         .for_each(|(q, panel)| {
@@ -93,17 +95,17 @@ fn pack(f: &[f32], k: usize, w: usize) -> (Vec<u32>, usize) {
                 }
             }
         });
-    (out, pairs)
+    pairs
 }
 
 /// The lower triangle of `FᵀF` for the rows `f` (`k × w`, row-major f32, scaled so that no
 /// product leaves the normal range) rounded to bf16, in f32, into `part` (`w × w`,
 /// column-major; entries above the diagonal are left as they were or overwritten). Each
 /// entry sums its `k` products in f32 over pairs of rows, in row order. Parallel over panels
-/// of 16 output columns.
+/// of 16 output columns. `packed` holds the rows as bf16 pairs (its contents do not matter).
 ///
 /// Only call where [`available`] is true.
-pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32]) {
+pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32], packed: &mut Vec<u32>) {
     use rayon::prelude::*;
     assert!(available(), "the bf16 route needs AVX-512 BF16");
     assert_eq!(f.len(), k * w);
@@ -114,7 +116,8 @@ pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32]) {
         }
         return;
     }
-    let (packed, pairs) = pack(f, k, w);
+    let pairs = pack(f, k, w, packed);
+    let packed = &packed[..];
     let panels = w.div_ceil(LANES);
     let panel = |q: usize| &packed[q * pairs * LANES..(q + 1) * pairs * LANES];
     part[..w * w]
@@ -193,7 +196,7 @@ mod tests {
                 .map(|_| rng.random_range(0.5f32..1.0) * 10f32.powf(rng.random_range(-6.0..0.0)))
                 .collect();
             let mut part = vec![f32::NAN; w * w];
-            syrk_lower(&f, k, w, &mut part);
+            syrk_lower(&f, k, w, &mut part, &mut Vec::new());
             let r: Vec<f64> = f
                 .iter()
                 .map(|&x| f32::from_bits(to_bf16(x) << 16) as f64)
