@@ -1605,7 +1605,8 @@ pub(crate) fn global_basis(
         basis.gram = BasisGram::of(basis.v.as_ref());
         (basis.support, basis.v_support) = GlobalBasis::support_of(basis.v.as_ref());
         // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
-        // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
+        // in-sample loss over every sampled row (optimistic, exact when every row is sampled,
+        // for the rows as the Gram holds them: rounded to bf16 on that route).
         let t0 = Instant::now();
         let b = &basis;
         basis.loss2_est = if cv {
@@ -1854,13 +1855,12 @@ impl TransportSource for CachedRows<'_> {
 impl CachedRows<'_> {
     /// The rows of `pixels` on the lights of `support` (ascending, as its runs
     /// `support_runs`): row `k` at `t[k s .. (k + 1) s]` (`t` must be zero), and each whole
-    /// row's squared norm
-    /// pushed onto `norm2`, bit for bit as [`sum_squares`] of the full row gives it. A cached
-    /// row goes from its batch's lights to the support directly, where the full row of `l`
-    /// entries (zeroed, scattered, checked for non-finite entries again and read once more
-    /// for its norm and its support) was four passes over 24 KB per row on the default scene;
-    /// the others are fetched from the source (`buf` holds them). Returns the time spent in
-    /// that fetch, which the caller counts as the source's rather than its own.
+    /// row's squared norm pushed onto `norm2`, bit for bit as [`sum_squares`] of the full row
+    /// gives it. A cached row goes from its batch's lights to the support directly, where the
+    /// full row of `l` entries (zeroed, scattered, checked for non-finite entries again and
+    /// read once more for its norm and its support) was four passes over 24 KB per row on the
+    /// default scene; the others are fetched from the source (`buf` holds them). Returns the
+    /// time spent in that fetch, which the caller counts as the source's rather than its own.
     pub(crate) fn rows_on_support(
         &self,
         pixels: &[u32],
