@@ -4,9 +4,10 @@
 //! `VDPBF16PS` multiplies pairs of bf16 values and adds both products to f32 accumulators: 32
 //! multiply-adds per instruction where an f32 FMA does 16, at the same rate. Measured on this
 //! project's machine (one core, 24 independent accumulators): 112–121 GFLOP/s against 56–61
-//! for f32 FMAs. A 16 × 16 register tile over bf16 pairs of rows ([`syrk_lower`]) computes a
-//! 2048-row batch's Gram on the default scene's 3585 lit lights in 0.076–0.10 s against
-//! 0.14–0.16 s for faer's f32 triangular product, on two threads, packing included.
+//! for f32 FMAs. A 16 × 16 register tile over bf16 pairs of rows ([`syrk_lower`]) computes the
+//! Gram of a batch of the default scene's shape (its 1638 fitted rows of a 2048-row batch on
+//! 3585 lit lights; timed on synthetic rows) in 0.076–0.10 s against 0.14–0.16 s for faer's
+//! f32 triangular product, on two threads, packing included.
 //!
 //! Rounding the rows to bf16 (8 significant bits) perturbs each entry by up to 2⁻⁹ of itself,
 //! but the Gram sums 10⁴ such products per entry with errors of both signs: on the default
