@@ -15,16 +15,16 @@
 //! held the same energy of the true rows as the f64 one, 0.5002 against 0.4999 of ε² left in
 //! the sample at N = 733 and 0.6577 against 0.6574 on the held-out rows, with N = 734 against
 //! 733 chosen on each Gram's own trace. The trace itself is not the rows' energy: rounding to
-//! nearest was biased upwards on those entries (10⁻⁴ of `‖F‖²`, a tenth of the default
+//! nearest was biased upwards on those entries (10⁻⁴ of `‖F‖²`, under a tenth of the default
 //! tolerance's tail), so N is chosen on the energy of the rounded rows, the trace of the Gram
 //! the Ritz values come from (see `BasisCache::choose`). Every loss the model reports is still
 //! computed from the rows themselves.
 
 /// The bf16 Gram route serves where the basis may leave at least this fraction of the
 /// sample's energy, `1 − energy` (the default tolerance 0.05 leaves 1.25·10⁻³): on the default
-/// scene the bf16 rounding of the rows moved the Gram's trace by 10⁻⁴ of itself, a tenth of
-/// that tail, and left the basis's captured energy unchanged to 10⁻⁴ of the tail. Tighter
-/// tolerances keep the f32 route.
+/// scene the bf16 rounding of the rows moved the Gram's trace by 10⁻⁴ of itself, under a
+/// tenth of that tail, and the basis's captured energy by 6·10⁻⁴ of the tail (0.5002 against
+/// 0.4999 of ε² left in the sample). Tighter tolerances keep the f32 route.
 ///
 /// (The same products for the tile pass's projection `X̃ = T V` were tried and not kept: they
 /// halved its time, but the model grew, +4.1 % multiply-adds per pixel on the default scene
