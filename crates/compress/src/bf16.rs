@@ -65,21 +65,35 @@ fn to_bf16(x: f32) -> u32 {
     (u + 0x7FFF + ((u >> 16) & 1)) >> 16
 }
 
+/// Pairs of rows per segment of a panel whose zero words are skipped as a whole (see
+/// [`syrk_lower`]): 32 rows. Lights below a pixel's horizon or in shadow give exact zeros: on
+/// a 2048-row batch of the default scene (256², R = 32; numpy on its dense dump, rows in their
+/// own order) the tile products then visit 0.816 of the pairs of rows they would (0.823 with
+/// segments of 64 rows, 0.735 with the rows sorted by which lights they reach, not done: it
+/// would change the order of the sums), and the Gram stage on the dump took 2.11–2.15 s
+/// against 2.29–2.34 s in two alternating pairs, for the same model to the bit.
+const SEGMENT: usize = 16;
+
 /// The rows of `f` (`k × w`, row-major) as bf16 pairs in panels of [`LANES`] columns: panel
 /// `q` holds, for each pair of rows `t` (rows `2t` and `2t + 1`, the last one alone when `k`
 /// is odd), one 32-bit word per column `16q + i` with row `2t` in its low half and row
 /// `2t + 1` in its high half, the panel's pairs one after another, into `out` (resized; a
 /// buffer reused from call to call is not faulted in again). Columns past `w` and the
-/// missing row of an odd `k` are zero. Returns the pairs.
-fn pack(f: &[f32], k: usize, w: usize, out: &mut Vec<u32>) -> usize {
+/// missing row of an odd `k` are zero. Into `lit`, one flag per [`SEGMENT`] of each panel's
+/// pairs (panel by panel): whether any of its words is not zero. Returns the pairs.
+fn pack(f: &[f32], k: usize, w: usize, out: &mut Vec<u32>, lit: &mut Vec<bool>) -> usize {
     use rayon::prelude::*;
     let pairs = k.div_ceil(2);
     let panels = w.div_ceil(LANES);
+    let segments = pairs.div_ceil(SEGMENT);
     out.clear();
     out.resize(panels * pairs * LANES, 0);
+    lit.clear();
+    lit.resize(panels * segments, false);
     out.par_chunks_mut(pairs * LANES)
+        .zip(lit.par_chunks_mut(segments))
         .enumerate()
-        .for_each(|(q, panel)| {
+        .for_each(|(q, (panel, lit))| {
             let c0 = q * LANES;
             let cw = LANES.min(w - c0);
             for (t, dst) in panel.chunks_exact_mut(LANES).enumerate() {
@@ -94,19 +108,51 @@ fn pack(f: &[f32], k: usize, w: usize, out: &mut Vec<u32>) -> usize {
                         *d = to_bf16(a);
                     }
                 }
+                // (A word is zero only where both entries round to zero: the rows' entries
+                // are scaled so that none is subnormal, and their signs are kept.)
+                lit[t / SEGMENT] |= dst.iter().any(|&d| d & 0x7FFF_7FFF != 0);
             }
         });
     pairs
 }
 
+/// The runs of pairs `[start, end)` that the tile product of two panels with segment flags
+/// `a` and `b` (see [`pack`]) must visit, in order, into `out`: the segments lit in both,
+/// consecutive ones merged. Every skipped pair holds a zero word in one of the panels, whose
+/// products add exact zeros: the sum is the same, to the bit.
+fn common_runs(a: &[bool], b: &[bool], pairs: usize, out: &mut Vec<(usize, usize)>) {
+    out.clear();
+    for (s, _) in a.iter().zip(b).enumerate().filter(|(_, (x, y))| **x && **y) {
+        let (lo, hi) = (s * SEGMENT, ((s + 1) * SEGMENT).min(pairs));
+        match out.last_mut() {
+            Some(last) if last.1 == lo => last.1 = hi,
+            _ => out.push((lo, hi)),
+        }
+    }
+}
+
 /// The lower triangle of `FᵀF` for the rows `f` (`k × w`, row-major f32, scaled so that no
 /// product leaves the normal range) rounded to bf16, in f32, into `part` (`w × w`,
 /// column-major; entries above the diagonal are left as they were or overwritten). Each
-/// entry sums its `k` products in f32 over pairs of rows, in row order. Parallel over panels
-/// of 16 output columns. `packed` holds the rows as bf16 pairs (its contents do not matter).
+/// entry sums its `k` products in f32 over pairs of rows, in row order, skipping the
+/// [`SEGMENT`]s of pairs that are zero in either of its two panels (exact: they add zeros).
+/// Parallel over panels of 16 output columns. `packed` holds the rows as bf16 pairs (its
+/// contents do not matter).
 ///
 /// Only call where [`available`] is true.
 pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32], packed: &mut Vec<u32>) {
+    syrk_lower_skipping(f, k, w, part, packed, true);
+}
+
+/// [`syrk_lower`], with the zero segments skipped only where `skip` (the tests compare both).
+fn syrk_lower_skipping(
+    f: &[f32],
+    k: usize,
+    w: usize,
+    part: &mut [f32],
+    packed: &mut Vec<u32>,
+    skip: bool,
+) {
     use rayon::prelude::*;
     assert!(available(), "the bf16 route needs AVX-512 BF16");
     assert_eq!(f.len(), k * w);
@@ -117,23 +163,33 @@ pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32], packed
         }
         return;
     }
-    let pairs = pack(f, k, w, packed);
-    let packed = &packed[..];
+    let mut lit = Vec::new();
+    let pairs = pack(f, k, w, packed, &mut lit);
+    let (packed, lit) = (&packed[..], &lit[..]);
     let panels = w.div_ceil(LANES);
+    let segments = pairs.div_ceil(SEGMENT);
     let panel = |q: usize| &packed[q * pairs * LANES..(q + 1) * pairs * LANES];
+    let flags = |q: usize| &lit[q * segments..(q + 1) * segments];
     part[..w * w]
         .par_chunks_mut(LANES * w)
         .enumerate()
         .for_each(|(jp, cols)| {
             let mut tile = [0.0f32; LANES * LANES];
+            let mut runs = Vec::with_capacity(segments);
             let b = panel(jp);
             let cols_here = LANES.min(w - jp * LANES);
             for ip in jp..panels {
+                if skip {
+                    common_runs(flags(ip), flags(jp), pairs, &mut runs);
+                } else {
+                    runs.clear();
+                    runs.push((0, pairs));
+                }
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: `available()` (asserted above) says the processor has AVX-512F and
                 // AVX-512 BF16, the features the kernel is compiled for.
                 unsafe {
-                    tile_kernel(panel(ip), b, pairs, &mut tile)
+                    tile_kernel(panel(ip), b, &runs, &mut tile)
                 };
                 let r0 = ip * LANES;
                 let rows_here = LANES.min(w - r0);
@@ -145,28 +201,32 @@ pub(crate) fn syrk_lower(f: &[f32], k: usize, w: usize, part: &mut [f32], packed
         });
 }
 
-/// `tile[jj · 16 + ii] = Σ_t a[t][ii] · b[t][jj]` over the `pairs` bf16 pairs of two panels
-/// (see [`pack`]): sixteen 512-bit accumulators, one per column of `b`, each holding sixteen
-/// rows of `a`.
+/// `tile[jj · 16 + ii] = Σ_t a[t][ii] · b[t][jj]` over the bf16 pairs `t` of two panels (see
+/// [`pack`]) in the ascending runs `[start, end)` of `runs`, in order: sixteen 512-bit
+/// accumulators, one per column of `b`, each holding sixteen rows of `a`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bf16")]
-fn tile_kernel(a: &[u32], b: &[u32], pairs: usize, tile: &mut [f32; LANES * LANES]) {
+fn tile_kernel(a: &[u32], b: &[u32], runs: &[(usize, usize)], tile: &mut [f32; LANES * LANES]) {
     use std::arch::x86_64::{
         __m512bh, _mm512_dpbf16_ps, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_ps,
         _mm512_storeu_ps,
     };
+    let pairs = runs.last().map_or(0, |r| r.1);
     assert!(a.len() >= pairs * LANES && b.len() >= pairs * LANES);
     let mut acc = [_mm512_setzero_ps(); LANES];
-    for t in 0..pairs {
-        // SAFETY: `a[t·16 .. t·16 + 16]` is in bounds (asserted above); the load is unaligned.
-        let av = unsafe { _mm512_loadu_si512(a.as_ptr().add(t * LANES).cast()) };
-        // SAFETY: 32-bit lanes holding bf16 pairs are what `__m512bh` is.
-        let av: __m512bh = unsafe { std::mem::transmute(av) };
-        let bt = &b[t * LANES..(t + 1) * LANES];
-        for (acc, &bj) in acc.iter_mut().zip(bt) {
-            // SAFETY: as for `av`.
-            let bv: __m512bh = unsafe { std::mem::transmute(_mm512_set1_epi32(bj as i32)) };
-            *acc = _mm512_dpbf16_ps(*acc, av, bv);
+    for &(lo, hi) in runs {
+        for t in lo..hi {
+            // SAFETY: `a[t·16 .. t·16 + 16]` is in bounds (asserted above: the runs ascend);
+            // the load is unaligned.
+            let av = unsafe { _mm512_loadu_si512(a.as_ptr().add(t * LANES).cast()) };
+            // SAFETY: 32-bit lanes holding bf16 pairs are what `__m512bh` is.
+            let av: __m512bh = unsafe { std::mem::transmute(av) };
+            let bt = &b[t * LANES..(t + 1) * LANES];
+            for (acc, &bj) in acc.iter_mut().zip(bt) {
+                // SAFETY: as for `av`.
+                let bv: __m512bh = unsafe { std::mem::transmute(_mm512_set1_epi32(bj as i32)) };
+                *acc = _mm512_dpbf16_ps(*acc, av, bv);
+            }
         }
     }
     for (jj, acc) in acc.iter().enumerate() {
@@ -213,6 +273,72 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Skipping the segments of pairs that are zero in either panel changes no bit of the Gram:
+    /// rows whose panels are zero in runs that start and end inside segments, across segment
+    /// boundaries and over whole segments, a segment lit in odd rows only, an odd row count (a last pair of one row),
+    /// a partial last panel, negative entries and negative zeros; and a batch that reaches no
+    /// light in some panels at all. Also checks that some segments were skipped.
+    #[test]
+    fn skipping_zero_segments_changes_no_bit() {
+        if !available() {
+            eprintln!("no AVX-512 BF16 on this processor: the f32 route serves");
+            return;
+        }
+        let mut rng = Pcg64::seed_from_u64(11);
+        for (k, w) in [(5usize, 20usize), (97, 37), (301, 70), (1000, 129)] {
+            let mut f = vec![0.0f32; k * w];
+            for r in 0..k {
+                for c in 0..w {
+                    let panel = c / LANES;
+                    // Panel 1 is lit only in rows 40..90 and 250..260; panel 2 only in the odd
+                    // rows of 64..96 (one segment whose pairs are lit in their second row
+                    // alone); panel 3 never; every other panel in rows whose band of 23
+                    // differs from the panel's parity.
+                    let lit = match panel {
+                        1 => (40..90).contains(&r) || (250..260).contains(&r),
+                        2 => !r.is_multiple_of(2) && (64..96).contains(&r),
+                        3 => false,
+                        _ => (r / 23 + panel).is_multiple_of(2),
+                    };
+                    f[r * w + c] = if lit {
+                        rng.random_range(-1.0f32..1.0) * 10f32.powf(rng.random_range(-6.0..0.0))
+                    } else if rng.random_range(0..4) == 0 {
+                        -0.0
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            let mut skipped = vec![f32::NAN; w * w];
+            let mut full = vec![f32::NAN; w * w];
+            syrk_lower_skipping(&f, k, w, &mut skipped, &mut Vec::new(), true);
+            syrk_lower_skipping(&f, k, w, &mut full, &mut Vec::new(), false);
+            for j in 0..w {
+                for i in j..w {
+                    let (a, b) = (skipped[j * w + i], full[j * w + i]);
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "({i}, {j}) of {k} × {w}: {a} against {b}"
+                    );
+                }
+            }
+            let (mut packed, mut lit) = (Vec::new(), Vec::new());
+            pack(&f, k, w, &mut packed, &mut lit);
+            assert!(
+                k < 2 * SEGMENT || lit.iter().any(|&x| !x),
+                "{k} × {w}: nothing skipped"
+            );
+        }
+        // Every flag of an all-zero batch is clear, and its Gram is zero.
+        let (mut packed, mut lit) = (Vec::new(), Vec::new());
+        pack(&[0.0; 64 * 40], 64, 40, &mut packed, &mut lit);
+        assert!(lit.iter().all(|&x| !x));
+        let mut part = vec![f32::NAN; 40 * 40];
+        syrk_lower(&[0.0; 64 * 40], 64, 40, &mut part, &mut Vec::new());
+        assert!((0..40).all(|j| (j..40).all(|i| part[j * 40 + i] == 0.0)));
     }
 
     /// Rounding to bf16 is to nearest, ties to even, in the bits the kernel multiplies.
