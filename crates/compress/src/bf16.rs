@@ -70,8 +70,11 @@ fn to_bf16(x: f32) -> u32 {
 /// a 2048-row batch of the default scene (256², R = 32; numpy on its dense dump, rows in their
 /// own order) the tile products then visit 0.816 of the pairs of rows they would (0.823 with
 /// segments of 64 rows, 0.735 with the rows sorted by which lights they reach, not done: it
-/// would change the order of the sums), and the Gram stage on the dump took 2.11–2.15 s
-/// against 2.29–2.34 s in two alternating pairs, for the same model to the bit.
+/// would change the order of the sums). Timed on one batch of the dump (its 1638 fitted rows
+/// on 3567 lights, 0.851 of the pairs visited), 30 alternating calls each: on one thread a
+/// median of 0.185 s against 0.212 s without the skipping (fastest 0.113 against 0.153); on
+/// two threads the medians were within the noise (0.100 against 0.101 s). The model is the
+/// same to the bit.
 const SEGMENT: usize = 16;
 
 /// The rows of `f` (`k × w`, row-major) as bf16 pairs in panels of [`LANES`] columns: panel
