@@ -118,6 +118,31 @@ pub(crate) fn fix_parallelism() {
     faer::set_global_parallelism(par());
 }
 
+/// The lower triangle of the Gram matrix `X Xᵀ` of `x`'s rows, or with `cols` `XᵀX` of its
+/// columns, the upper triangle zero: what the symmetric eigen solvers read (`Side::Lower`),
+/// in half the flops of the whole product. On the default scene (256², R = 32, its dense
+/// dump, timers added for the measurement) the quadtree's and μ estimate's Gram products took
+/// 0.51 thread-seconds in one run against 0.73 in two runs of the whole product, for the same
+/// model to the bit.
+pub(crate) fn gram_lower(x: MatRef<'_, f64>, cols: bool) -> Mat<f64> {
+    use faer::linalg::matmul::triangular::{self, BlockStructure};
+    let x = if cols { x.transpose() } else { x };
+    let m = x.nrows();
+    let mut c = Mat::<f64>::zeros(m, m);
+    triangular::matmul(
+        c.as_mut(),
+        BlockStructure::TriangularLower,
+        Accum::Replace,
+        x,
+        BlockStructure::Rectangular,
+        x.transpose(),
+        BlockStructure::Rectangular,
+        1.0,
+        par_for(m, x.ncols(), m),
+    );
+    c
+}
+
 /// `A · B` in f64.
 pub(crate) fn matmul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let mut c = Mat::<f64>::zeros(a.nrows(), b.ncols());
@@ -160,7 +185,7 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     // Scale to unit max entry so the Gram matrix neither overflows nor underflows.
     let scale = x.norm_max();
     let xs = divided(x, scale);
-    let g = matmul(xs.as_ref(), xs.as_ref().transpose());
+    let g = gram_lower(xs.as_ref(), false);
     let evd = gram_eigen(&g)?;
     let vecs = evd.U();
     // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones). Summed
@@ -311,7 +336,7 @@ pub(crate) fn factor_leading(x: MatRef<'_, f64>, floor: f64) -> Result<Spectrum,
     }
     let scale = x.norm_max();
     let xs = divided(x, scale);
-    let g = matmul(xs.as_ref().transpose(), xs.as_ref());
+    let g = gram_lower(xs.as_ref(), true);
     let evd = g
         .self_adjoint_eigen(Side::Lower)
         .map_err(|_| CompressError::Factorization {
@@ -381,11 +406,7 @@ pub(crate) fn energies(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
         return Ok(vec![0.0; p.min(n)]);
     }
     let xs = divided(x, scale);
-    let g = if p <= n {
-        matmul(xs.as_ref(), xs.as_ref().transpose())
-    } else {
-        matmul(xs.as_ref().transpose(), xs.as_ref())
-    };
+    let g = gram_lower(xs.as_ref(), p > n);
     Ok(descending_eigenvalues(g.as_ref(), "Gram eigenvalues")?
         .into_iter()
         .map(|l| l.max(0.0) * scale * scale)
