@@ -1760,6 +1760,9 @@ pub(crate) struct CachedRows<'a> {
     pub stash: RowStash,
 }
 
+/// Rows per source call of [`CachedRows::prefetch`].
+const PREFETCH_CHUNK: usize = 128;
+
 /// Unsampled rows traced for the μ estimate (its patches around sample points: ≈ 760
 /// rows of the default scene), kept until the pass over the tiles asks for them once more, so that they
 /// are traced once. While `keeping`, traced rows are kept and kept ones are copied; after it,
@@ -1853,6 +1856,52 @@ impl TransportSource for CachedRows<'_> {
 }
 
 impl CachedRows<'_> {
+    /// Traces, once each, the rows of `pixels` that neither the sample's cache nor the stash
+    /// holds, and puts them in the stash (which must be keeping, [`RowStash::keep`]), in
+    /// chunks of [`PREFETCH_CHUNK`] fetched in parallel, each chunk's time inside the source
+    /// added to `rows` (summed over threads, as the other fetches). Callers that then ask
+    /// for overlapping sets of rows from several threads at once (the μ estimate's patches
+    /// around nearby centres) find them all here: without it, two of them could both miss a
+    /// row and trace it twice.
+    pub(crate) fn prefetch(
+        &self,
+        pixels: &[u32],
+        rows: &std::sync::atomic::AtomicU64,
+    ) -> Result<(), CompressError> {
+        let Some(cache) = self.cache else {
+            return Ok(());
+        };
+        let l = self.inner.lights();
+        let wanted: Vec<u32> = {
+            let kept = self.stash.rows();
+            let mut seen = std::collections::HashSet::new();
+            pixels
+                .iter()
+                .copied()
+                .filter(|p| !cache.kept_at.contains_key(p) && !kept.contains_key(p))
+                .filter(|&p| seen.insert(p))
+                .collect()
+        };
+        // Every chunk's result, in order: the error reported is the first chunk's that failed,
+        // whatever the schedule.
+        let fetched: Vec<Result<(), CompressError>> = wanted
+            .par_chunks(PREFETCH_CHUNK)
+            .map(|chunk| {
+                let t0 = Instant::now();
+                let mut buf = Vec::new();
+                let fetched = fetch_rows_into(self.inner, chunk, &mut buf);
+                crate::rows::Timers::add(rows, t0);
+                fetched?;
+                let mut kept = self.stash.rows();
+                for (&p, row) in chunk.iter().zip(buf.chunks_exact(l)) {
+                    kept.insert(p, row.to_vec());
+                }
+                Ok(())
+            })
+            .collect();
+        fetched.into_iter().collect()
+    }
+
     /// The rows of `pixels` on the lights of `support` (ascending, as its runs
     /// `support_runs`): row `k` at `t[k s .. (k + 1) s]` (`t` must be zero), and each whole
     /// row's squared norm pushed onto `norm2`, bit for bit as [`sum_squares`] of the full row

@@ -190,15 +190,21 @@ pub(crate) fn estimate_mu(
     // eigenvalue problems (a 733² one for the default scene's 32 × 32 patch) barely are.
     // Results in centre order, so neither the estimate nor which error is reported (the first
     // centre's that failed) depends on the schedule.
+    let patches: Vec<Vec<u32>> = centres
+        .iter()
+        .map(|&c| active_in(source, clip(c % w, c / w, max_side as u32)))
+        .collect();
+    // The patches overlap where centres are close: their rows are traced once, up front (a
+    // failing row is reported as the first one of the patches in centre order that fails).
+    source.prefetch(&patches.concat(), &timers.rows)?;
     let per_centre = centres
         .par_iter()
-        .map(|&c| -> Result<_, CompressError> {
+        .zip(&patches)
+        .map(|(&c, pixels)| -> Result<_, CompressError> {
             let (cx, cy) = (c % w, c / w);
-            let outer = clip(cx, cy, max_side as u32);
-            let pixels = active_in(source, outer);
             let x = match &b32 {
-                Some(b32) => project32(source, &pixels, basis, b32, timers)?.0,
-                None => TileX::Columns(project(source, &pixels, basis, timers)?.0),
+                Some(b32) => project32(source, pixels, basis, b32, timers)?.0,
+                None => TileX::Columns(project(source, pixels, basis, timers)?.0),
             };
             let x = x.view();
             let mut pts = Vec::new();

@@ -210,7 +210,10 @@ fn meets_tolerance_exactly(src: &DenseSource, m: &compress::Model, r: &compress:
 
 /// The rows the global basis sampled are kept and served to the pass over the tiles, and so
 /// are the unsampled rows the μ estimate's patches traced, so the source (the bake, in the
-/// app) traces every active row exactly once.
+/// app) traces every active row exactly once. The patches (32 × 32 on a 48 × 48 image)
+/// overlap, and a source that takes 20 ms per call holds each centre's fetch long enough for
+/// another centre to ask for the same rows meanwhile: they must still be traced once (they
+/// were twice, now and then, before the μ estimate fetched its patches' rows up front).
 #[test]
 fn every_row_is_fetched_once() -> anyhow::Result<()> {
     let src = common::structured(48, 48, 4, 40.0);
@@ -220,7 +223,10 @@ fn every_row_is_fetched_once() -> anyhow::Result<()> {
         (512, 4, Method::Adaptive),
         (512, 4, Method::Global),
     ] {
-        let counting = common::Counting::new(&src);
+        let counting = common::Counting {
+            delay: std::time::Duration::from_millis(20),
+            ..common::Counting::new(&src)
+        };
         let s = CompressSettings {
             mu_centres,
             method,

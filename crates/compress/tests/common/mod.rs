@@ -138,6 +138,9 @@ pub(crate) fn orthonormality_defect(m: &Model) -> f64 {
 pub(crate) struct Counting<'a> {
     pub(crate) inner: &'a DenseSource,
     pub(crate) fetched: std::sync::Mutex<Vec<u32>>,
+    /// How long each `rows` call takes at least, as a tracer's would: it holds concurrent
+    /// callers inside the source long enough for any race between them to show.
+    pub(crate) delay: std::time::Duration,
 }
 
 impl<'a> Counting<'a> {
@@ -145,6 +148,7 @@ impl<'a> Counting<'a> {
         Counting {
             inner,
             fetched: std::sync::Mutex::new(vec![0; inner.width * inner.height]),
+            delay: std::time::Duration::ZERO,
         }
     }
 
@@ -178,6 +182,7 @@ impl TransportSource for Counting<'_> {
             f[p as usize] += 1;
         }
         drop(f);
+        std::thread::sleep(self.delay);
         self.inner.rows(pixels, out)
     }
 }
