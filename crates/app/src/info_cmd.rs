@@ -83,6 +83,43 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
     })
 }
 
+/// Where a compression's time went (its report's `seconds`, as `relight bake --json` gives
+/// them), or `None` for a model written without them: the global basis's stages summed over
+/// the sample sizes it fitted, then the μ estimate and the pass over the tiles as wall times,
+/// that pass's parts summed over threads. The rows are traced inside the compression (the
+/// sample's while the basis is fitted, the rest in the tile pass), so both lines hold bake time.
+fn time_split(report: &Value) -> Option<String> {
+    let t = &report["seconds"];
+    let g = &t["global_basis_split"];
+    let f = |v: &Value| v.as_f64();
+    let sizes = report["n_by_sample"].as_array().map_or(0, Vec::len);
+    let mut s = format!(
+        "\ntime: sample rows {:.1} s, Gram {:.1} s, subspace iteration {:.1} s, choosing N {:.1} s \
+         ({sizes} sample size{}), μ estimate {:.1} s",
+        f(&g["rows"])?,
+        f(&g["gram"])?,
+        f(&g["eigen"])?,
+        f(&g["choose"])?,
+        if sizes == 1 { "" } else { "s" },
+        f(&t["mu_estimate"])?,
+    );
+    let tiles = f(&t["tiles"])?;
+    if tiles > 0.0 {
+        s.push_str(&format!(
+            ", tile pass {tiles:.1} s (its rows {:.1}, projection {:.1}, blocks {:.1} thread-s)",
+            f(&t["rows"])?,
+            f(&t["projection"])?,
+            f(&t["blocks"])?,
+        ));
+    }
+    let clustering = f(&t["clustering"])?;
+    if clustering > 0.0 {
+        s.push_str(&format!(", clustering {clustering:.1} s"));
+    }
+    s.push_str(&format!(", total {:.1} s", f(&t["total"])?));
+    Some(s)
+}
+
 /// Human-readable description of a model.
 pub(crate) fn describe(model: &compress::Model) -> String {
     let meta = meta(model);
@@ -133,6 +170,9 @@ pub(crate) fn describe(model: &compress::Model) -> String {
                 .map_or("—".to_string(), |k| k.to_string()),
         ));
     }
+    if let Some(t) = time_split(&meta["report"]) {
+        s.push_str(&t);
+    }
     s.push_str("\neffect plan (what the scene calls for, and what it cost to bake):");
     if let Some(list) = meta["effects"].as_array() {
         for e in list {
@@ -151,4 +191,41 @@ pub(crate) fn describe(model: &compress::Model) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The time line gives every stage of a report's `seconds`, the tile pass only where one
+    /// ran and the clustering only where it did; a model written without them has no line.
+    #[test]
+    fn the_time_line_gives_each_stage_or_nothing() {
+        let report = json!({
+            "n_by_sample": [[4096, 457], [16384, 698], [32768, 734]],
+            "seconds": {
+                "global_basis_split": { "rows": 8.04, "gram": 1.42, "eigen": 2.81, "choose": 0.4 },
+                "mu_estimate": 0.52, "tiles": 5.6, "rows": 4.8, "projection": 3.1,
+                "blocks": 3.7, "clustering": 0.0, "total": 19.04,
+            },
+        });
+        let line = time_split(&report).expect("a report with seconds");
+        assert_eq!(
+            line,
+            "\ntime: sample rows 8.0 s, Gram 1.4 s, subspace iteration 2.8 s, choosing N 0.4 s \
+             (3 sample sizes), μ estimate 0.5 s, tile pass 5.6 s (its rows 4.8, projection 3.1, \
+             blocks 3.7 thread-s), total 19.0 s"
+        );
+        let mut cpca = report.clone();
+        cpca["seconds"]["tiles"] = json!(0.0);
+        cpca["seconds"]["clustering"] = json!(0.26);
+        cpca["n_by_sample"] = json!([[512, 40]]);
+        let line = time_split(&cpca).expect("a report with seconds");
+        assert!(line.contains("(1 sample size), μ estimate 0.5 s, clustering 0.3 s, total"));
+        assert!(!line.contains("tile pass"), "{line}");
+        assert_eq!(time_split(&json!({})), None);
+        let mut partial = report;
+        partial["seconds"]["global_basis_split"] = json!({});
+        assert_eq!(time_split(&partial), None);
+    }
 }
