@@ -1497,10 +1497,21 @@ impl Warm {
         };
         let m = m.as_ref().map_or(self.q.as_ref(), |m| m.as_ref());
         if to == self.support.as_slice() {
-            m.to_owned()
-        } else {
-            gather_rows(scatter_rows(m, &self.support, l).as_ref(), to)
+            return m.to_owned();
         }
+        // Row `i` of the start is the fit's row for light `to[i]`, or zero for a light the fit
+        // did not reach: copied column by column in parallel (through an `l`-row scatter, the
+        // default scene's 32768-row fit took 0.04–0.08 s of serial copies here).
+        let mut from = vec![usize::MAX; l];
+        for (k, &light) in self.support.iter().enumerate() {
+            from[light] = k;
+        }
+        map_columns(m, to.len(), true, |_, src, dst| {
+            for (d, &light) in dst.iter_mut().zip(to) {
+                let k = from[light];
+                *d = if k == usize::MAX { 0.0 } else { src[k] };
+            }
+        })
     }
 }
 
