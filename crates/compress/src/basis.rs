@@ -1500,8 +1500,9 @@ impl Warm {
             return m.to_owned();
         }
         // Row `i` of the start is the fit's row for light `to[i]`, or zero for a light the fit
-        // did not reach: copied column by column in parallel (through an `l`-row scatter, the
-        // default scene's 32768-row fit took 0.04–0.08 s of serial copies here).
+        // did not reach: copied column by column in parallel (through an `l`-row scatter and
+        // serial copies, the default scene's two warm fits took 0.04–0.08 s each here in
+        // instrumented runs, 0.004 and 0.03 s now).
         let mut from = vec![usize::MAX; l];
         for (k, &light) in self.support.iter().enumerate() {
             from[light] = k;
