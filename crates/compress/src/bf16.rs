@@ -244,14 +244,21 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
 
+    /// Whether the kernel can run here; says so where it cannot (the f32 route then serves).
+    fn here() -> bool {
+        if !available() {
+            eprintln!("no AVX-512 BF16 on this processor: the f32 route serves");
+        }
+        available()
+    }
+
     /// The bf16 Gram is the exact Gram of the bf16-rounded rows up to its f32 sums: for odd
     /// and even row counts, widths that are not a multiple of 16 (a partial last panel) and
     /// entries spanning 10⁻⁶ to 1, its whole lower triangle within the bound of a recursive
     /// f32 sum of positive terms, `k · 2⁻²⁴` of each entry (the products themselves are exact).
     #[test]
     fn the_bf16_gram_is_the_gram_of_the_rounded_rows() {
-        if !available() {
-            eprintln!("no AVX-512 BF16 on this processor: the f32 route serves");
+        if !here() {
             return;
         }
         let mut rng = Pcg64::seed_from_u64(4);
@@ -280,13 +287,13 @@ mod tests {
 
     /// Skipping the segments of pairs that are zero in either panel changes no bit of the Gram:
     /// rows whose panels are zero in runs that start and end inside segments, across segment
-    /// boundaries and over whole segments, a segment lit in odd rows only, an odd row count (a last pair of one row),
-    /// a partial last panel, negative entries and negative zeros; and a batch that reaches no
-    /// light in some panels at all. Also checks that some segments were skipped.
+    /// boundaries and over whole segments, a segment lit in odd rows only, an odd row count (a
+    /// last pair of one row), a partial last panel, negative entries and negative zeros; and a
+    /// batch that reaches no light in some panels at all. Also checks that some segments were
+    /// skipped.
     #[test]
     fn skipping_zero_segments_changes_no_bit() {
-        if !available() {
-            eprintln!("no AVX-512 BF16 on this processor: the f32 route serves");
+        if !here() {
             return;
         }
         let mut rng = Pcg64::seed_from_u64(11);
