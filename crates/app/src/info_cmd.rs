@@ -87,7 +87,8 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
 /// them), or `None` for a model written without them: the global basis's stages summed over
 /// the sample sizes it fitted, then the μ estimate and the pass over the tiles as wall times,
 /// that pass's parts summed over threads. The rows are traced inside the compression (the
-/// sample's while the basis is fitted, the rest in the tile pass), so both lines hold bake time.
+/// sample's while the basis is fitted, the rest in the tile pass), so "sample rows" and the
+/// tile pass's "rows" are the bake's time.
 fn time_split(report: &Value) -> Option<String> {
     let t = &report["seconds"];
     let g = &t["global_basis_split"];

@@ -1501,7 +1501,7 @@ impl Warm {
         }
         // Row `i` of the start is the fit's row for light `to[i]`, or zero for a light the fit
         // did not reach: copied column by column in parallel (through an `l`-row scatter and
-        // serial copies, the default scene's two warm fits took 0.04–0.08 s each here in
+        // serial copies, the default scene's two warm fits took 0.015–0.08 s each here in
         // instrumented runs, 0.004 and 0.03 s now).
         let mut from = vec![usize::MAX; l];
         for (k, &light) in self.support.iter().enumerate() {

@@ -214,13 +214,13 @@ fn tile_kernel(a: &[u32], b: &[u32], runs: &[(usize, usize)], tile: &mut [f32; L
         __m512bh, _mm512_dpbf16_ps, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_ps,
         _mm512_storeu_ps,
     };
-    let pairs = runs.last().map_or(0, |r| r.1);
+    let pairs = runs.iter().map(|r| r.1).max().unwrap_or(0);
     assert!(a.len() >= pairs * LANES && b.len() >= pairs * LANES);
     let mut acc = [_mm512_setzero_ps(); LANES];
     for &(lo, hi) in runs {
         for t in lo..hi {
-            // SAFETY: `a[t·16 .. t·16 + 16]` is in bounds (asserted above: the runs ascend);
-            // the load is unaligned.
+            // SAFETY: `a[t·16 .. t·16 + 16]` is in bounds (asserted above for every run's
+            // end); the load is unaligned.
             let av = unsafe { _mm512_loadu_si512(a.as_ptr().add(t * LANES).cast()) };
             // SAFETY: 32-bit lanes holding bf16 pairs are what `__m512bh` is.
             let av: __m512bh = unsafe { std::mem::transmute(av) };
