@@ -125,7 +125,7 @@ fn pack(f: &[f32], k: usize, w: usize, out: &mut Vec<u32>, lit: &mut Vec<bool>) 
 /// products add exact zeros: the sum is the same, to the bit.
 fn common_runs(a: &[bool], b: &[bool], pairs: usize, out: &mut Vec<(usize, usize)>) {
     out.clear();
-    for (s, _) in a.iter().zip(b).enumerate().filter(|(_, (x, y))| **x && **y) {
+    for s in (0..a.len().min(b.len())).filter(|&s| a[s] && b[s]) {
         let (lo, hi) = (s * SEGMENT, ((s + 1) * SEGMENT).min(pairs));
         match out.last_mut() {
             Some(last) if last.1 == lo => last.1 = hi,
