@@ -23,6 +23,7 @@
 //! S_i V_iᵀ` (`n_i × N`) and exactly `n_i` singular values (descending), so the renderer can
 //! truncate a block to its first `k ≤ n_i` vectors at run time.
 
+pub mod accuracy;
 pub mod analysis;
 mod basis;
 mod bf16;

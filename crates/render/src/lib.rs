@@ -19,6 +19,7 @@ pub mod env;
 pub mod error;
 pub mod gpu;
 pub mod output;
+pub mod probes;
 pub mod relighter;
 pub mod shaders;
 pub mod tonemap;
