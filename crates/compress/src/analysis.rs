@@ -1,8 +1,11 @@
 //! Analysis data for `relight analyze` (DESIGN §5.6): dimensionality versus patch area
 //! (paper Figs. 5, 7), cost versus block size and cluster count (Fig. 9a, b), and the flatland
-//! model of §2.1 (Toeplitz eigenvalues versus the truncated DFT of eq. 8, Fig. 4).
+//! model of §2.1 (Toeplitz eigenvalues versus the truncated DFT of eq. 8, Fig. 4), and in
+//! [`sphere`] its 3D step of §2.2 (cap eigenvalues versus Legendre coefficients, Fig. 6).
 //!
 //! Everything here is a pure function of its inputs; plotting is the caller's business.
+
+pub mod sphere;
 
 use std::f64::consts::PI;
 
