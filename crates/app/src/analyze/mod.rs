@@ -3,8 +3,14 @@
 //! 9) reproduced on the model's own scene. Every plot is a PNG with a CSV beside it, listed in
 //! `index.html`; `summary.json` holds the headline numbers.
 
+mod accuracy;
+mod compression;
+mod dimensionality;
+mod figure;
+mod flatland;
+mod patch_cost;
 mod plot;
-mod sweep;
+mod resolution;
 
 use std::path::{Path, PathBuf};
 
@@ -164,19 +170,18 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             settings.cube
         );
     }
-    let study = sweep::study_resolutions(&args.resolutions, args.quick);
-    if let Some(&r) = study
-        .iter()
-        .find(|&&r| r < sweep::MIN_STUDY_SIDE || (!args.force && r > sweep::MAX_STUDY_SIDE))
-    {
+    let study = resolution::study_resolutions(&args.resolutions, args.quick);
+    if let Some(&r) = study.iter().find(|&&r| {
+        r < resolution::MIN_STUDY_SIDE || (!args.force && r > resolution::MAX_STUDY_SIDE)
+    }) {
         bail!(
             "--resolutions {r}: the cost-versus-resolution study re-bakes each side, which is \
              meant for sides from {} to {} (pass --force for larger ones)",
-            sweep::MIN_STUDY_SIDE,
-            sweep::MAX_STUDY_SIDE
+            resolution::MIN_STUDY_SIDE,
+            resolution::MAX_STUDY_SIDE
         );
     }
-    let study_cube = sweep::study_cube(args.scaling_cube, settings.cube);
+    let study_cube = resolution::study_cube(args.scaling_cube, settings.cube);
     if study_cube == 0 || (!args.force && study_cube > MAX_CUBE) {
         bail!("--scaling-cube {study_cube}: expected 1 to {MAX_CUBE} (--force for more)");
     }
@@ -266,9 +271,9 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     let mut figures: Vec<(String, String)> = Vec::new();
 
     say("accuracy versus time sweep".into());
-    sweep::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
+    accuracy::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
     say("cost versus patch size".into());
-    sweep::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
+    patch_cost::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
     say(format!(
         "cost versus resolution at {} (R = {study_cube})",
         study
@@ -277,11 +282,11 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     ));
-    sweep::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
+    resolution::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
     say("dimensionality versus patch area".into());
-    sweep::dimensionality(&sc, out, &mut summary, &mut figures)?;
+    dimensionality::dimensionality(&sc, out, &mut summary, &mut figures)?;
     say("flatland".into());
-    sweep::flatland(out, &mut summary, &mut figures)?;
+    flatland::flatland(out, &mut summary, &mut figures)?;
 
     summary["seconds"] = json!(t0.elapsed().as_secs_f64());
     std::fs::write(
