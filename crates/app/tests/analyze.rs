@@ -1,7 +1,7 @@
 //! `relight analyze --quick` end to end on a tiny default-scene model (32², R = 8; the
 //! resolution study at 32² and 64², re-baked at R = 4): the CSVs parse, the Pareto fronts are
-//! monotone and undominated, the flatland curves agree, the resolution-scaling ratio is reported
-//! beside its prediction, every plot is a real PNG.
+//! monotone and undominated, the flatland and spherical-cap curves agree, the resolution-scaling
+//! ratio is reported beside its prediction, every plot is a real PNG.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -102,7 +102,7 @@ fn num(row: &HashMap<String, String>, key: &str) -> f64 {
         .unwrap_or_else(|_| panic!("{key} = {:?} is not a number", row[key]))
 }
 
-const STEMS: [&str; 10] = [
+const STEMS: [&str; 12] = [
     "accuracy_time",
     "accuracy_cost",
     "cost_blocks",
@@ -113,6 +113,8 @@ const STEMS: [&str; 10] = [
     "dimensionality",
     "flatland_spectrum",
     "flatland_dimensionality",
+    "sh_spectrum",
+    "sh_scale",
 ];
 
 #[test]
@@ -252,6 +254,60 @@ fn flatland_eigenvalues_agree_with_the_dft() {
         "{s50:?} vs {s200:?}"
     );
     assert!(s50.last() > s50.first());
+}
+
+#[test]
+fn cap_eigenvalues_follow_the_stretched_coefficients() {
+    let (_, rows) = csv("sh_spectrum.csv");
+    let mut betas: Vec<f64> = rows.iter().map(|r| num(r, "beta")).collect();
+    betas.dedup();
+    assert_eq!(betas.len(), 2, "β = π/4 and π/2");
+    for beta in betas {
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| num(r, "beta") == beta)
+            .map(|r| (num(r, "eigenvalue_m0"), num(r, "coefficient")))
+            .collect();
+        // The tolerances of the unit test: the leading values within 5 %, every other l within
+        // 2 % of λ_0, the 0.1 % bandwidths within one degree.
+        let l0 = pts[0].0;
+        assert!(
+            (pts[0].1 / l0 - 1.0).abs() < 0.05,
+            "β = {beta}: {:?}",
+            pts[0]
+        );
+        let worst = pts[1..]
+            .iter()
+            .map(|(e, c)| (e - c).abs())
+            .fold(0.0, f64::max)
+            / l0;
+        assert!(worst < 0.02, "β = {beta}: max |λ_l − c_l| / λ_0 = {worst}");
+        let bandwidth = |sel: fn(&(f64, f64)) -> f64| {
+            pts.iter()
+                .take_while(|p| sel(p) >= 1e-3 * sel(&pts[0]))
+                .count()
+        };
+        let (be, bc) = (bandwidth(|p| p.0), bandwidth(|p| p.1));
+        assert!(be.abs_diff(bc) <= 1, "β = {beta}: bandwidths {be} vs {bc}");
+    }
+
+    let (_, rows) = csv("sh_scale.csv");
+    let s200: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| num(r, "s") == 200.0)
+        .map(|r| (num(r, "G_2l"), num(r, "quarter_G_prime_l")))
+        .collect();
+    let g0 = s200[0].0;
+    let high: Vec<f64> = s200[20..]
+        .iter()
+        .take_while(|p| p.0 >= 1e-12 * g0)
+        .map(|p| p.1 / p.0)
+        .collect();
+    assert!(high.len() >= 10, "{} degrees from l = 20", high.len());
+    assert!(
+        high.iter().all(|r| (1.0 / 1.5..1.5).contains(r)),
+        "¼G′_l / G_2l for l ≥ 20: {high:?}"
+    );
 }
 
 #[test]

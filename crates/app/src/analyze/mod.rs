@@ -1,7 +1,8 @@
 //! `relight analyze`: what accuracy costs in time (the sweep of tolerances × methods against the
-//! uncompressed product), and the paper's analysis figures (Mahajan et al. 2007, Figs. 4, 5, 7,
-//! 9) reproduced on the model's own scene. Every plot is a PNG with a CSV beside it, listed in
-//! `index.html`; `summary.json` holds the headline numbers.
+//! uncompressed product), and the paper's analysis figures (Mahajan et al. 2007, Figs. 4–7, 9)
+//! reproduced on the model's own scene or, for the theory of §2, on its model lobes. Every plot
+//! is a PNG with a CSV beside it, listed in `index.html`; `summary.json` holds the headline
+//! numbers.
 
 mod accuracy;
 mod compression;
@@ -11,6 +12,7 @@ mod flatland;
 mod patch_cost;
 mod plot;
 mod resolution;
+mod sphere;
 
 use std::path::{Path, PathBuf};
 
@@ -287,6 +289,8 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     dimensionality::dimensionality(&sc, out, &mut summary, &mut figures)?;
     say("flatland".into());
     flatland::flatland(out, &mut summary, &mut figures)?;
+    say("sphere".into());
+    sphere::sphere(out, &mut summary, &mut figures)?;
 
     summary["seconds"] = json!(t0.elapsed().as_secs_f64());
     std::fs::write(
