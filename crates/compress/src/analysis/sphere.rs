@@ -39,8 +39,8 @@ pub enum SphereError {
 /// `h(θ) P_l(cos θ) sin θ` is analytic in θ and oscillates at most at the frequency
 /// `ω = l + 1 + ω_h`, `ω_h` that of `h` (`s` for the lobe `cos^s θ`, at most `8√s` for `g`);
 /// Gauss–Legendre needs about π/2 nodes per wavelength, `ω θ_max / 4` nodes in all: 512 nodes
-/// resolve `ω ≤ 650` on `[0, π]`, twice what the plots need (`l ≤ 200`, `s ≤ 800`). The unit
-/// tests hold 512 against 1024 nodes.
+/// resolve `ω ≤ 650` on `[0, π]`, against `ω ≈ 175` in the report (`l ≤ 60`, `s ≤ 200`) and
+/// `ω ≈ 430` in the unit test that holds 512 against 1024 nodes (`l ≤ 200`, `s = 800`).
 pub const LEGENDRE_NODES: usize = 512;
 
 /// Gauss–Legendre nodes (descending) and weights on `[−1, 1]`: Newton's method on `P_n` from
@@ -119,14 +119,16 @@ fn legendre_coefficients_with(
 #[derive(Clone, Debug)]
 pub struct PhongLobe {
     s: f64,
-    /// `f_0 … f_L`: `f_l / f_0 ≈ exp(−l(l+1)/2s)`, below `e^{−32}` past `L = ⌈8√s⌉`.
+    /// `f_0 … f_L`, `L = ⌈8√s⌉`: `f_l / f_0 ≈ exp(−l(l+1)/2s)` until the algebraic tail of the
+    /// clamp at `x = 0` takes over; past `L` both are below `10⁻¹³` for
+    /// `s ≥` [`Self::MIN_EXPONENT`].
     f: Vec<f64>,
 }
 
 impl PhongLobe {
-    /// Smallest exponent accepted: at `s = 8` the algebraic tail of `f_l` from the clamp at
-    /// `x = 0` is still below `10⁻¹³ f_0` at `L`.
-    pub const MIN_EXPONENT: f64 = 8.0;
+    /// Smallest exponent accepted: the clamp's tail past `L` is `2·10⁻¹⁴ f_0` at `s = 20` and
+    /// grows fast below (`10⁻⁸` at `s = 8`), by the closed form `∫₀¹ xˢ P_l(x) dx`.
+    pub const MIN_EXPONENT: f64 = 20.0;
 
     /// The lobe of exponent `s`, its coefficients by quadrature over its support `θ ≤ π/2`.
     pub fn new(s: f64) -> Result<Self, SphereError> {
@@ -136,11 +138,6 @@ impl PhongLobe {
         let bandwidth = (8.0 * s.sqrt()).ceil() as usize;
         let f = legendre_coefficients(|t| t.cos().powf(s), FRAC_PI_2, bandwidth);
         Ok(Self { s, f })
-    }
-
-    /// The exponent `s`.
-    pub fn exponent(&self) -> f64 {
-        self.s
     }
 
     /// The degree `L` past which `f_l` is taken as zero.
@@ -419,7 +416,7 @@ mod tests {
 
     #[test]
     fn the_azimuthal_blocks_hold_the_spectrum_of_the_dense_m() {
-        let lobe = PhongLobe::new(8.0).unwrap();
+        let lobe = PhongLobe::new(20.0).unwrap();
         let (beta, rings, bandwidth) = (1.0, 5, 6);
         let grid = CapGrid::new(beta, rings, bandwidth);
         let n_phi = grid.n_phi;
@@ -503,7 +500,10 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_refused() {
-        assert!(matches!(PhongLobe::new(1.0), Err(SphereError::Exponent(_))));
+        assert!(matches!(
+            PhongLobe::new(10.0),
+            Err(SphereError::Exponent(_))
+        ));
         assert!(matches!(
             PhongLobe::new(f64::NAN),
             Err(SphereError::Exponent(_))
