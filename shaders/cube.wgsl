@@ -1,5 +1,5 @@
 // Shared by light.wgsl and pixels.wgsl (prepended to them): the frame uniform and the cube-map
-// geometry of bake::cubemap. Faces +X −X +Y −Y +Z −Z; texel j = face·R² + v·R + u; face
+// geometry of the cubemap crate. Faces +X −X +Y −Y +Z −Z; texel j = face·R² + v·R + u; face
 // coordinates (s, t) ∈ [−1, 1] in the OpenGL/Vulkan cube-map convention.
 
 // Per-frame uniform (96 bytes); mirrors `FrameUniform` in relighter.rs field by field.
@@ -47,7 +47,7 @@ struct FaceCoord {
     t: f32,
 }
 
-// Twin of bake::cubemap::direction_to_face, without branches (SIMD lanes on different faces
+// Twin of cubemap::direction_to_face, without branches (SIMD lanes on different faces
 // take no divergent paths): the same comparisons pick the major axis, and s and t are the same
 // quotients, so the results are bit for bit those of the branching form.
 fn direction_to_face(d: vec3<f32>) -> FaceCoord {
@@ -64,7 +64,7 @@ fn direction_to_face(d: vec3<f32>) -> FaceCoord {
     return FaceCoord(face, sn / ma, tn / ma);
 }
 
-// Twin of bake::cubemap::face_direction (unnormalised).
+// Twin of cubemap::face_direction (unnormalised).
 fn face_direction(face: u32, s: f32, t: f32) -> vec3<f32> {
     switch face {
         case 0u: { return vec3<f32>(1.0, -t, -s); }

@@ -1,7 +1,7 @@
 //! The baker: BVH, camera, G-buffer and effect plan, made once; transport rows `T(x, ·)`
 //! traced on demand for any set of pixels, in parallel, counting rays and time per effect.
 //!
-//! # Transport (DESIGN §4)
+//! # Transport (docs/design.md §4)
 //!
 //! For a camera sample hitting `x` with shading normal `n`:
 //!
@@ -27,11 +27,11 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
+use cubemap::Cubemap;
 use glam::Vec3A;
 use rayon::prelude::*;
 
 use crate::camera::{AUTO_FOV_DEG, Camera, CameraSpec};
-use crate::cubemap::Cubemap;
 use crate::error::BakeError;
 use crate::gbuffer::{self, CameraSample, GBuffer, strata};
 use crate::material::{Shading, max_exponent};
@@ -45,7 +45,7 @@ use interreflection::pilot_indirect;
 
 const INV_PI: f32 = 1.0 / std::f32::consts::PI;
 
-/// What one effect cost, for `--json` (DESIGN §9).
+/// What one effect cost, for `--json` (docs/design.md §9).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct EffectReport {
     /// `"shadows"`, `"glossy"` or `"interreflection"`.

@@ -1,8 +1,8 @@
 //! Light-transport baking for relight: scenes (glTF 2.0 or the built-in default), the cubemap
 //! light domain, the effect plan, and transport rows `T(x, ·)` traced with obvhs.
 //!
-//! See DESIGN §3–4. Rows are produced on demand for any set of pixels, so `compress` can stream
-//! them tile by tile without the whole matrix ever being held in memory.
+//! See docs/design.md §3–4. Rows are produced on demand for any set of pixels, so `compress`
+//! can stream them tile by tile without the whole matrix ever being held in memory.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), bake::BakeError> {
@@ -19,11 +19,10 @@
 //! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`], [`mod@default_scene`],
 //! [`camera`], [`material`] (the metallic-roughness → Lambert + Phong mapping), [`plan`] (effects
 //! on demand), [`baker`] (G-buffer and transport rows, the interreflection estimator),
-//! [`cubemap`] (the light domain), [`settings`], [`error`].
+//! [`settings`], [`error`]; the light domain is the [`cubemap`] crate, re-exported.
 
 pub mod baker;
 pub mod camera;
-pub mod cubemap;
 pub mod default_scene;
 pub mod error;
 mod gbuffer;
@@ -35,9 +34,10 @@ pub mod settings;
 mod simd_state;
 mod trace;
 
+/// The light domain, re-exported so that bake's users name one crate.
+pub use ::cubemap::{self, Cubemap};
 pub use baker::{Baker, EffectReport, available_memory, memory_estimate};
 pub use camera::CameraSpec;
-pub use cubemap::Cubemap;
 pub use default_scene::default_scene;
 pub use error::BakeError;
 pub use gbuffer::GBuffer;

@@ -5,8 +5,8 @@
 //! `B_x = a_x ⊙ Σ_{k<k_i} U_i[x, k] c_i[k]` for surface pixels and `L(Rᵀ v_x)` for pixels that
 //! see the environment. Model values are read as stored (f32) and everything else is f64.
 
-use bake::cubemap::Cubemap;
 use compress::Model;
+use cubemap::Cubemap;
 use glam::{DMat3, DVec3};
 
 use crate::FrameParams;

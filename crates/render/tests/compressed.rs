@@ -4,8 +4,8 @@
 
 mod common;
 
-use bake::cubemap::Cubemap;
 use compress::{CompressSettings, DenseSource, Method, compress};
+use cubemap::Cubemap;
 use glam::DVec3;
 use render::env::sky_environment_with_res;
 use render::{FrameParams, Relighter, SkyParams, cpu};

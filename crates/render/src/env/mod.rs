@@ -17,7 +17,7 @@
 //!
 //! *Cross* (width : height = 4 : 3, face edge `F = W/4`): a horizontal cross of tiles
 //! (in tile units, column, row) +Y (1, 0); −X (0, 1), +Z (1, 1), +X (2, 1), −Z (3, 1);
-//! −Y (1, 2). Each tile holds its face in the orientation of [`bake::cubemap`]: tile pixel
+//! −Y (1, 2). Each tile holds its face in the orientation of [`cubemap`]: tile pixel
 //! (`u` right, `v` down) is texel `(face, v, u)`.
 //!
 //! # Rotation
@@ -30,7 +30,7 @@
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
-use bake::cubemap::{Cubemap, direction_to_face, face_direction};
+use cubemap::{Cubemap, direction_to_face, face_direction};
 use glam::{DMat3, DVec3};
 
 use crate::error::RenderError;
@@ -244,10 +244,10 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                 )));
             }
             // A header may declare far more pixels than the file can hold: exr then allocates
-            // and fills the whole image before it finds the data missing (a 542-byte file took
-            // 1.8 GB and 1 s, found by `cargo fuzz`). No EXR compression packs more than a few
-            // hundred RGB pixels into a byte (deflate's limit is 1032:1, 6 bytes a pixel at
-            // half precision), so refuse more than MAX_PIXELS_PER_BYTE.
+            // and fills the whole image before it finds the data missing (gigabytes for a file
+            // of a few hundred bytes, `fuzz/regressions/env_exr`). No EXR compression packs more
+            // than a few hundred RGB pixels into a byte (deflate's limit is 1032:1, 6 bytes a
+            // pixel at half precision), so refuse more than MAX_PIXELS_PER_BYTE.
             let declared: u64 = meta
                 .headers
                 .iter()
@@ -261,7 +261,7 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
                 )));
             }
             // exr 1.74's DWA decoder allocates whatever size a section header declares (an
-            // abort on a damaged file, found by `cargo fuzz`): refuse DWAA/DWAB before decoding.
+            // abort on a damaged file): refuse DWAA/DWAB before decoding.
             if let Some(h) = meta.headers.iter().find(|h| {
                 matches!(
                     h.compression,
@@ -319,7 +319,7 @@ pub fn decode_env_image(bytes: &[u8], path: &Path) -> Result<EnvImage, RenderErr
 
 /// exr's `first_valid_layer()` with the check exr 1.74 leaves to a debug assertion: the blocks
 /// it decodes are chosen by the offset table of the chosen layer, but a damaged multi-part file
-/// can point that table at a chunk of another part (found by `cargo fuzz`, a 1963-byte file).
+/// can point that table at a chunk of another part (`fuzz/regressions/env_exr`).
 /// exr then panics in debug builds and, in release builds, decodes the chunk with the wrong
 /// header. Here such a chunk is an error.
 struct CheckedLayer<L>(L);
@@ -833,8 +833,8 @@ mod tests {
 
     #[test]
     fn exr_with_a_huge_data_window_is_refused_before_allocating() {
-        // Found with the `env_exr` fuzz target on a damaged seed (fuzz/README.md): a data
-        // window of 2³⁰ × 8 pixels in a 600-byte file made the loader allocate 103 GB and abort.
+        // A damaged seed of the `env_exr` fuzz target: a data window of 2³⁰ × 8 pixels in a
+        // 600-byte file, which would need 103 GB, is refused from the header.
         let mut bytes = exr_bytes("huge.exr");
         let tag = b"dataWindow\0box2i\0";
         let at = bytes

@@ -1,9 +1,9 @@
 //! The built-in procedural sky: a smooth dome and ground with a sun disc whose energy is kept
-//! exactly (DESIGN: with no `--env`, nothing needs downloading).
+//! exactly; it is the light when no `--env` is given, so nothing needs downloading.
 
 use std::f64::consts::PI;
 
-use bake::cubemap::Cubemap;
+use cubemap::Cubemap;
 use glam::DVec3;
 
 use super::{DEFAULT_ENV_RES, Environment, Splat};

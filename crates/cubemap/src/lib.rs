@@ -1,4 +1,4 @@
-//! The light domain: a cubemap of `l = 6 R²` texels with exact solid angles (DESIGN §3).
+//! The light domain: a cubemap of `l = 6 R²` texels with exact solid angles (docs/design.md §3).
 //!
 //! Faces are ordered +X, −X, +Y, −Y, +Z, −Z; each face has `R × R` texels, row `v` (0 at the
 //! top of the face) and column `u`. The light index of texel `(face, v, u)` is
