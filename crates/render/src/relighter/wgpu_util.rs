@@ -6,6 +6,29 @@ use std::sync::mpsc;
 use super::GPU_TIMEOUT;
 use crate::error::RenderError;
 
+/// The size limits every upload is checked against.
+#[derive(Clone, Copy)]
+pub(super) struct Limits {
+    /// Bytes of one storage binding (and of one buffer).
+    pub(super) bind: u64,
+    /// Floats of one `W` or `U` chunk: float offsets inside a chunk are u32.
+    pub(super) chunk_floats: usize,
+}
+
+impl Limits {
+    /// The limits of `device`.
+    pub(super) fn of(device: &wgpu::Device) -> Self {
+        let limits = device.limits();
+        let bind = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        Self {
+            bind,
+            chunk_floats: (bind / 4).min(u32::MAX as u64) as usize,
+        }
+    }
+}
+
 pub(super) fn too_large(what: impl Into<String>, bytes: u64, limit: u64) -> RenderError {
     RenderError::TooLarge {
         what: what.into(),
