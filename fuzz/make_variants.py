@@ -72,7 +72,7 @@ def variants(data: bytes, kind: str):
             ("flipped", b"+Y 2 +X 4"),
         ]:
             yield name, head + b"\n\n" + dims + b"\n" + rest
-        # Header lines seen in the real maps of ../shared/data (see SOURCES.md).
+        # Header lines seen in the real maps of assets/envmaps (see assets/LICENSES.md).
         quirks = b"\nGAMMA=1\nPRIMARIES=0 0 0 0 0 0 0 0\nEXPOSURE=1.0\n# a comment"
         yield "quirks", head + quirks + b"\n\n" + body
     elif kind == "exr":

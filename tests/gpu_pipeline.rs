@@ -3,7 +3,7 @@
 //!
 //! These tests fail when no adapter is found, unless `RELIGHT_NO_GPU=1` says there is no GPU.
 
-use relight_tests::{data_dir, model_of};
+use relight_tests::{assets_dir, model_of};
 
 fn params(yaw: f32) -> render::FrameParams {
     render::FrameParams {
@@ -56,9 +56,9 @@ fn gpu_matches_cpu_twin_on_a_real_scene_with_a_real_env_map() -> anyhow::Result<
     if render::gpu_tests_disabled() {
         return Ok(());
     }
-    let scene = bake::load_scene(&data_dir().join("scenes/TransmissionTest.glb"))?;
+    let scene = bake::load_scene(&assets_dir().join("scenes/TransmissionTest.glb"))?;
     let (model, _) = model_of(&scene, 48, 8)?;
-    let env = render::load_environment(&data_dir().join("envmaps/spiaggia_di_mondello_1k.hdr"))?;
+    let env = render::load_environment(&assets_dir().join("envmaps/spiaggia_di_mondello_1k.hdr"))?;
     let e = gpu_vs_cpu(&model, &env, &params(-75.0))?;
     assert!(e <= 1e-4, "max |GPU − CPU| = {e:e} of the peak");
     Ok(())
@@ -80,7 +80,7 @@ fn compressed_render_is_within_the_tolerance_of_t_times_l() -> anyhow::Result<()
         .sum::<f64>()
         .sqrt();
     for env_name in ["studio_small_03_1k.hdr", "potsdamer_platz_1k.hdr"] {
-        let env = render::load_environment(&data_dir().join("envmaps").join(env_name))?;
+        let env = render::load_environment(&assets_dir().join("envmaps").join(env_name))?;
         let p = params(45.0);
         let light = env.project(&cube, p.rotation());
         let img = render::cpu::render(&model, &env, &p)?;

@@ -2,15 +2,15 @@
 
 use std::path::PathBuf;
 
-/// `shared/data` beside the repository (scenes and environment maps with their licences).
+/// The repository's `assets/` folder: `scenes/` and `envmaps/`, with their licences.
 ///
 /// # Panics
 /// When the folder is missing: these tests need the real data and must not silently pass.
-pub fn data_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+pub fn assets_dir() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
     assert!(
-        dir.join("SOURCES.md").is_file(),
-        "test data not found at {} (the repository expects ../shared/data beside it)",
+        dir.join("LICENSES.md").is_file(),
+        "test data not found at {} (the repository's assets/ folder)",
         dir.display()
     );
     dir

@@ -1,7 +1,7 @@
 //! bake → compress on real scenes: the compressed model against the uncompressed T it came from.
 
 use compress::{CompressSettings, Method};
-use relight_tests::{bake_dense, data_dir, reconstruct, rel_frobenius, small};
+use relight_tests::{assets_dir, bake_dense, reconstruct, rel_frobenius, small};
 
 fn no_progress(_: compress::Progress) {}
 
@@ -40,7 +40,7 @@ fn default_scene_meets_every_tolerance() -> anyhow::Result<()> {
 
 #[test]
 fn real_scene_meets_every_tolerance() -> anyhow::Result<()> {
-    let scene = bake::load_scene(&data_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
+    let scene = bake::load_scene(&assets_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
     check_tolerances(&scene, 40, 8)
 }
 
@@ -141,6 +141,6 @@ fn adaptive_is_near_the_minimum_on_the_default_scene() -> anyhow::Result<()> {
 
 #[test]
 fn adaptive_is_near_the_minimum_on_a_real_scene() -> anyhow::Result<()> {
-    let scene = bake::load_scene(&data_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
+    let scene = bake::load_scene(&assets_dir().join("scenes/Suzanne/Suzanne.gltf"))?;
     adaptive_beats_sweeps(&scene, 64, 8)
 }

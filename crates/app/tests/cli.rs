@@ -1,5 +1,5 @@
-//! The `relight` binary end to end: bake → info → render, the `--json` keys of DESIGN §9, and
-//! clear errors on bad input.
+//! The `relight` binary end to end: bake → info → render, the `--json` keys of docs/design.md
+//! §9, and clear errors on bad input.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -42,7 +42,7 @@ fn tmp(name: &str) -> PathBuf {
 
 fn data(rel: &str) -> String {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data")
+        .join("../../assets")
         .join(rel);
     assert!(p.exists(), "test data {} missing", p.display());
     p.display().to_string()

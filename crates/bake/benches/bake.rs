@@ -7,28 +7,9 @@
 //! runs once and prints the headline figure (set `BAKE_BENCH_QUICK=1` to skip it;
 //! `BAKE_BENCH_THREADS_ONLY=1` stops after the thread comparison).
 //!
-//! Measured with `cargo bench -p bake --bench bake` on the project's 2-core Debian machine,
-//! 2026-12-14, while other engineers' builds shared the cores (load average 4–5; a second run at
-//! load 7 gave about half of every throughput below, with the same ratios):
-//!
-//! | what | result |
-//! |---|---|
-//! | full default bake 256², R = 32 (headline) | 14.5 s, 1.33·10⁸ rays, 9.1 Mrays/s |
-//! | bare obvhs occlusion loop, same rays | 12.8 s, 10.4 Mrays/s (bake overhead 12 %) |
-//! | default, one 32² tile: rows / bare loop | 271 ms / 250 ms: 11.6 / 12.6 Mrays/s (8 %) |
-//! | 1 vs 2 threads, 4 tiles | equal CPU per ray (78.7 / 77.1 ns, later 95.4 / 88.2, 87.4 / 88.2) |
-//! | | but wall speedup only 1.10–1.35×: at load 3–7 the scheduler gave the 2-thread run about |
-//! | | one core (its CPU seconds ≈ its wall seconds), so ≥ 1.8× could not be shown here |
-//! | MetalRoughSpheres (1.04 M tris), 32² tile | rows 710 ms, bare 721 ms: 3.4 Mrays/s both |
-//! | default, one 32² tile after a dirty upper vector state (2026-12-20, two runs each) | 224 and 188 ms against 210 and 234 ms clean; with the per-pixel `vzeroupper` removed, 309 and 278 against 216 and 248 ms (1.12–1.43×); inside `relight bake` it took tracing from 13.8–18.1 to 8.2–12.2 s (five alternating rounds) |
-//!
-//! Peak RSS (`cargo run --release -p bake --example bake_mem -- RES 16`, whole image in 32²
-//! tiles): 18.8 MB at 256², 44.5 MB at 512²; the growth, 134 B per pixel, is the G-buffer
-//! (25 B public + 112 B per camera sample).
-//!
-//! 1.33·10⁸ rather than 256²·6144 ≈ 4·10⁸ rays: only texels above a visible point's horizon are
-//! traced, and 34 % of the pixels see the sky. The fused visibility + Lambert pass (after the
-//! first run) brought the overhead at load 7 to −2 % (within noise) of the bare loop.
+//! Only texels above a visible point's horizon are traced, and pixels that see the sky trace
+//! nothing, so the headline bake traces far fewer than `P · l` rays; the bench prints the count.
+//! Peak memory of a whole-image bake: `cargo run --release -p bake --example bake_mem -- RES 16`.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -193,7 +174,7 @@ fn bench_default(c: &mut Criterion) {
     });
     // As inside `relight bake`, where faer's AVX-512 kernels run on the same threads between
     // batches of rows and leave the vector registers' upper halves dirty: the rows clear that
-    // state first, so this should read as `bake_rows` (without it, 1.1–1.4× slower).
+    // state first, so this should read as `bake_rows` (`simd_state`).
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         g.bench_function("bake_rows_after_dirty_upper_state", |b| {
@@ -231,12 +212,9 @@ fn dirty_upper_state() {
 
 fn bench_largest(c: &mut Criterion) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/scenes/MetalRoughSpheresNoTextures.glb");
+        .join("../../assets/scenes/MetalRoughSpheresNoTextures.glb");
     let t0 = Instant::now();
-    let Ok(scene) = load_scene(&path) else {
-        println!("largest scene not found at {}", path.display());
-        return;
-    };
+    let scene = load_scene(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let load = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let Ok(baker) = Baker::new(&scene, &settings()) else {

@@ -218,7 +218,7 @@ fn rows_check_their_arguments() -> anyhow::Result<()> {
 }
 
 /// Accessors the `gltf` reader would assert on, hit `unreachable!` with, or misread in release
-/// builds are refused with an error naming the accessor (the first was found by `cargo fuzz`:
+/// builds are refused with an error naming the accessor (one of them is
 /// `fuzz/regressions/gltf_scene/gltf_position_vec4.gltf`).
 #[test]
 fn malformed_accessors_are_errors_not_panics() -> anyhow::Result<()> {

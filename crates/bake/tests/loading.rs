@@ -7,13 +7,13 @@ use glam::Vec3;
 
 fn scene_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/scenes")
+        .join("../../assets/scenes")
         .join(name)
 }
 
 #[test]
 fn node_scale_applies_and_framing_is_automatic() -> anyhow::Result<()> {
-    // SOURCES.md: "radius 1 after the node's ×100 scale".
+    // The sphere has radius 1 after its node's ×100 scale.
     let scene = load_scene(&scene_path("AnimatedMorphSphere.glb"))?;
     let (lo, hi) = scene.bounds().ok_or_else(|| anyhow::anyhow!("empty"))?;
     let size = hi - lo;

@@ -10,7 +10,7 @@ use common::all_rows;
 
 fn scene_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/scenes")
+        .join("../../assets/scenes")
         .join(name)
 }
 
@@ -71,7 +71,7 @@ fn forcing_overrides_the_plan_and_reports_costs() -> anyhow::Result<()> {
     assert_eq!(report[0].rays, 0);
     assert!(report[2].rays > 0 && report[2].seconds > 0.0);
     assert!(report[1].seconds > 0.0 && baker.phong_evaluations() > 0);
-    // Serialisable for --json, with the DESIGN §9 keys.
+    // Serialisable for --json, with the docs/design.md §9 keys.
     let json = serde_json::to_value(&report)?;
     for key in ["name", "on", "reason", "seconds", "rays"] {
         assert!(json[0].get(key).is_some(), "missing {key}");

@@ -1,11 +1,11 @@
-//! Every scene in `../shared/data/scenes` (and the built-in one) loads and bakes.
+//! Every scene in the repository's `assets/scenes` (and the built-in one) loads and bakes.
 
 use std::path::{Path, PathBuf};
 
 use bake::{BakeSettings, Baker, Scene, default_scene, load_scene};
 
 fn scenes_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/scenes")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/scenes")
 }
 
 fn small() -> BakeSettings {

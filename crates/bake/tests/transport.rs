@@ -1,4 +1,4 @@
-//! Closed-form checks of the transport rows (DESIGN §4, §8).
+//! Closed-form checks of the transport rows (docs/design.md §4, §8).
 //!
 //! Discretisation: a row puts the integrand at texel centres times the texel's exact solid
 //! angle. For a smooth integrand that is the midpoint rule on each texel, whose error is

@@ -1,4 +1,4 @@
-//! CPU-only tests: env-map files (real ones from ../shared/data and bad ones), output files,
+//! CPU-only tests: env-map files (real ones from assets/envmaps and bad ones), output files,
 //! the CPU twin against an explicit product, and run-time truncation.
 
 mod common;
@@ -6,8 +6,8 @@ mod common;
 use std::f64::consts::PI;
 use std::path::PathBuf;
 
-use bake::cubemap::Cubemap;
 use common::{Spec, random_model};
+use cubemap::Cubemap;
 use render::env::{Environment, rotation, sky_environment_with_res};
 use render::{FrameParams, Image, RenderError, SkyParams, cpu, keep_counts};
 
@@ -301,8 +301,8 @@ fn background_pixels_see_the_lat_long_where_documented() {
     assert!(img1[0][1] > 10.0, "−Z after yaw 90 sees {:?}", img1[0]);
 }
 
-/// A DWA-compressed EXR whose section header declares an absurd size (found by `cargo fuzz
-/// env_exr`: the exr decoder asked for 2⁵⁶ bytes) is refused before decoding, naming DWA.
+/// A DWA-compressed EXR whose section header declares an absurd size (the exr decoder would ask
+/// for 2⁵⁶ bytes) is refused before decoding, naming DWA.
 #[test]
 fn dwa_compressed_exr_is_refused_before_decoding() {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -316,9 +316,9 @@ fn dwa_compressed_exr_is_refused_before_decoding() {
     }
 }
 
-/// EXR headers that declare far more pixels than their few hundred bytes could hold (found by
-/// `cargo fuzz env_exr`: a 542-byte file made the decoder allocate 1.8 GB) are refused from
-/// the header, naming the declared size and the file size.
+/// EXR headers that declare far more pixels than their few hundred bytes could hold (the exr
+/// decoder would allocate 1.8 GB for the 542-byte file) are refused from the header, naming the
+/// declared size and the file size.
 #[test]
 fn exr_declaring_more_pixels_than_its_bytes_hold_is_refused() {
     for name in ["env_exr_slow_542_bytes.exr", "env_exr_slow_16777409x4.exr"] {
@@ -341,7 +341,7 @@ fn exr_declaring_more_pixels_than_its_bytes_hold_is_refused() {
 }
 
 /// Two-part EXRs whose offset table sends the reader of the RGB part to chunks of the other
-/// part are read errors, never panics: the input `cargo fuzz env_exr` found (exr 1.74 trips a
+/// part are read errors, never panics: the fuzzer's input (exr 1.74 trips a
 /// debug assertion on it, and in release builds decodes such a chunk with the wrong part's
 /// header), and the two-part seed with its RGB part's table pointed at the luma part's chunks,
 /// which only the check in `decode_env_image` catches (its error names the parts). The

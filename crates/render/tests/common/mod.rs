@@ -49,20 +49,12 @@ pub fn gpu() -> Option<Gpu> {
     }
 }
 
-/// `../shared/data` of the workspace; panics with a clear message when it is missing.
-pub fn data_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
-    assert!(
-        dir.is_dir(),
-        "test data folder {} is missing (it holds envmaps/; see shared/data/SOURCES.md)",
-        dir.display()
-    );
-    dir
-}
-
-/// An env map of the shared data folder.
+/// An env map of the repository's `assets/envmaps`; panics with a clear message when it is
+/// missing.
 pub fn envmap(name: &str) -> PathBuf {
-    let p = data_dir().join("envmaps").join(name);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/envmaps")
+        .join(name);
     assert!(p.is_file(), "env map {} is missing", p.display());
     p
 }
