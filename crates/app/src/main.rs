@@ -4,6 +4,7 @@
 mod analyze;
 mod bake_cmd;
 mod cli;
+mod envmaps;
 mod info_cmd;
 mod npy;
 mod pipeline;

@@ -29,8 +29,8 @@ pub(crate) struct AnalyzeArgs {
     /// A smaller sweep (2 tolerances, 4 methods, one environment, 2 resolutions) for tests.
     #[arg(long)]
     pub(crate) quick: bool,
-    /// Environment maps to average the image error over (default: up to three from
-    /// /work/shared/data/envmaps, or the built-in sky when none is found).
+    /// Environment maps to average the image error over (default: up to three of the maps
+    /// `crate::envmaps` finds, or the built-in sky when none is found).
     #[arg(long, value_delimiter = ',')]
     pub(crate) envs: Vec<PathBuf>,
     /// Image sides of the cost-versus-resolution study (Fig. 9c), comma-separated, e.g.
@@ -119,18 +119,20 @@ pub(crate) fn trace(
 }
 
 fn default_envs(quick: bool) -> Vec<PathBuf> {
-    let dir = Path::new("/work/shared/data/envmaps");
-    let names = [
+    let preferred = [
         "potsdamer_platz_1k.hdr",
         "studio_small_03_1k.hdr",
         "spiaggia_di_mondello_1k.hdr",
     ];
-    names
-        .iter()
-        .map(|n| dir.join(n))
-        .filter(|p| p.is_file())
-        .take(if quick { 1 } else { 3 })
-        .collect()
+    let mut maps = crate::envmaps::or_sky();
+    maps.sort_by_key(|p| {
+        preferred
+            .iter()
+            .position(|n| p.ends_with(n))
+            .unwrap_or(preferred.len())
+    });
+    maps.truncate(if quick { 1 } else { 3 });
+    maps
 }
 
 /// One lighting condition the image error is averaged over.

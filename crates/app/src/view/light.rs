@@ -1,7 +1,7 @@
 //! The light the user steers: environment rotation, exposure, tone map, run-time accuracy, and
 //! which environment is loaded.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Degrees of yaw (and pitch) per point dragged across the image.
 pub(crate) const DRAG_DEG_PER_POINT: f32 = 0.4;
@@ -62,44 +62,10 @@ impl EnvChoice {
     }
 }
 
-/// Environment maps offered in the picker: the `.exr` / `.hdr` files of the first of these
-/// folders that has any: `$RELIGHT_ENVMAPS`, `assets/envmaps` (the CC0 maps shipped in the
-/// repository, found relative to the working directory or to this crate's source), and
-/// `../shared/data/envmaps`.
+/// Environment maps offered in the picker (see [`crate::envmaps`]); none means the picker
+/// offers the built-in sky alone.
 pub(crate) fn known_envmaps() -> Vec<PathBuf> {
-    let mut dirs: Vec<PathBuf> = Vec::new();
-    if let Some(d) = std::env::var_os("RELIGHT_ENVMAPS") {
-        dirs.push(PathBuf::from(d));
-    }
-    dirs.extend(
-        [
-            "assets/envmaps",
-            concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/envmaps"),
-            "../shared/data/envmaps",
-        ]
-        .iter()
-        .map(PathBuf::from),
-    );
-    for dir in dirs {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        let mut maps: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| is_envmap(p))
-            .collect();
-        if !maps.is_empty() {
-            maps.sort();
-            return maps;
-        }
-    }
-    Vec::new()
-}
-
-fn is_envmap(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("exr") || e.eq_ignore_ascii_case("hdr"))
+    crate::envmaps::or_sky()
 }
 
 /// The light as the user has set it; [`Self::frame_params`] is what the relighter sees.
