@@ -1,4 +1,4 @@
-//! Cost scaling with resolution (DESIGN "cargo bench for cost scaling", paper §4.4, Fig. 9c):
+//! Cost scaling with resolution (docs/design.md §8, paper §4.4, Fig. 9c):
 //! the default scene baked at 64², 128², 256² (R = 8), compressed adaptively and with 8×8 blocks
 //! at ε = 0.05; prints the measured trace and compression times beside the model cost, its
 //! growth per doubling of the image side, and the predicted (2μ)² with the binary μ estimated

@@ -1,4 +1,4 @@
-//! Command-line interface (DESIGN §9). Every flag has a default that works.
+//! Command-line interface (docs/design.md §9). Every flag has a default that works.
 
 use std::path::PathBuf;
 
@@ -65,8 +65,8 @@ pub(crate) struct BakeArgs {
     #[arg(long, default_value_t = compress::CompressSettings::default().sample_rows)]
     pub(crate) sample_rows: usize,
     /// The basis sample grows (fourfold the first time from a first sample of at most 4096
-    /// rows, then doubling) while a growth moves N by more than this fraction (`inf`: stop at the first sample that leaves the blocks their
-    /// budget: a faster bake, a costlier model)
+    /// rows, then doubling) while a growth moves N by more than this fraction (`inf`: stop at
+    /// the first sample that leaves the blocks their budget: a faster bake, a costlier model)
     #[arg(long, default_value_t = compress::N_STABLE)]
     pub(crate) n_stable: f64,
     /// adaptive | global | blocks:B | cpca:K | cpca-adaptive

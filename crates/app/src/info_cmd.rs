@@ -26,7 +26,7 @@ fn meta(model: &compress::Model) -> Value {
     serde_json::from_str(&model.meta_json).unwrap_or(Value::Null)
 }
 
-/// The DESIGN §9 summary keys of a model (`bake --json`, `info --json`).
+/// The docs/design.md §9 summary keys of a model (`bake --json`, `info --json`).
 pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Value {
     let meta = meta(model);
     let report = &meta["report"];

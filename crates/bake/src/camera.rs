@@ -1,5 +1,5 @@
 //! The view: a pinhole camera from the scene, an automatic framing, or command-line
-//! overrides (DESIGN §3: +Y up, vertical field of view, row 0 at the top, pixel `(i, j)`
+//! overrides (docs/design.md §3: +Y up, vertical field of view, row 0 at the top, pixel `(i, j)`
 //! centred at `((j + ½)/W, (i + ½)/H)`).
 
 use glam::Vec3;

@@ -84,7 +84,7 @@ impl std::fmt::Display for Bounces {
     }
 }
 
-/// Command-line overrides of the scene's camera (DESIGN §3): each given field replaces the
+/// Command-line overrides of the scene's camera (docs/design.md §3): each given field replaces the
 /// scene camera's (or the automatic framing's) value.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CameraOverride {

@@ -1,4 +1,4 @@
-//! GPU relighting of a compressed transport model (DESIGN §7), after Mahajan et al. 2007,
+//! GPU relighting of a compressed transport model (docs/design.md §7), after Mahajan et al. 2007,
 //! "A Theory of Locally Low Dimensional Light Transport".
 //!
 //! Per frame, three WGSL compute passes (`shaders/`) evaluate `B = a ⊙ U W V_gᵀ L`:
