@@ -23,8 +23,8 @@ fn tonemap_channel(x_in: f32, tm: u32) -> f32 {
 // replaced by a fit in v^(1/2), v^(1/4), v^(1/8) and v (reweighted least squares; largest
 // error 3.2·10⁻⁵ in f32, 0.008 of an 8-bit level, so the encoded byte differs from the exact
 // one only where the exact value lies within that of a rounding boundary). Three square roots
-// instead of a logarithm and an exponential: on llvmpipe the display encoding was 40 % of the
-// per-pixel pass of the cheapest models.
+// instead of a logarithm and an exponential, which dominate the per-pixel pass of the cheapest
+// models on a CPU adapter (`cargo bench -p render`).
 fn srgb_encode(v: vec3<f32>) -> vec3<f32> {
     let s1 = sqrt(v);
     let s2 = sqrt(s1);

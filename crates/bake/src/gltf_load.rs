@@ -30,7 +30,7 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
         source,
     })?;
     // gltf 1.4 subtracts the 12-byte header from the GLB's declared length unchecked (a panic
-    // in builds with overflow checks, found by `cargo fuzz`): check the header first.
+    // in builds with overflow checks): check the header first.
     if bytes.starts_with(b"glTF") {
         let declared = bytes
             .get(8..12)
@@ -53,7 +53,7 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
     let gltf::Gltf { document, blob } =
         gltf::Gltf::from_slice_without_validation(&bytes).map_err(|e| invalid(e.to_string()))?;
     // gltf-json 1.4's validation indexes a primitive's POSITION accessor unchecked (a panic on a
-    // dangling index, found by `cargo fuzz`): check every attribute's index before validating.
+    // dangling index): check every attribute's index before validating.
     let root = document.as_json();
     for (m, mesh) in root.meshes.iter().enumerate() {
         for prim in &mesh.primitives {
