@@ -11,7 +11,7 @@
 //! Radiance is reduced to luminance (Rec. 709): T is monochrome, and an RGB light's image is
 //! three such images whose relative errors are close to its luminance's.
 
-use bake::cubemap::Cubemap;
+use cubemap::Cubemap;
 use compress::accuracy::{ProbeError, ProbeSet};
 use glam::DMat3;
 
