@@ -41,7 +41,9 @@ pub enum ProbeError {
         lights: usize,
     },
     /// A radiance is NaN, infinite or negative.
-    #[error("probe '{name}' has radiance {value} at texel {texel}: not a finite, non-negative value")]
+    #[error(
+        "probe '{name}' has radiance {value} at texel {texel}: not a finite, non-negative value"
+    )]
     Radiance {
         /// The probe.
         name: String,
@@ -162,7 +164,9 @@ pub fn image_error(reference: &[f64], approx: &[f64], floor: f64) -> ImageError 
     let (num, den) = reference
         .iter()
         .zip(approx)
-        .fold((0.0, 0.0), |(n, d), (&b, &a)| (n + (a - b) * (a - b), d + b * b));
+        .fold((0.0, 0.0), |(n, d), (&b, &a)| {
+            (n + (a - b) * (a - b), d + b * b)
+        });
     let plain = if den > 0.0 { (num / den).sqrt() } else { 0.0 };
     let p95 = percentile(&mut rel, 0.95);
     let max = rel.iter().copied().fold(0.0, f64::max);
@@ -306,7 +310,13 @@ mod tests {
         let blocky: Vec<f64> = smooth
             .iter()
             .enumerate()
-            .map(|(i, v)| v * if ((i % w) / 8 + (i / w) / 8) % 2 == 0 { 1.05 } else { 0.95 })
+            .map(|(i, v)| {
+                v * if ((i % w) / 8 + (i / w) / 8) % 2 == 0 {
+                    1.05
+                } else {
+                    0.95
+                }
+            })
             .collect();
         assert!(seam_ratio(&blocky, &mask, w, h, 8, 0.0) > 3.0);
     }
@@ -321,7 +331,10 @@ mod tests {
         let mut v = vec![1.0; 6];
         v[3] = f32::NAN;
         let e = ProbeSet::new(6, vec!["sun".into()], v).unwrap_err();
-        assert!(e.to_string().contains("'sun'") && e.to_string().contains("texel 3"), "{e}");
+        assert!(
+            e.to_string().contains("'sun'") && e.to_string().contains("texel 3"),
+            "{e}"
+        );
         assert!(matches!(
             ProbeSet::new(6, vec!["night".into()], vec![0.0; 6]),
             Err(ProbeError::Black { .. })

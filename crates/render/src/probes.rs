@@ -11,8 +11,8 @@
 //! Radiance is reduced to luminance (Rec. 709): T is monochrome, and an RGB light's image is
 //! three such images whose relative errors are close to its luminance's.
 
-use cubemap::Cubemap;
 use compress::accuracy::{ProbeError, ProbeSet};
+use cubemap::Cubemap;
 use glam::DMat3;
 
 use crate::env::{Environment, SkyParams, decode_env_image, rotation, sky_environment};
