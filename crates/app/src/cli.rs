@@ -53,7 +53,9 @@ pub(crate) struct BakeArgs {
     /// Cubemap resolution R (the light domain has 6·R² texels).
     #[arg(long, default_value_t = 32)]
     pub(crate) cube: usize,
-    /// Relative Frobenius error ε the model may have (‖T − T̃‖ ≤ ε‖T‖).
+    /// Error ε the model may have. image-adaptive: the RMS over surface pixels of each pixel's
+    /// relative error, |B̃ − B| / max(B, 0.1·mean B), under every probe light (suns, the sky,
+    /// the bundled env maps); other methods: ‖T − T̃‖ ≤ ε‖T‖.
     #[arg(long, default_value_t = 0.05)]
     pub(crate) tolerance: f64,
     /// Energy fraction kept by the global basis (default 1 − ε²/2).
@@ -69,8 +71,8 @@ pub(crate) struct BakeArgs {
     /// the first sample that leaves the blocks their budget: a faster bake, a costlier model)
     #[arg(long, default_value_t = compress::N_STABLE)]
     pub(crate) n_stable: f64,
-    /// adaptive | global | blocks:B | cpca:K | cpca-adaptive
-    #[arg(long, default_value = "adaptive")]
+    /// image-adaptive | adaptive | global | blocks:B | cpca:K | cpca-adaptive
+    #[arg(long, default_value = "image-adaptive")]
     pub(crate) method: String,
     /// Cast shadow rays: auto (only if geometry can occlude) | on | off
     #[arg(long, default_value = "auto")]

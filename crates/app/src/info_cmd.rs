@@ -64,6 +64,7 @@ pub(crate) fn summary(model: &compress::Model, total_seconds: Option<f64>) -> Va
         "cost_per_pixel": model.cost_per_pixel(),
         "cost_total": model.cost_total(),
         "rel_error": model.error.rel_error,
+        "image_error": model.accuracy,
         "global_loss": model.error.global_loss / model.error.norm_t.max(f64::MIN_POSITIVE),
         "global_pca_cost_per_pixel": model.n_global,
         "dense_cost_per_pixel": model.lights(),
@@ -122,6 +123,20 @@ fn time_split(report: &Value) -> Option<String> {
 }
 
 /// Human-readable description of a model.
+/// The image accuracy a model was built to, or why it has none.
+fn image_line(model: &compress::Model) -> String {
+    match &model.accuracy {
+        Some(a) => format!(
+            "image error under {} probe lights: worst {:.4} ({}), median {:.4}",
+            a.probes, a.worst, a.worst_probe, a.median
+        ),
+        None => format!(
+            "image error: not measured (method {} bounds ‖T − T̃‖; `render --reference` measures it)",
+            model.method
+        ),
+    }
+}
+
 pub(crate) fn describe(model: &compress::Model) -> String {
     let meta = meta(model);
     let p = model.active_pixels();
@@ -136,6 +151,7 @@ pub(crate) fn describe(model: &compress::Model) -> String {
          global basis N = {}; {} blocks, n mean {:.1}, max {}\n\
          cost {:.1} multiply-adds per pixel ({:.3e} per frame): {:.1}× less than global PCA (N), \
          {:.1}× less than dense T·L (l)\n\
+         {}\n\
          achieved relative error ‖T − T̃‖/‖T‖ = {:.4}",
         model.width,
         model.height,
@@ -152,6 +168,7 @@ pub(crate) fn describe(model: &compress::Model) -> String {
         model.cost_total() as f64,
         model.n_global as f64 / model.cost_per_pixel().max(1e-12),
         model.lights() as f64 / model.cost_per_pixel().max(1e-12),
+        image_line(model),
         model.error.rel_error,
     );
     let est = &meta["report"]["estimate"];

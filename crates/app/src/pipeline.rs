@@ -3,6 +3,7 @@
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Compresses `source` (rows from `baker`, or a dense copy of them), saving finished work in
@@ -37,11 +38,40 @@ pub(crate) fn compress_with_progress(
             b.set_message(format!("{:.1} Mrays/s", rays as f64 / secs / 1e6));
         }
     };
-    let result = compress::compress_with_checkpoint(source, cs, &progress, checkpoint);
+    let result = compress_by_method(source, baker.cubemap(), cs, &progress, checkpoint);
     if let Some((b, _)) = bar.lock().unwrap_or_else(|e| e.into_inner()).take() {
         b.finish();
     }
-    Ok(result?)
+    result
+}
+
+/// The probe set every `image-adaptive` bake is held to: stratified suns, the built-in sky at
+/// several sun positions and the bundled env maps turned about the vertical.
+pub(crate) fn default_probes(cube: &bake::Cubemap) -> anyhow::Result<compress::accuracy::ProbeSet> {
+    render::probes::probe_set(
+        cube,
+        render::probes::ProbeKinds::ALL,
+        render::probes::DEFAULT_SEED,
+    )
+    .context("building the probe lights")
+}
+
+/// Compresses by `cs.method`: `image-adaptive` against [`default_probes`] (it keeps no
+/// checkpoint), any other method through the checkpointed pipeline.
+pub(crate) fn compress_by_method(
+    source: &dyn compress::TransportSource,
+    cube: &bake::Cubemap,
+    cs: &compress::CompressSettings,
+    progress: &(dyn Fn(compress::Progress) + Sync),
+    checkpoint: Option<&compress::Checkpoint>,
+) -> anyhow::Result<(compress::Model, compress::CompressReport)> {
+    if cs.method == compress::Method::ImageAdaptive {
+        let probes = default_probes(cube)?;
+        return Ok(compress::compress_image(source, cs, &probes, progress)?);
+    }
+    Ok(compress::compress_with_checkpoint(
+        source, cs, progress, checkpoint,
+    )?)
 }
 
 /// A terminal progress bar for one stage (hidden when `quiet`).

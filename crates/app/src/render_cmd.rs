@@ -110,8 +110,16 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
             "cost_per_pixel": cost_per_pixel,
             "output": args.output.display().to_string(),
         });
-        if let Some(e) = rel_error {
-            s["rel_error"] = json!(e);
+        if let Some(r) = &rel_error {
+            s["rel_error"] = json!(r.plain);
+            s["image_error"] = json!(r.image);
+            s["probe_error"] = json!({
+                "worst": r.probes.worst,
+                "worst_probe": r.probe_names[r.probes.worst_probe],
+                "median": r.probes.median,
+                "worst_p95": r.probes.worst_p95,
+                "probes": r.probe_names.len(),
+            });
         }
         println!("{}", serde_json::to_string_pretty(&s)?);
     } else {
@@ -119,23 +127,46 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
             "{}×{} on {adapter} ({backend}): {frame_ms:.3} ms per frame, {cost_per_pixel:.1} multiply-adds per pixel",
             model.width, model.height
         );
-        if let Some(e) = rel_error {
-            eprintln!("relative error against the uncompressed T·L: {e:.5}");
+        if let Some(r) = &rel_error {
+            eprintln!(
+                "against the uncompressed a ⊙ (T·L): image error {:.4} (RMS of per-pixel relative \
+                 luminance error), 95th percentile {:.4}, plain relative error {:.5}",
+                r.image.rms, r.image.p95, r.plain
+            );
+            eprintln!(
+                "under the {} probe lights: worst {:.4} ({}), median {:.4}, worst 95th percentile {:.4}",
+                r.probe_names.len(),
+                r.probes.worst,
+                r.probe_names[r.probes.worst_probe],
+                r.probes.median,
+                r.probes.worst_p95
+            );
         }
         eprintln!("wrote {}", args.output.display());
     }
     Ok(())
 }
 
-/// Relative RMS error of the rendered surface pixels against `a ⊙ (T L)` computed in f64 from
-/// the uncompressed T of `bake --raw`.
+/// The rendered image against the uncompressed T of `bake --raw`.
+struct Reference {
+    /// Relative RMS error of the RGB surface pixels against `a ⊙ (T L)`.
+    plain: f64,
+    /// The image error (per-pixel relative luminance error with its floor) of this frame.
+    image: compress::accuracy::ImageError,
+    /// The model's image error under every probe light.
+    probes: compress::accuracy::ProbeErrors,
+    probe_names: Vec<String>,
+}
+
+/// Compares the rendered surface pixels with `a ⊙ (T L)` computed in f64 from the uncompressed
+/// T of `bake --raw`, and the model with T under the probe lights.
 fn reference_error(
     model: &compress::Model,
     env: &render::Environment,
     params: &render::FrameParams,
     t_path: &Path,
     linear: &[[f32; 3]],
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<Reference> {
     let (rows, cols, t) = crate::npy::read_f32_matrix(t_path)?;
     let pixels = model.width as usize * model.height as usize;
     ensure!(
@@ -147,10 +178,12 @@ fn reference_error(
     let cube = bake::Cubemap::new(model.cube as usize);
     let light = env.project(&cube, params.rotation());
     let (mut num, mut den) = (0.0f64, 0.0f64);
+    let (mut lum_ref, mut lum) = (Vec::new(), Vec::new());
     for (x, row) in t.chunks_exact(cols).enumerate() {
         if model.mask[x] == 0 {
             continue;
         }
+        let mut rgb_ref = [0.0f64; 3];
         let mut b = [0.0f64; 3];
         for (tj, lj) in row.iter().zip(&light) {
             for c in 0..3 {
@@ -159,9 +192,27 @@ fn reference_error(
         }
         for c in 0..3 {
             let r = model.albedo[x][c] as f64 * b[c];
+            rgb_ref[c] = r;
             num += (linear[x][c] as f64 - r).powi(2);
             den += r * r;
         }
+        lum_ref.push(render::probes::luminance(rgb_ref));
+        lum.push(render::probes::luminance(linear[x].map(f64::from)));
     }
-    Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
+    let image = compress::accuracy::image_error(&lum_ref, &lum, compress::accuracy::FLOOR);
+    let set = crate::pipeline::default_probes(&cube)?;
+    let source = compress::DenseSource {
+        width: model.width as usize,
+        height: model.height as usize,
+        lights: cols,
+        t,
+        mask: model.mask.iter().map(|&m| m != 0).collect(),
+    };
+    let probes = compress::accuracy::probe_errors(model, &source, &set)?;
+    Ok(Reference {
+        plain: (num / den.max(f64::MIN_POSITIVE)).sqrt(),
+        image,
+        probes,
+        probe_names: set.names,
+    })
 }

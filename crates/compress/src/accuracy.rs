@@ -224,6 +224,130 @@ impl ProbeErrors {
     }
 }
 
+/// The image error a model was built to, as stored in the model and reported by `bake`.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ImageAccuracy {
+    /// The largest RMS image error over the probes.
+    pub worst: f64,
+    /// The median RMS image error over the probes.
+    pub median: f64,
+    /// The probe with the largest error.
+    pub worst_probe: String,
+    /// Probes in the set.
+    pub probes: u32,
+    /// [`ProbeSet::fingerprint`] of the set.
+    pub fingerprint: u64,
+}
+
+impl ImageAccuracy {
+    /// From each probe's summed squared relative error over `pixels` surface pixels.
+    pub fn from_sums(sums: &[f64], pixels: usize, probes: &ProbeSet) -> Self {
+        let mut rms: Vec<f64> = sums
+            .iter()
+            .map(|s| (s.max(0.0) / pixels.max(1) as f64).sqrt())
+            .collect();
+        let (worst_probe, worst) = rms
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((0, 0.0), |a, (k, r)| if r > a.1 { (k, r) } else { a });
+        let median = if rms.is_empty() {
+            0.0
+        } else {
+            percentile(&mut rms, 0.5)
+        };
+        Self {
+            worst,
+            median,
+            worst_probe: probes.names.get(worst_probe).cloned().unwrap_or_default(),
+            probes: probes.len() as u32,
+            fingerprint: probes.fingerprint(),
+        }
+    }
+}
+
+/// The model's image under the monochrome light `light` (a radiance per cube texel), without
+/// albedo: `(U_i W_i V_gᵀ L)_x` per pixel in f64, 0 where `mask == 0`. The f64 reference of the
+/// renderer's passes for one channel.
+pub fn model_image(model: &crate::Model, light: &[f32]) -> Vec<f64> {
+    let n = model.n_global as usize;
+    let lg: Vec<f64> = if model.lit.is_empty() {
+        (0..n)
+            .map(|k| {
+                light
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &r)| model.basis[j * n + k] as f64 * r as f64)
+                    .sum()
+            })
+            .collect()
+    } else {
+        model
+            .lit
+            .iter()
+            .map(|&j| light[j as usize] as f64)
+            .collect()
+    };
+    let mut out = vec![0.0; model.width as usize * model.height as usize];
+    for b in &model.blocks {
+        let (p, nb) = (b.p as usize, b.n as usize);
+        let c: Vec<f64> = (0..nb)
+            .map(|i| {
+                let w = &model.w[b.w_offset as usize + i * n..][..n];
+                w.iter().zip(&lg).map(|(&w, &l)| w as f64 * l).sum()
+            })
+            .collect();
+        for r in 0..p {
+            let u = &model.u[b.u_offset as usize + r * nb..][..nb];
+            let px = model.pixels[b.pixel_offset as usize + r] as usize;
+            out[px] = u.iter().zip(&c).map(|(&u, &c)| u as f64 * c).sum();
+        }
+    }
+    out
+}
+
+/// The image error of `model` under every probe against the exact transport `t`, over the
+/// pixels `t` marks active: the independent check of what a bake reports.
+pub fn probe_errors(
+    model: &crate::Model,
+    t: &dyn crate::TransportSource,
+    probes: &ProbeSet,
+) -> Result<ProbeErrors, crate::CompressError> {
+    let l = t.lights();
+    let active: Vec<u32> = (0..t.width() * t.height())
+        .filter(|&p| t.active(p))
+        .map(|p| p as u32)
+        .collect();
+    let mut reference = vec![Vec::with_capacity(active.len()); probes.len()];
+    let mut rows = vec![0.0f32; CHECK_BATCH * l];
+    for chunk in active.chunks(CHECK_BATCH) {
+        let rows = &mut rows[..chunk.len() * l];
+        crate::image::fetch(t, chunk, rows)?;
+        for row in rows.chunks_exact(l) {
+            for (k, r) in reference.iter_mut().enumerate() {
+                r.push(dot(row, probes.probe(k)));
+            }
+        }
+    }
+    let per_probe = reference
+        .iter()
+        .enumerate()
+        .map(|(k, b)| {
+            let img = model_image(model, probes.probe(k));
+            let approx: Vec<f64> = active.iter().map(|&p| img[p as usize]).collect();
+            image_error(b, &approx, FLOOR)
+        })
+        .collect();
+    Ok(ProbeErrors::new(per_probe))
+}
+
+/// Rows read at a time by [`probe_errors`].
+const CHECK_BATCH: usize = 1024;
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
+}
+
 /// How much larger image steps are across the lines of a block grid than elsewhere: the mean
 /// `|Δ log b|` between horizontally or vertically neighbouring surface pixels that straddle a
 /// multiple of `period` pixels, over the mean of that between all other neighbours. About 1

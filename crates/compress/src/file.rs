@@ -2,12 +2,12 @@
 //! header and checksummed sections at 64-byte aligned offsets, so that arrays can be mapped and
 //! uploaded without copies.
 //!
-//! Layout (version 1):
+//! Layout (version 2):
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `RELIGHT\0` |
-//! | 8 | 4 | version (1) |
+//! | 8 | 4 | version (2) |
 //! | 12 | 4 | header size in bytes (fixed part + section table) |
 //! | 16 | 16 | width, height, cube R, N (u32 each) |
 //! | 32 | 40 | tolerance, ‖T‖, global loss, block loss, rel. error (f64 each) |
@@ -18,17 +18,23 @@
 //! Sections (id: content, element): 1 method (UTF-8), 2 meta JSON (UTF-8), 3 `V_g` (f32, l·N),
 //! 4 blocks (64-byte records: x0 y0 w h p n as u32, 8 zero bytes, pixel/u/w/sigma offsets as u64),
 //! 5 pixels (u32), 6 U (f32), 7 W (f32), 8 σ (f32), 9 albedo (3·f32), 10 mask (u8),
-//! 11 normal (3·f32). Albedo, mask and normal hold either one entry per pixel or none.
+//! 11 normal (3·f32), 12 lit lights (u32: when present, `V_g` is the selection of these cube
+//! texels and section 3 is empty), 13 image accuracy (empty, or worst and median RMS image
+//! error as f64, probe count u32, 0 u32, probe-set fingerprint u64, then the worst probe's
+//! name in UTF-8). Albedo, mask and normal hold either one entry per pixel or none.
+//!
+//! Version 1 files predate the image accuracy; they are refused with a request to re-bake.
 
 use std::io::Write;
 use std::path::Path;
 
+use crate::accuracy::ImageAccuracy;
 use crate::model::{Block, ErrorStats, Model};
 
 /// File magic.
 pub const MAGIC: [u8; 8] = *b"RELIGHT\0";
 /// The format version this crate writes and reads.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// Section alignment in bytes.
 pub const ALIGN: usize = 64;
 
@@ -36,7 +42,7 @@ const FIXED: usize = 80;
 const ENTRY: usize = 32;
 const BLOCK_RECORD: usize = 64;
 
-const SECTIONS: [(u32, &str, u32); 11] = [
+const SECTIONS: [(u32, &str, u32); 13] = [
     (1, "method", 1),
     (2, "meta", 1),
     (3, "basis", 4),
@@ -48,6 +54,8 @@ const SECTIONS: [(u32, &str, u32); 11] = [
     (9, "albedo", 12),
     (10, "mask", 1),
     (11, "normal", 12),
+    (12, "lit", 4),
+    (13, "accuracy", 1),
 ];
 
 /// Errors reading, writing or validating a model.
@@ -60,7 +68,10 @@ pub enum ModelError {
     #[error("not a relight model (bad magic)")]
     BadMagic,
     /// The file was written by another version of the format.
-    #[error("unsupported model version {found} (this build reads version {supported})")]
+    #[error(
+        "unsupported model version {found} (this build reads version {supported}): version 1 \
+         models predate the image-error accuracy; re-bake the scene with this build"
+    )]
     UnsupportedVersion {
         /// Version in the file.
         found: u32,
@@ -92,6 +103,41 @@ fn bad(msg: String) -> ModelError {
     ModelError::Inconsistent(msg)
 }
 
+/// Section 13: the image accuracy, empty for none.
+fn accuracy_bytes(a: Option<&ImageAccuracy>) -> Vec<u8> {
+    let Some(a) = a else { return Vec::new() };
+    let mut out = Vec::new();
+    out.extend_from_slice(&a.worst.to_le_bytes());
+    out.extend_from_slice(&a.median.to_le_bytes());
+    out.extend_from_slice(&a.probes.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.extend_from_slice(&a.fingerprint.to_le_bytes());
+    out.extend_from_slice(a.worst_probe.as_bytes());
+    out
+}
+
+fn accuracy_from(d: &[u8]) -> Result<Option<ImageAccuracy>, ModelError> {
+    if d.is_empty() {
+        return Ok(None);
+    }
+    if d.len() < 32 {
+        return Err(bad(format!(
+            "accuracy section has {} bytes, fewer than 32",
+            d.len()
+        )));
+    }
+    let f = |o: usize| f64::from_le_bytes(d[o..o + 8].try_into().unwrap_or([0; 8]));
+    let worst_probe = String::from_utf8(d[32..].to_vec())
+        .map_err(|_| bad("accuracy section's probe name is not UTF-8".into()))?;
+    Ok(Some(ImageAccuracy {
+        worst: f(0),
+        median: f(8),
+        probes: u32::from_le_bytes(d[16..20].try_into().unwrap_or([0; 4])),
+        fingerprint: u64::from_le_bytes(d[24..32].try_into().unwrap_or([0; 8])),
+        worst_probe,
+    }))
+}
+
 fn align(x: usize) -> usize {
     x.div_ceil(ALIGN) * ALIGN
 }
@@ -106,7 +152,26 @@ impl Model {
         // length, `lights()` cannot overflow either.
         let cube = self.cube as u64;
         let lights = (cube * cube).checked_mul(6);
-        if lights.and_then(|l| l.checked_mul(n_global as u64)) != Some(self.basis.len() as u64) {
+        if !self.lit.is_empty() {
+            let l = lights.unwrap_or(u64::MAX);
+            if self.lit.len() != n_global || !self.basis.is_empty() {
+                return Err(bad(format!(
+                    "{} lit lights and {} basis floats for N = {n_global}: a selection basis \
+                     has N lights and no floats",
+                    self.lit.len(),
+                    self.basis.len()
+                )));
+            }
+            if self.lit.windows(2).any(|w| w[0] >= w[1]) || self.lit.iter().any(|&j| j as u64 >= l)
+            {
+                return Err(bad(format!(
+                    "lit lights are not increasing cube texels below l = 6·{}²",
+                    self.cube
+                )));
+            }
+        } else if lights.and_then(|l| l.checked_mul(n_global as u64))
+            != Some(self.basis.len() as u64)
+        {
             return Err(bad(format!(
                 "basis has {} floats, expected l·N = 6·{}²·{}",
                 self.basis.len(),
@@ -177,7 +242,7 @@ impl Model {
                 .flat_map(|x| x.to_le_bytes())
                 .collect::<Vec<u8>>()
         };
-        let payloads: [Vec<u8>; 11] = [
+        let payloads: [Vec<u8>; 13] = [
             self.method.as_bytes().to_vec(),
             self.meta_json.as_bytes().to_vec(),
             f32s(&self.basis),
@@ -189,6 +254,8 @@ impl Model {
             f32x3(&self.albedo),
             self.mask.clone(),
             f32x3(&self.normal),
+            self.lit.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            accuracy_bytes(self.accuracy.as_ref()),
         ];
         let header_size = FIXED + ENTRY * SECTIONS.len();
         let mut offsets = Vec::with_capacity(SECTIONS.len());
@@ -282,7 +349,7 @@ impl Model {
         if crc32fast::hash(&head) != u32_at(76) {
             return Err(ModelError::Checksum { section: "header" });
         }
-        let mut found: [Option<&[u8]>; 11] = [None; 11];
+        let mut found: [Option<&[u8]>; 13] = [None; 13];
         for k in 0..count {
             let o = FIXED + ENTRY * k;
             let (id, elem) = (u32_at(o), u32_at(o + 4));
@@ -388,6 +455,11 @@ impl Model {
             albedo: f32x3(get(8)?),
             mask: get(9)?.to_vec(),
             normal: f32x3(get(10)?),
+            lit: get(11)?
+                .chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            accuracy: accuracy_from(get(12)?)?,
         };
         model.validate()?;
         Ok(model)

@@ -30,6 +30,7 @@ mod bf16;
 pub mod checkpoint;
 mod cpca;
 pub mod file;
+mod image;
 mod leaf;
 pub mod linalg;
 mod memory;
@@ -44,6 +45,7 @@ pub mod tree;
 pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;
+pub use image::{ROOT, compress_image};
 pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
 pub use pipeline::{

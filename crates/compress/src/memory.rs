@@ -107,6 +107,9 @@ pub fn memory_estimate_for(
                 12.0 * PROJECT_CHUNK * l + 8.0 * copies * tile * n + kept_rows + WORKSPACE;
             workers * per_worker + 4.0 * 2.0 * p * n
         }
+        // A group's rows in f32 and f64, and the blocks' `W_i` over the lit lights, which at
+        // image tolerances of a few per cent hold under half as many floats as the dense `T`.
+        Method::ImageAdaptive => 12.0 * tile * l + 2.0 * p * l,
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
             8.0 * 12.0 * p * n + threads * WORKSPACE
         }

@@ -72,8 +72,14 @@ pub struct Model {
     pub error: ErrorStats,
     /// Opaque JSON written by the application: effect plan, bake settings, timings.
     pub meta_json: String,
-    /// Global light basis `V_g`, `l × N` row-major (`basis[j·N + k]`), orthonormal columns.
+    /// Global light basis `V_g`, `l × N` row-major (`basis[j·N + k]`), orthonormal columns;
+    /// empty when `lit` is the basis.
     pub basis: Vec<f32>,
+    /// When not empty, `V_g` is the selection of these `N` cube texels (increasing): `L_g` is
+    /// `L` at the lights some pixel sees (the `image-adaptive` method).
+    pub lit: Vec<u32>,
+    /// The image error measured when the model was built, when its method measures it.
+    pub accuracy: Option<crate::accuracy::ImageAccuracy>,
     /// Blocks (clusters).
     pub blocks: Vec<Block>,
     /// Pixel indices (`y · width + x`) of all blocks, concatenated.

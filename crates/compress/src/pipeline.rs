@@ -125,6 +125,8 @@ pub struct CompressReport {
     pub norm_t_estimate: f64,
     /// The sample's estimate of the global loss.
     pub global_loss_estimate: f64,
+    /// The image error under the probe lights (`image-adaptive` only).
+    pub image_error: Option<crate::accuracy::ImageAccuracy>,
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
     /// Times the compression was repeated with a 2× larger sample because the global basis
@@ -175,6 +177,11 @@ pub fn compress_with_checkpoint(
     if checkpoint.is_some_and(|c| !c.matches(source, settings)) {
         return Err(CompressError::Settings(
             "the checkpoint was opened for other settings or another source".into(),
+        ));
+    }
+    if settings.method == Method::ImageAdaptive {
+        return Err(CompressError::Settings(
+            "image-adaptive compression needs probe lights: call compress_image".into(),
         ));
     }
     let t_start = Instant::now();
@@ -436,7 +443,7 @@ fn compress_once(
                 out
             }
         }
-        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
+        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive | Method::ImageAdaptive => {
             let t0 = Instant::now();
             let store = saved.as_ref().map(|a| a.projected());
             let all = project_all(source, settings.tile, &basis, &timers, progress, store)?;
@@ -543,6 +550,8 @@ fn compress_once(
         error,
         meta_json: String::new(),
         basis: basis.to_f32(),
+        lit: Vec::new(),
+        accuracy: None,
         blocks: a.blocks,
         pixels: a.pixels,
         u: a.u,

@@ -8,8 +8,12 @@ use crate::CompressError;
 /// Compression method (DESIGN §5.5); `relight bake --method` spells them as in [`fmt::Display`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Method {
-    /// Adaptive quadtree split by the d-metric (paper eqs. 19–23, r = 4): `adaptive`.
+    /// Adaptive quadtree over the lit lights, blocks and ranks chosen to the image error under
+    /// every probe light (`crate::image`): `image-adaptive`.
     #[default]
+    ImageAdaptive,
+    /// Adaptive quadtree split by the d-metric (paper eqs. 19–23, r = 4) to the Frobenius
+    /// error `‖T − T̃‖/‖T‖`: `adaptive`.
     Adaptive,
     /// Global PCA: one block over all active pixels: `global`.
     Global,
@@ -24,6 +28,7 @@ pub enum Method {
 impl fmt::Display for Method {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
+            Method::ImageAdaptive => write!(f, "image-adaptive"),
             Method::Adaptive => write!(f, "adaptive"),
             Method::Global => write!(f, "global"),
             Method::Blocks(b) => write!(f, "blocks:{b}"),
@@ -39,7 +44,7 @@ impl FromStr for Method {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let bad = || {
             CompressError::Settings(format!(
-                "unknown method {s:?}: expected adaptive, global, blocks:B, cpca:K or cpca-adaptive"
+                "unknown method {s:?}: expected image-adaptive, adaptive, global, blocks:B, cpca:K or cpca-adaptive"
             ))
         };
         let count = |v: &str| -> Result<usize, CompressError> {
@@ -51,6 +56,7 @@ impl FromStr for Method {
             }
         };
         match s {
+            "image-adaptive" => Ok(Method::ImageAdaptive),
             "adaptive" => Ok(Method::Adaptive),
             "global" => Ok(Method::Global),
             "cpca-adaptive" => Ok(Method::CpcaAdaptive),

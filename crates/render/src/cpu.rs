@@ -19,6 +19,10 @@ pub fn project_light(model: &Model, env: &Environment, rot: DMat3) -> Vec<[f64; 
     let cube = Cubemap::new(model.cube as usize);
     let l = env.project(&cube, rot);
     let n = model.n_global as usize;
+    if !model.lit.is_empty() {
+        // `V_g` selects the lit lights.
+        return model.lit.iter().map(|&j| l[j as usize]).collect();
+    }
     let mut lg = vec![[0.0; 3]; n];
     for (j, lj) in l.iter().enumerate() {
         let row = &model.basis[j * n..(j + 1) * n];

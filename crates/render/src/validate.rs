@@ -28,7 +28,20 @@ pub fn validate_model(m: &Model) -> Result<(), RenderError> {
     }
     let n_global = m.n_global as u64;
     let lights = m.lights() as u64;
-    if m.basis.len() as u64 != lights * n_global {
+    if !m.lit.is_empty() {
+        if m.lit.len() as u64 != n_global
+            || !m.basis.is_empty()
+            || m.lit.windows(2).any(|w| w[0] >= w[1])
+            || m.lit.iter().any(|&j| j as u64 >= lights)
+        {
+            return Err(bad(format!(
+                "{} lit lights for N = {n_global} (basis {} floats): not N increasing texels \
+                 below l = {lights} with an empty basis",
+                m.lit.len(),
+                m.basis.len()
+            )));
+        }
+    } else if m.basis.len() as u64 != lights * n_global {
         return Err(bad(format!(
             "basis has {} floats, expected l·N = {}·{}",
             m.basis.len(),

@@ -314,7 +314,8 @@ pub(crate) fn bake(req: &BakeRequest, sink: &ProgressSink) -> anyhow::Result<com
     };
     let source = crate::source::BakeSource { baker: &baker };
     let progress = |p: compress::Progress| sink.set(p.stage, p.done, p.total);
-    let (mut model, report) = compress::compress(&source, &cs, &progress)?;
+    let (mut model, report) =
+        crate::pipeline::compress_by_method(&source, baker.cubemap(), &cs, &progress, None)?;
     let dims = dimensionality(&source, &model, sink);
     let g = baker.gbuffer();
     model.albedo = g.albedo.clone();

@@ -37,9 +37,17 @@ impl LightBuffers {
         let lights = model.lights();
         let quads = n_global.div_ceil(4);
         let mut basis_t = vec![0.0f32; lights * quads * 4];
-        for j in 0..lights {
-            basis_t[j * quads * 4..j * quads * 4 + n_global]
-                .copy_from_slice(&model.basis[j * n_global..(j + 1) * n_global]);
+        if model.lit.is_empty() {
+            for j in 0..lights {
+                basis_t[j * quads * 4..j * quads * 4 + n_global]
+                    .copy_from_slice(&model.basis[j * n_global..(j + 1) * n_global]);
+            }
+        } else {
+            // A selection of the lit lights: its dense `V_g` has one 1 per column, so the same
+            // pass 1 computes `L_g = L[lit]`.
+            for (k, &j) in model.lit.iter().enumerate() {
+                basis_t[j as usize * quads * 4 + k] = 1.0;
+            }
         }
         let basis = storage(
             device,
