@@ -20,7 +20,6 @@
 //! 5 pixels (u32), 6 U (f32), 7 W (f32), 8 σ (f32), 9 albedo (3·f32), 10 mask (u8),
 //! 11 normal (3·f32). Albedo, mask and normal hold either one entry per pixel or none.
 
-use std::io::Write;
 use std::path::Path;
 
 use crate::model::{Block, ErrorStats, Model};
@@ -393,29 +392,11 @@ impl Model {
         Ok(model)
     }
 
-    /// Writes the model atomically: a temporary file beside `path`, synced, then renamed.
+    /// Writes the model atomically: a temporary file beside `path`, synced, then renamed
+    /// ([`crate::atomic::write_bytes`]).
     pub fn write(&self, path: &Path) -> Result<(), ModelError> {
         self.validate()?;
-        let bytes = self.to_bytes();
-        let dir = path
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&bytes)?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        Ok(result?)
+        Ok(crate::atomic::write_bytes(path, &self.to_bytes()).map_err(std::io::Error::from)?)
     }
 
     /// Reads and validates a model file.

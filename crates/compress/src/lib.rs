@@ -24,6 +24,7 @@
 //! truncate a block to its first `k ≤ n_i` vectors at run time.
 
 pub mod analysis;
+pub mod atomic;
 mod basis;
 mod bf16;
 pub mod checkpoint;
@@ -40,6 +41,7 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
+pub use atomic::AtomicWriteError;
 pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;

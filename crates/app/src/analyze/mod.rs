@@ -180,8 +180,12 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     if study_cube == 0 || (!args.force && study_cube > MAX_CUBE) {
         bail!("--scaling-cube {study_cube}: expected 1 to {MAX_CUBE} (--force for more)");
     }
-    std::fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
+    if args.output.exists() && !args.output.is_dir() {
+        bail!(
+            "output {} exists and is not a folder",
+            args.output.display()
+        );
+    }
     let say = |m: String| {
         if !args.quiet {
             eprintln!("[{:6.1} s] {m}", t0.elapsed().as_secs_f64());
@@ -255,6 +259,9 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
     }
 
+    // Created once every input has loaded, so that a bad one leaves no empty folder.
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
     let out = &args.output;
     let mut summary = json!({
         "scene": scene_name,
@@ -284,9 +291,9 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     sweep::flatland(out, &mut summary, &mut figures)?;
 
     summary["seconds"] = json!(t0.elapsed().as_secs_f64());
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
+    compress::atomic::write_bytes(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     write_index(out, scene_name, &sc, &figures)?;
     say(format!("wrote {}", out.join("index.html").display()));
@@ -327,6 +334,6 @@ fn write_index(
         ));
     }
     h.push_str("</body></html>\n");
-    std::fs::write(out.join("index.html"), h)?;
+    compress::atomic::write_bytes(&out.join("index.html"), h.as_bytes())?;
     Ok(())
 }

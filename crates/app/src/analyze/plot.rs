@@ -274,7 +274,7 @@ pub(crate) fn write_csv(path: &Path, header: &[&str], rows: &[Vec<String>]) -> a
         s.push_str(&r.join(","));
         s.push('\n');
     }
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+    Ok(compress::atomic::write_bytes(path, s.as_bytes())?)
 }
 
 #[cfg(test)]
