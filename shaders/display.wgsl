@@ -9,7 +9,8 @@
 @group(0) @binding(9) var<storage, read_write> display: array<u32>;
 
 fn tonemap_channel(x_in: f32, tm: u32) -> f32 {
-    let x = max(x_in, 0.0);
+    // Clamped as tonemap.rs's MAX_EXPOSED: extreme exposures saturate to white.
+    let x = clamp(x_in, 0.0, 1e18);
     var y = x;
     if tm == 0u {
         y = (x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14);

@@ -101,6 +101,7 @@ pub fn render(
     params: &FrameParams,
 ) -> Result<Vec<[f64; 3]>, RenderError> {
     validate_model(model)?;
+    params.check()?;
     let rot = params.rotation();
     let keep = keep_counts(model, params.accuracy);
     let lg = project_light(model, env, rot);

@@ -67,6 +67,25 @@ impl Default for FrameParams {
 }
 
 impl FrameParams {
+    /// Refuses non-finite angles, exposure or accuracy, naming the parameter: the GPU and the
+    /// CPU twin both check with this, so they accept the same frames.
+    pub fn check(&self) -> Result<(), RenderError> {
+        for (name, v) in [
+            ("yaw", self.yaw_deg),
+            ("pitch", self.pitch_deg),
+            ("roll", self.roll_deg),
+            ("exposure", self.exposure_ev),
+            ("accuracy", self.accuracy.unwrap_or(0.0)),
+        ] {
+            if !v.is_finite() {
+                return Err(RenderError::BadParameter(format!(
+                    "{name} = {v} is not finite"
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// The environment's rotation, [`rotation`]`(yaw, pitch, roll)`.
     pub fn rotation(&self) -> glam::DMat3 {
         rotation(

@@ -43,14 +43,24 @@ impl FromStr for Tonemap {
     }
 }
 
-/// Linear exposure factor `2^ev`.
+/// Exposures beyond ±this many stops act as this many: `2^±126` is the widest power of two
+/// f32 holds as a normal number, so the factor stays finite and non-zero.
+pub const MAX_EXPOSURE_EV: f32 = 126.0;
+
+/// Exposed values are clamped to this before the tone map: the tone maps are saturated there
+/// (ACES above 1, Reinhard 1 in f32), and `x²` stays finite, so an extreme exposure gives
+/// white, never the NaN of `∞/∞` (black).
+pub const MAX_EXPOSED: f32 = 1e18;
+
+/// Linear exposure factor `2^ev`, with `ev` clamped to ±[`MAX_EXPOSURE_EV`].
 pub fn exposure_scale(exposure_ev: f32) -> f32 {
-    exposure_ev.exp2()
+    exposure_ev.clamp(-MAX_EXPOSURE_EV, MAX_EXPOSURE_EV).exp2()
 }
 
-/// Tone-maps one exposed, linear channel value into `[0, 1]`.
+/// Tone-maps one exposed, linear channel value into `[0, 1]` (clamped to [`MAX_EXPOSED`]
+/// first).
 pub fn tonemap_channel(x: f32, tm: Tonemap) -> f32 {
-    let x = x.max(0.0);
+    let x = x.clamp(0.0, MAX_EXPOSED);
     let y = match tm {
         Tonemap::Aces => (x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14),
         Tonemap::Reinhard => x / (1.0 + x),
@@ -106,5 +116,24 @@ mod tests {
         assert_eq!(tonemap_channel(-1.0, Tonemap::Aces), 0.0);
         let px = tonemap_to_srgb8(&[[0.5, 0.25, 0.0]], 1.0, Tonemap::None);
         assert_eq!(px, vec![255, 188, 0, 255]);
+    }
+
+    /// Extreme exposures saturate: white for any lit value, black for none, with every tone
+    /// map (an overflow to `∞/∞` once gave black for ACES at +200 and Reinhard at +1000).
+    #[test]
+    fn extreme_exposures_saturate() {
+        for tm in [Tonemap::Aces, Tonemap::Reinhard, Tonemap::None] {
+            for ev in [127.0, 200.0, 1000.0, f32::MAX] {
+                let px = tonemap_to_srgb8(&[[1e-3, 1.0, 3e38]], ev, tm);
+                assert_eq!(px, vec![255, 255, 255, 255], "{tm:?} at {ev}");
+                assert_eq!(tonemap_to_srgb8(&[[0.0; 3]], ev, tm), vec![0, 0, 0, 255]);
+            }
+            for ev in [-200.0, -1000.0, f32::MIN] {
+                let px = tonemap_to_srgb8(&[[1.0, 1e3, 3e38]], ev, tm);
+                assert!(px[..2] == [0, 0], "{tm:?} at {ev}: {px:?}");
+            }
+            assert_eq!(tonemap_channel(f32::INFINITY, tm), 1.0);
+        }
+        assert!(exposure_scale(1000.0).is_finite() && exposure_scale(-1000.0) > 0.0);
     }
 }

@@ -43,6 +43,10 @@ pub use sky::{SkyParams, sky_environment, sky_environment_with_res};
 /// `image` crate's default limit of 512 MiB per allocation.)
 pub const MAX_ENV_PIXELS: usize = 1 << 27;
 
+/// The largest environment file read: [`MAX_ENV_PIXELS`] as uncompressed f32 RGBA, and 64 MiB
+/// for headers and offset tables.
+pub const MAX_ENV_FILE_BYTES: u64 = MAX_ENV_PIXELS as u64 * 16 + (64 << 20);
+
 /// Default env-cube resolution: 128 texels per face edge (0.7° texels), four times the bake's
 /// default `R = 32`.
 pub const DEFAULT_ENV_RES: usize = 128;
@@ -192,11 +196,41 @@ impl EnvImage {
 ///
 /// The values are validated (see [`EnvImage::validate`]).
 pub fn read_env_image(path: &Path) -> Result<EnvImage, RenderError> {
-    env_format(path)?;
-    let bytes = std::fs::read(path).map_err(|e| RenderError::Read {
+    let read_err = |reason: String| RenderError::Read {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+        reason,
+    };
+    // Told before the extension, so that a folder or a missing file is called what it is.
+    let meta = std::fs::metadata(path).map_err(|e| read_err(e.to_string()))?;
+    if meta.is_dir() {
+        return Err(read_err(
+            "is a folder; name an .exr or .hdr file in it".into(),
+        ));
+    }
+    if !meta.is_file() {
+        return Err(read_err(
+            "is not a regular file (a device, FIFO or socket)".into(),
+        ));
+    }
+    env_format(path)?;
+    if meta.len() > MAX_ENV_FILE_BYTES {
+        return Err(read_err(format!(
+            "{} bytes is more than an environment map may hold ({MAX_ENV_FILE_BYTES} bytes)",
+            meta.len()
+        )));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| {
+            use std::io::Read;
+            f.take(MAX_ENV_FILE_BYTES + 1).read_to_end(&mut bytes)
+        })
+        .map_err(|e| read_err(e.to_string()))?;
+    if bytes.len() as u64 > MAX_ENV_FILE_BYTES {
+        return Err(read_err(
+            "grew past the size limit while it was read".into(),
+        ));
+    }
     decode_env_image(&bytes, path)
 }
 

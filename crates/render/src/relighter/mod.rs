@@ -878,21 +878,7 @@ impl Relighter {
         queue: &wgpu::Queue,
         params: &FrameParams,
     ) -> Result<FrameStats, RenderError> {
-        if let Some(a) = params.accuracy
-            && !a.is_finite()
-        {
-            return Err(RenderError::BadParameter(format!("accuracy {a}")));
-        }
-        for (name, v) in [
-            ("yaw", params.yaw_deg),
-            ("pitch", params.pitch_deg),
-            ("roll", params.roll_deg),
-            ("exposure", params.exposure_ev),
-        ] {
-            if !v.is_finite() {
-                return Err(RenderError::BadParameter(format!("{name} = {v}")));
-            }
-        }
+        params.check()?;
         if params.accuracy != self.accuracy {
             self.keep = keep_counts_of(&self.model_blocks, &self.sigma, params.accuracy);
             self.cost_total = cost_with_keep(&self.model_blocks, self.n_global, &self.keep);
