@@ -125,3 +125,48 @@ pub fn check_scene_bytes(data: &[u8]) {
     std::fs::write(path, data).expect("writing the scene file");
     let _ = bake::load_scene(path);
 }
+
+/// A scene folder for [`check_gltf_uri_bytes`], made once: `scene/tri.bin` (one triangle),
+/// `scene/zero.bin` (a link to `/dev/zero`), `scene/pipe.bin` (a FIFO), `scene/big.bin` (a
+/// sparse 4 GiB file starting with the triangle), `scene/link.bin` (a link out of the folder)
+/// and `outside.bin` beside the folder.
+fn uri_scene_path() -> &'static PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    static PATH: OnceLock<PathBuf> = OnceLock::new();
+    PATH.get_or_init(|| {
+        let dir = DIR.get_or_init(|| tempfile::tempdir().expect("temporary directory"));
+        let scene = dir.path().join("scene");
+        std::fs::create_dir(&scene).expect("scene folder");
+        let tri: Vec<u8> = [0f32, 0., 0., 1., 0., 0., 0., 1., 0.]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        std::fs::write(scene.join("tri.bin"), &tri).expect("tri.bin");
+        std::fs::write(dir.path().join("outside.bin"), &tri).expect("outside.bin");
+        std::fs::write(scene.join("big.bin"), &tri).expect("big.bin");
+        std::fs::File::options()
+            .write(true)
+            .open(scene.join("big.bin"))
+            .and_then(|f| f.set_len(4 << 30))
+            .expect("a sparse big.bin");
+        std::os::unix::fs::symlink("/dev/zero", scene.join("zero.bin")).expect("zero.bin");
+        std::os::unix::fs::symlink(dir.path().join("outside.bin"), scene.join("link.bin"))
+            .expect("link.bin");
+        let fifo = std::process::Command::new("mkfifo")
+            .arg(scene.join("pipe.bin"))
+            .status()
+            .expect("mkfifo runs");
+        assert!(fifo.success(), "mkfifo pipe.bin");
+        scene.join("s.gltf")
+    })
+}
+
+/// `bake::load_scene` of the bytes as `s.gltf` in the folder of [`uri_scene_path`], whose
+/// buffer and image URIs may name a FIFO, a device, a sparse 4 GiB file or a path out of the
+/// folder: it must return `Ok` or `Err` without blocking (libFuzzer's `-timeout`) or reading
+/// without bound (`-rss_limit_mb`).
+pub fn check_gltf_uri_bytes(data: &[u8]) {
+    let path = uri_scene_path();
+    std::fs::write(path, data).expect("writing the scene file");
+    let _ = bake::load_scene(path);
+}

@@ -161,6 +161,9 @@ pub struct Baker {
     pilot_seconds: f64,
 }
 
+/// Largest cubemap resolution R accepted (6·R² lights, about 6.4·10⁹).
+pub const MAX_CUBE: usize = 1 << 15;
+
 /// Largest texel or camera sample count accepted.
 pub const MAX_SAMPLES: u32 = 256;
 
@@ -217,7 +220,7 @@ impl Baker {
         let needed = memory_estimate(settings, scene.triangle_count());
         let available = available_memory();
         let pixels = settings.width as u128 * settings.height as u128;
-        if needed > available || pixels > u32::MAX as u128 || settings.cube > 1 << 15 {
+        if needed > available || pixels > u32::MAX as u128 || settings.cube > MAX_CUBE {
             return Err(BakeError::TooLarge {
                 width: settings.width,
                 height: settings.height,
@@ -228,10 +231,10 @@ impl Baker {
         }
         let Some((lo, hi)) = scene.bounds() else {
             return Err(BakeError::NoTriangles {
-                detail: format!(
-                    "{} degenerate triangles skipped",
-                    scene.skipped_degenerate()
-                ),
+                detail: match scene.skipped_summary() {
+                    s if s.is_empty() => "none was added".to_string(),
+                    s => s,
+                },
             });
         };
         let spec = scene

@@ -17,18 +17,37 @@ use gltf::image::Format;
 
 use crate::camera::CameraSpec;
 use crate::error::BakeError;
+use crate::gltf_files::{Budget, LoadOptions, MAX_FILE_BYTES, read_regular, resolve};
 use crate::material::{Material, Texture, TextureRef, UvTransform};
 use crate::scene::{MeshData, Scene};
 
 /// Extensions whose effect on a static bake relight reproduces.
 const HONOURED: &[&str] = &["KHR_texture_transform"];
 
-/// Loads a `.gltf` or `.glb` scene.
+/// Loads a `.gltf` or `.glb` scene whose external files lie in its folder
+/// ([`load_scene_with`] with the default [`LoadOptions`]).
 pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
-    let bytes = std::fs::read(path).map_err(|source| BakeError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    load_scene_with(path, LoadOptions::default())
+}
+
+/// Loads a `.gltf` or `.glb` scene, reaching its external buffers and images as `options`
+/// allow (see [`crate::gltf_files`] for the limits).
+pub fn load_scene_with(path: &Path, options: LoadOptions) -> Result<Scene, BakeError> {
+    let mut budget = Budget::default();
+    let bytes =
+        read_regular(path, None, MAX_FILE_BYTES, &mut budget).map_err(|source| BakeError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    if let Some(v) = gltf1_version(&bytes) {
+        return Err(BakeError::Gltf {
+            path: path.to_path_buf(),
+            message: format!(
+                "it is glTF {v}, and only glTF 2.0 is supported (convert it, e.g. with a \
+                 glTF 1.0 → 2.0 converter)"
+            ),
+        });
+    }
     // gltf 1.4 subtracts the 12-byte header from the GLB's declared length unchecked (a panic
     // in builds with overflow checks, found by `cargo fuzz`): check the header first.
     if bytes.starts_with(b"glTF") {
@@ -70,21 +89,36 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
     }
     let document =
         gltf::Document::from_json(document.into_json()).map_err(|e| invalid(e.to_string()))?;
-    let base = path.parent().unwrap_or_else(|| Path::new("."));
+    let base = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or_else(|| Path::new("."));
     let mut blob = blob;
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
-        let data = gltf::buffer::Data::from_source_and_blob(buffer.source(), Some(base), &mut blob)
-            .map_err(|e| BakeError::MissingBuffer {
-                path: path.to_path_buf(),
-                index: buffer.index(),
-                message: match buffer.source() {
-                    gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
-                        format!("{}: {e}", base.join(uri).display())
-                    }
-                    _ => e.to_string(),
-                },
-            })?;
+        let missing = |message: String| BakeError::MissingBuffer {
+            path: path.to_path_buf(),
+            index: buffer.index(),
+            message,
+        };
+        let file = match buffer.source() {
+            gltf::buffer::Source::Uri(uri) => resolve(uri, base, options).map_err(missing)?,
+            gltf::buffer::Source::Bin => None,
+        };
+        let data = match file {
+            Some(file) => {
+                let want = buffer.length() as u64;
+                let mut bytes = read_regular(&file, Some(want), MAX_FILE_BYTES, &mut budget)
+                    .map_err(|e| missing(format!("{}: {e}", file.display())))?;
+                // As the gltf importer does: the data is padded to a multiple of 4 bytes.
+                bytes.resize(bytes.len().next_multiple_of(4), 0);
+                gltf::buffer::Data(bytes)
+            }
+            None => {
+                gltf::buffer::Data::from_source_and_blob(buffer.source(), Some(base), &mut blob)
+                    .map_err(|e| missing(e.to_string()))?
+            }
+        };
         if data.len() < buffer.length() {
             return Err(BakeError::MissingBuffer {
                 path: path.to_path_buf(),
@@ -105,6 +139,8 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
         base,
         buffers: &buffers,
         map: HashMap::new(),
+        options,
+        budget,
     };
     for m in document.materials() {
         let material = convert_material(&m, &document, &mut textures, &mut scene);
@@ -160,18 +196,18 @@ pub fn load_scene(path: &Path) -> Result<Scene, BakeError> {
             }
         }
     }
+    let skipped = scene.skipped_summary();
     if scene.triangle_count() == 0 {
         return Err(BakeError::NoTriangles {
-            detail: format!(
-                "{} has no triangle primitives ({} degenerate triangles skipped)",
-                path.display(),
-                scene.skipped_degenerate()
-            ),
+            detail: if skipped.is_empty() {
+                format!("{} has no triangle primitives", path.display())
+            } else {
+                format!("{}: {skipped}", path.display())
+            },
         });
     }
-    if scene.skipped_degenerate() > 0 {
-        let n = scene.skipped_degenerate();
-        scene.warn(format!("{n} degenerate triangles skipped"));
+    if !skipped.is_empty() {
+        scene.warn(skipped);
     }
     if let (Some((world, fov)), Some((lo, hi))) = (camera, scene.bounds()) {
         let eye = world.transform_point3(Vec3::ZERO);
@@ -195,6 +231,8 @@ struct TextureCache<'a> {
     base: &'a Path,
     buffers: &'a [gltf::buffer::Data],
     map: HashMap<(usize, bool), Option<usize>>,
+    options: LoadOptions,
+    budget: Budget,
 }
 
 impl TextureCache<'_> {
@@ -203,8 +241,8 @@ impl TextureCache<'_> {
         if let Some(t) = self.map.get(&key) {
             return *t;
         }
-        let loaded = gltf::image::Data::from_source(image.source(), Some(self.base), self.buffers)
-            .map_err(|e| e.to_string())
+        let loaded = self
+            .decode(image.source())
             .and_then(|d| to_texture(&d, srgb).ok_or_else(|| "bad pixel data".to_string()));
         let t = match loaded {
             Ok(tex) => Some(scene.add_texture(tex)),
@@ -219,6 +257,94 @@ impl TextureCache<'_> {
         self.map.insert(key, t);
         t
     }
+}
+
+impl TextureCache<'_> {
+    /// Reads and decodes an image as the gltf importer does (PNG or JPEG, told by the MIME
+    /// type or else the URI's extension), a file through [`read_regular`] and a buffer view
+    /// only within its buffer.
+    fn decode(&mut self, source: gltf::image::Source<'_>) -> Result<gltf::image::Data, String> {
+        use image::ImageFormat::{Jpeg, Png};
+        let (bytes, mime, uri) = match source {
+            gltf::image::Source::Uri { uri, mime_type } => {
+                let Some(file) = resolve(uri, self.base, self.options)? else {
+                    return gltf::image::Data::from_source(source, Some(self.base), self.buffers)
+                        .map_err(|e| e.to_string());
+                };
+                let bytes = read_regular(&file, None, MAX_FILE_BYTES, &mut self.budget)
+                    .map_err(|e| format!("{}: {e}", file.display()))?;
+                (std::borrow::Cow::Owned(bytes), mime_type, Some(uri))
+            }
+            gltf::image::Source::View { view, mime_type } => {
+                let data = self
+                    .buffers
+                    .get(view.buffer().index())
+                    .map(|d| d.0.as_slice());
+                let end = view.offset().checked_add(view.length());
+                let Some(bytes) = data.zip(end).and_then(|(d, end)| d.get(view.offset()..end))
+                else {
+                    return Err(format!(
+                        "buffer view {} lies outside its buffer",
+                        view.index()
+                    ));
+                };
+                (std::borrow::Cow::Borrowed(bytes), Some(mime_type), None)
+            }
+        };
+        let format = match mime {
+            Some("image/png") => Png,
+            Some("image/jpeg") => Jpeg,
+            Some(m) => return Err(format!("unsupported image encoding {m:?}")),
+            None => match uri.and_then(|u| u.rsplit('.').next()) {
+                Some("png") => Png,
+                Some("jpg" | "jpeg") => Jpeg,
+                _ => return Err("unsupported image encoding (no MIME type or extension)".into()),
+            },
+        };
+        let img = image::load_from_memory_with_format(&bytes, format).map_err(|e| e.to_string())?;
+        image_data(img)
+    }
+}
+
+/// The gltf importer's [`gltf::image::Data`] of a decoded image.
+fn image_data(img: image::DynamicImage) -> Result<gltf::image::Data, String> {
+    use image::DynamicImage as D;
+    let format = match &img {
+        D::ImageLuma8(_) => Format::R8,
+        D::ImageLumaA8(_) => Format::R8G8,
+        D::ImageRgb8(_) => Format::R8G8B8,
+        D::ImageRgba8(_) => Format::R8G8B8A8,
+        D::ImageLuma16(_) => Format::R16,
+        D::ImageLumaA16(_) => Format::R16G16,
+        D::ImageRgb16(_) => Format::R16G16B16,
+        D::ImageRgba16(_) => Format::R16G16B16A16,
+        D::ImageRgb32F(_) => Format::R32G32B32FLOAT,
+        D::ImageRgba32F(_) => Format::R32G32B32A32FLOAT,
+        other => return Err(format!("unsupported pixel format {:?}", other.color())),
+    };
+    let (width, height) = (img.width(), img.height());
+    Ok(gltf::image::Data {
+        pixels: img.into_bytes(),
+        format,
+        width,
+        height,
+    })
+}
+
+/// The version of a glTF 1.0 file (a GLB of version 1, or JSON whose `asset.version` is
+/// `1.x`), which the `gltf` crate would misread as an empty 2.0 scene.
+fn gltf1_version(bytes: &[u8]) -> Option<String> {
+    if let Some(v) = bytes.strip_prefix(b"glTF").and_then(|b| b.get(..4)) {
+        let v = u32::from_le_bytes([v[0], v[1], v[2], v[3]]);
+        return (v == 1).then(|| "1.0 (binary)".to_string());
+    }
+    let json: serde_json::Value = serde_json::from_slice(bytes).ok()?;
+    let v = json.get("asset")?.get("version")?;
+    let v = v
+        .as_str()
+        .map(str::to_string)
+        .unwrap_or_else(|| v.to_string());
+    (v.split('.').next() == Some("1")).then_some(v)
 }
 
 fn to_texture(d: &gltf::image::Data, srgb: bool) -> Option<Texture> {

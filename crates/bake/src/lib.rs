@@ -16,7 +16,7 @@
 //! # Ok(()) }
 //! ```
 //!
-//! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`], [`mod@default_scene`],
+//! Modules by concept: [`scene`] (triangles, materials), [`gltf_load`] (with [`gltf_files`], what it may read), [`mod@default_scene`],
 //! [`camera`], [`material`] (the metallic-roughness → Lambert + Phong mapping), [`plan`] (effects
 //! on demand), [`baker`] (G-buffer and transport rows, the interreflection estimator),
 //! [`cubemap`] (the light domain), [`settings`], [`error`].
@@ -27,6 +27,7 @@ pub mod cubemap;
 pub mod default_scene;
 pub mod error;
 mod gbuffer;
+pub mod gltf_files;
 pub mod gltf_load;
 pub mod material;
 pub mod plan;
@@ -41,7 +42,8 @@ pub use cubemap::Cubemap;
 pub use default_scene::default_scene;
 pub use error::BakeError;
 pub use gbuffer::GBuffer;
-pub use gltf_load::load_scene;
+pub use gltf_files::LoadOptions;
+pub use gltf_load::{load_scene, load_scene_with};
 pub use material::{Material, Texture, TextureRef, UvTransform};
 pub use plan::{EffectChoice, EffectPlan};
 pub use scene::{MeshData, Scene};

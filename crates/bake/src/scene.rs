@@ -18,6 +18,10 @@ pub struct Scene {
     textures: Vec<Texture>,
     camera: Option<CameraSpec>,
     skipped_degenerate: usize,
+    /// Triangles skipped because their area overflows f32 (not degenerate).
+    skipped_too_large: usize,
+    /// Triangles skipped because their area underflows f32 (not degenerate).
+    skipped_too_small: usize,
     warnings: Vec<String>,
 }
 
@@ -36,6 +40,19 @@ pub struct MeshData<'a> {
     pub indices: Option<&'a [u32]>,
     /// Index of the material (from [`Scene::add_material`]).
     pub material: u32,
+}
+
+/// For a triangle that fails the f32 area test: whether its area overflows f32 (`Some(true)`,
+/// coordinates near ±1e38) or underflows it (`Some(false)`, sides near 1e-19 and below) though
+/// the triangle is not degenerate, or `None` if it is degenerate.
+fn area_out_of_f32(p: [Vec3; 3]) -> Option<bool> {
+    let d = p.map(|v| v.as_dvec3());
+    let (e1, e2) = (d[1] - d[0], d[2] - d[0]);
+    let len = e1.cross(e2).length();
+    if !(len > 1e-6 * e1.length() * e2.length() && len > 0.0) {
+        return None;
+    }
+    Some(e1.length() * e2.length() >= f32::MAX as f64)
 }
 
 impl Scene {
@@ -122,7 +139,11 @@ impl Scene {
             let len = cross.length();
             let area_ok = len > 1e-6 * e1.length() * e2.length() && len > f32::MIN_POSITIVE;
             if !area_ok {
-                self.skipped_degenerate += 1;
+                match area_out_of_f32(p) {
+                    Some(true) => self.skipped_too_large += 1,
+                    Some(false) => self.skipped_too_small += 1,
+                    None => self.skipped_degenerate += 1,
+                }
                 continue;
             }
             let face = cross / len;
@@ -174,6 +195,34 @@ impl Scene {
     /// Number of degenerate triangles skipped while loading.
     pub fn skipped_degenerate(&self) -> usize {
         self.skipped_degenerate
+    }
+
+    /// The triangles skipped while loading, and why: degenerate ones, and those whose area
+    /// overflows or underflows f32 (a scene too large or too small, not a degenerate one).
+    /// Empty when none were skipped.
+    pub fn skipped_summary(&self) -> String {
+        let mut parts = Vec::new();
+        if self.skipped_degenerate > 0 {
+            parts.push(format!(
+                "{} degenerate triangles skipped",
+                self.skipped_degenerate
+            ));
+        }
+        if self.skipped_too_large > 0 {
+            parts.push(format!(
+                "{} triangles skipped whose area overflows f32 (the scene is too large: scale \
+                 it down)",
+                self.skipped_too_large
+            ));
+        }
+        if self.skipped_too_small > 0 {
+            parts.push(format!(
+                "{} triangles skipped whose area underflows f32 (the scene is too small: scale \
+                 it up)",
+                self.skipped_too_small
+            ));
+        }
+        parts.join("; ")
     }
 
     /// Warnings collected while loading (ignored extensions, missing textures, ...).
