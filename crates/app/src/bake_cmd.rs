@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::{Context, anyhow, bail, ensure};
 use compress::{Checkpoint, CompressSettings, Fingerprint};
 use serde_json::json;
 
@@ -14,8 +14,28 @@ use crate::source::BakeSource;
 /// Largest uncompressed T that `--raw` writes (it is held in memory once).
 const RAW_LIMIT_BYTES: usize = 2 << 30;
 
+/// The bake settings the flags ask for, each flag checked and named in its error.
 pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
-    let (width, height) = parse_res(&args.res)?;
+    let (width, height) = parse_res(&args.res).with_context(|| format!("--res {}", args.res))?;
+    ensure!(
+        (1..=bake::baker::MAX_CUBE).contains(&args.cube),
+        "--cube {} is outside 1..={} (the light domain has 6·R² texels)",
+        args.cube,
+        bake::baker::MAX_CUBE
+    );
+    for (flag, v) in [
+        ("--texel-samples", args.texel_samples),
+        ("--camera-samples", args.camera_samples),
+    ] {
+        ensure!(
+            (1..=bake::baker::MAX_SAMPLES).contains(&v),
+            "{flag} {v} is outside 1..={}",
+            bake::baker::MAX_SAMPLES
+        );
+    }
+    if let (Some(e), Some(t)) = (args.eye, args.target) {
+        ensure!(e != t, "--eye and --target are the same point");
+    }
     let v = |a: Option<[f32; 3]>| a.map(glam::Vec3::from_array);
     Ok(bake::BakeSettings {
         width,
@@ -23,9 +43,12 @@ pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
         cube: args.cube,
         texel_samples: args.texel_samples,
         camera_samples: args.camera_samples,
-        shadows: args.shadows.parse().map_err(anyhow::Error::msg)?,
-        glossy: args.glossy.parse().map_err(anyhow::Error::msg)?,
-        bounces: args.bounces.parse().map_err(anyhow::Error::msg)?,
+        shadows: (args.shadows.parse())
+            .map_err(|e: bake::BakeError| anyhow!("--shadows {}: {e}", args.shadows))?,
+        glossy: (args.glossy.parse())
+            .map_err(|e: bake::BakeError| anyhow!("--glossy {}: {e}", args.glossy))?,
+        bounces: (args.bounces.parse())
+            .map_err(|e: bake::BakeError| anyhow!("--bounces {}: {e}", args.bounces))?,
         camera: bake::CameraOverride {
             eye: v(args.eye),
             target: v(args.target),
@@ -35,18 +58,33 @@ pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
     })
 }
 
-pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
-    let t_start = Instant::now();
-    let settings = settings(args)?;
-    let method: compress::Method = args.method.parse().map_err(anyhow::Error::msg)?;
-    let scene = if args.scene == "default" {
-        bake::default_scene()
-    } else {
-        bake::load_scene(std::path::Path::new(&args.scene))
-            .with_context(|| format!("loading scene {}", args.scene))?
-    };
-    let cs = compress::CompressSettings {
-        tolerance: args.tolerance,
+/// The compression settings the flags ask for, checked as `compress` checks them, so that a
+/// typo is refused, naming its flag, before `OUTPUT.partial/` is touched.
+fn compress_settings(args: &BakeArgs) -> anyhow::Result<CompressSettings> {
+    let method: compress::Method = args
+        .method
+        .parse()
+        .map_err(|e| anyhow!("--method {}: {e}", args.method))?;
+    let t = args.tolerance;
+    ensure!(
+        (0.0..=1.0).contains(&t),
+        "--tolerance {t} is outside [0, 1] (it is the relative error ε the model may have)"
+    );
+    if let Some(e) = args.energy {
+        ensure!(
+            e > 0.0 && e <= 1.0,
+            "--energy {e} is outside (0, 1] (the fraction of T's energy the global basis keeps)"
+        );
+    }
+    ensure!(
+        args.n_stable >= 0.0,
+        "--n-stable {} must be ≥ 0 (a fraction of N, or inf)",
+        args.n_stable
+    );
+    ensure!(args.sample_rows >= 1, "--sample-rows must be at least 1");
+    ensure!(args.tile >= 1, "--tile must be at least 1");
+    Ok(CompressSettings {
+        tolerance: t,
         energy: args.energy,
         method,
         seed: args.seed,
@@ -54,9 +92,92 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
         sample_rows: args.sample_rows,
         n_stable: args.n_stable,
         ..Default::default()
+    })
+}
+
+/// Bytes of the uncompressed T that `--raw` holds in memory (0 without `--raw`), refused
+/// beyond [`RAW_LIMIT_BYTES`].
+fn raw_bytes(args: &BakeArgs, settings: &bake::BakeSettings) -> anyhow::Result<u64> {
+    if args.raw.is_none() {
+        return Ok(0);
+    }
+    let pixels = settings.width as u64 * settings.height as u64;
+    let lights = 6 * settings.cube as u64 * settings.cube as u64;
+    let bytes = pixels.saturating_mul(lights).saturating_mul(4);
+    ensure!(
+        bytes <= RAW_LIMIT_BYTES as u64,
+        "--raw would hold the uncompressed T of {pixels} pixels × {lights} lights = {:.1} GiB; \
+         it is meant for small images (limit {} GiB)",
+        bytes as f64 / GIB,
+        RAW_LIMIT_BYTES >> 30
+    );
+    Ok(bytes)
+}
+
+/// Refuses `-o` and `--raw` paths that are the scene, each other, a folder or not writable.
+fn check_outputs(args: &BakeArgs) -> anyhow::Result<()> {
+    let scene = Path::new(&args.scene);
+    let inputs: Vec<(&str, &Path)> = if args.scene == "default" {
+        Vec::new()
+    } else {
+        vec![("scene", scene)]
     };
-    check_memory(&settings, &cs, scene.triangle_count(), args.quiet)?;
-    let baker = bake::Baker::new(&scene, &settings).context("preparing the bake")?;
+    crate::output_check::check_output("-o", &args.output, &inputs)?;
+    if let Some(raw) = &args.raw {
+        crate::output_check::check_output("--raw", raw, &inputs)?;
+        ensure!(
+            !crate::output_check::same_target(raw, &args.output),
+            "--raw {} and -o name the same file",
+            raw.display()
+        );
+    }
+    Ok(())
+}
+
+pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
+    let t_start = Instant::now();
+    let settings = settings(args)?;
+    let cs = compress_settings(args)?;
+    raw_bytes(args, &settings)?;
+    let limit = memory_limit()?;
+    check_outputs(args)?;
+    let lock = crate::lock::OutputLock::acquire(&args.output)?;
+    let partial = partial_dir(&args.output);
+    let had_partial = partial.exists();
+    let result = run_bake(args, &settings, &cs, limit, t_start);
+    if result.is_err() && !had_partial {
+        // A checkpoint folder that received no work (a full disk refused its manifest, or
+        // the bake failed before its first file) goes; `remove_dir` leaves a non-empty one.
+        let _ = std::fs::remove_dir(&partial);
+    }
+    drop(lock);
+    result
+}
+
+/// The bake itself, once its flags and outputs are checked and its output is locked.
+fn run_bake(
+    args: &BakeArgs,
+    settings: &bake::BakeSettings,
+    cs: &CompressSettings,
+    limit: u64,
+    t_start: Instant,
+) -> anyhow::Result<()> {
+    let options = bake::LoadOptions {
+        allow_outside_paths: args.allow_outside_paths,
+    };
+    let scene = if args.scene == "default" {
+        bake::default_scene()
+    } else {
+        bake::load_scene_with(Path::new(&args.scene), options)
+            .with_context(|| format!("loading scene {}", args.scene))?
+    };
+    // What the loader skipped or ignored (an extension, a texture it may not read, skipped
+    // triangles) is said, even with --quiet: the model differs from the file.
+    for w in scene.warnings() {
+        eprintln!("warning: {w}");
+    }
+    check_memory(args, settings, cs, scene.triangle_count(), limit)?;
+    let baker = bake::Baker::new(&scene, settings).context("preparing the bake")?;
     let t_setup = t_start.elapsed().as_secs_f64();
     if !args.quiet {
         eprintln!("{}", baker.plan());
@@ -70,15 +191,6 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
     // `--raw`: trace T once into memory, write it, and compress exactly those rows.
     let dense = match &args.raw {
         Some(path) => {
-            let bytes = pixels.saturating_mul(lights).saturating_mul(4);
-            if bytes > RAW_LIMIT_BYTES {
-                bail!(
-                    "--raw would hold the uncompressed T of {pixels} pixels × {lights} lights = {:.1} GiB; \
-                     it is meant for small images (limit {} GiB)",
-                    bytes as f64 / (1u64 << 30) as f64,
-                    RAW_LIMIT_BYTES >> 30
-                );
-            }
             let mut t = vec![0f32; pixels * lights];
             let all: Vec<u32> = (0..pixels as u32).collect();
             let bar = progress_bar(args.quiet, "tracing T", pixels as u64);
@@ -104,17 +216,17 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
 
     let mut checkpoint = None;
     let (mut model, report) = match &dense {
-        Some(d) => crate::pipeline::compress_with_progress(d, &baker, &cs, None, args.quiet)?,
+        Some(d) => crate::pipeline::compress_with_progress(d, &baker, cs, None, args.quiet)?,
         None => {
             let source = BakeSource { baker: &baker };
             if !args.no_checkpoint {
-                let fp = crate::source::fingerprint(&args.scene, &settings, &baker)?;
-                checkpoint = Some(open_checkpoint(args, &source, &cs, &fp)?);
+                let fp = crate::source::fingerprint(&args.scene, settings, &baker)?;
+                checkpoint = Some(open_checkpoint(args, &source, cs, &fp)?);
             }
             crate::pipeline::compress_with_progress(
                 &source,
                 &baker,
-                &cs,
+                cs,
                 checkpoint.as_ref(),
                 args.quiet,
             )?
@@ -151,7 +263,7 @@ pub(crate) fn run(args: &BakeArgs) -> anyhow::Result<()> {
 
     let summary = crate::info_cmd::summary(&model, Some(t_start.elapsed().as_secs_f64()));
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        crate::stdout::print(&serde_json::to_string_pretty(&summary)?)?;
     } else if !args.quiet {
         eprintln!("{}", crate::info_cmd::describe(&model));
         eprintln!(
@@ -252,75 +364,149 @@ fn finish_checkpoint(ck: Checkpoint, quiet: bool) {
 const GIB: f64 = (1u64 << 30) as f64;
 
 /// Memory this process may use: `MemAvailable`, or less when `RELIGHT_MEMORY_LIMIT` says so
-/// (bytes, or with a `K`/`M`/`G` suffix).
+/// (see [`parse_size`]).
 fn memory_limit() -> anyhow::Result<u64> {
     let available = u64::try_from(bake::available_memory()).unwrap_or(u64::MAX);
     let Ok(v) = std::env::var("RELIGHT_MEMORY_LIMIT") else {
         return Ok(available);
     };
-    let t = v.trim();
-    let (digits, unit) = match t.char_indices().last() {
-        Some((i, c)) if c.is_ascii_alphabetic() => (&t[..i], c.to_ascii_uppercase()),
-        _ => (t, 'B'),
-    };
-    let shift = match unit {
-        'B' => 0,
-        'K' => 10,
-        'M' => 20,
-        'G' => 30,
-        _ => bail!("RELIGHT_MEMORY_LIMIT={v}: the unit must be K, M or G"),
+    let n = parse_size(&v).map_err(|why| anyhow!("RELIGHT_MEMORY_LIMIT={v}: {why}"))?;
+    Ok(n.min(available))
+}
+
+/// A size in bytes: a positive number, optionally followed by a unit: `K`, `M`, `G`, `T` or
+/// `KiB` … `TiB` (powers of 1024), `KB` … `TB` (powers of 1000) or `B`, in any case and with
+/// or without a space (`8G`, `512MiB`, `10MB`, `1.5 GiB`, `4096`).
+fn parse_size(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    // The unit is the trailing run of letters ("1e30" has none: its `e` is an exponent's).
+    let split = t
+        .rfind(|c: char| !c.is_ascii_alphabetic())
+        .map_or(0, |i| i + 1);
+    let (digits, unit) = (t[..split].trim(), t[split..].to_ascii_uppercase());
+    let scale: f64 = match unit.as_str() {
+        "" | "B" => 1.0,
+        "K" | "KIB" => 1024.0,
+        "M" | "MIB" => 1024f64.powi(2),
+        "G" | "GIB" => 1024f64.powi(3),
+        "T" | "TIB" => 1024f64.powi(4),
+        "KB" => 1e3,
+        "MB" => 1e6,
+        "GB" => 1e9,
+        "TB" => 1e12,
+        _ => {
+            return Err(format!(
+                "unknown unit {:?} (use K, M, G, T, KiB … TiB, KB … TB or B)",
+                &t[split..]
+            ));
+        }
     };
     let n: f64 = digits
-        .trim()
         .parse()
-        .ok()
-        .filter(|n: &f64| n.is_finite() && *n > 0.0)
-        .with_context(|| format!("RELIGHT_MEMORY_LIMIT={v} is not a positive size"))?;
-    Ok(((n * (1u64 << shift) as f64) as u64).min(available))
+        .map_err(|_| format!("{digits:?} is not a number"))?;
+    let bytes = n * scale;
+    if !(bytes.is_finite() && bytes >= 1.0) {
+        return Err("not a positive size".into());
+    }
+    Ok(bytes.min(u64::MAX as f64) as u64)
 }
 
 /// Refuses, before any work starts, a bake whose tracing and compression cannot fit in memory:
 /// the bake's own estimate plus the compression's with a single global basis vector (the least
-/// any N needs) must fit. When the compression's bound for the largest possible N does not fit,
-/// the bake goes on with a warning: N is only known once the basis is fitted, and is usually far
-/// below that bound.
+/// any N needs) must fit. When the compression's bound for the largest possible N does not fit
+/// (N is only known once the basis is fitted, and is usually far below that bound), the bake
+/// is held to the limit ([`crate::memory_guard::hold_to`]): it goes on, and stops with a
+/// message if it needs more.
 fn check_memory(
+    args: &BakeArgs,
     settings: &bake::BakeSettings,
     cs: &compress::CompressSettings,
     triangles: usize,
-    quiet: bool,
+    limit: u64,
 ) -> anyhow::Result<()> {
     let (w, h) = (settings.width as usize, settings.height as usize);
     let lights = 6usize
         .saturating_mul(settings.cube)
         .saturating_mul(settings.cube);
-    let trace = u64::try_from(bake::memory_estimate(settings, triangles)).unwrap_or(u64::MAX);
+    // The tracing, and the dense T that `--raw` holds beside the compression.
+    let trace = u64::try_from(bake::memory_estimate(settings, triangles))
+        .unwrap_or(u64::MAX)
+        .saturating_add(raw_bytes(args, settings)?);
     let least = compress::memory_estimate_for(cs, w, h, lights, 1);
     let most = compress::memory_estimate(cs, w, h, lights);
-    let limit = memory_limit()?;
     let gib = |b: u64| b as f64 / GIB;
     if trace.saturating_add(least) > limit {
         bail!(
             "a {w}x{h} bake with cube R={} ({lights} lights) needs at least {:.2} GiB \
-             (tracing {:.2} GiB + compression {:.2} GiB with a single basis vector; up to {:.2} GiB \
+             ({} {:.2} GiB + compression {:.2} GiB with a single basis vector; up to {:.2} GiB \
              for the largest N) but only {:.2} GiB of memory is available; use a smaller --res \
              or --cube",
             settings.cube,
             gib(trace.saturating_add(least)),
+            if args.raw.is_some() {
+                "tracing and --raw's T"
+            } else {
+                "tracing"
+            },
             gib(trace),
             gib(least),
             gib(most),
             gib(limit),
         );
     }
-    if trace.saturating_add(most) > limit && !quiet {
-        eprintln!(
-            "warning: this bake may need up to {:.2} GiB if the global basis is large, and {:.2} GiB \
-             is available (it needs at least {:.2} GiB)",
-            gib(trace.saturating_add(most)),
+    let most = trace.saturating_add(most);
+    if most > limit {
+        let message = format!(
+            "error: the bake reached its memory limit of {:.2} GiB (it may need up to {:.2} GiB \
+             with a large global basis) and stopped; its finished work is in {} (--resume \
+             continues it with more memory); a smaller --res or --cube, or a larger \
+             --tolerance, needs less",
             gib(limit),
-            gib(trace.saturating_add(least)),
+            gib(most),
+            partial_dir(&args.output).display(),
         );
+        let lock = crate::lock::lock_path(&args.output);
+        let held = crate::memory_guard::hold_to(limit, message, &lock);
+        if !args.quiet {
+            eprintln!(
+                "warning: this bake may need up to {:.2} GiB if the global basis is large, and \
+                 {:.2} GiB is available (it needs at least {:.2} GiB){}",
+                gib(most),
+                gib(limit),
+                gib(trace.saturating_add(least)),
+                if held {
+                    "; it is held to that and stops with a message if it needs more"
+                } else {
+                    ""
+                }
+            );
+        }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_take_the_usual_units() {
+        let mib = 1u64 << 20;
+        assert_eq!(parse_size("10MB"), Ok(10_000_000));
+        assert_eq!(parse_size("8G"), Ok(8 << 30));
+        assert_eq!(parse_size("512MiB"), Ok(512 * mib));
+        assert_eq!(parse_size("1.5 gib"), Ok(3 << 29));
+        assert_eq!(parse_size("4096"), Ok(4096));
+        assert_eq!(parse_size("1e3"), Ok(1000));
+        assert_eq!(parse_size(" 64k "), Ok(64 << 10));
+        assert!(
+            parse_size("8 parsecs")
+                .unwrap_err()
+                .contains("unknown unit")
+        );
+        assert!(parse_size("0").unwrap_err().contains("positive"));
+        assert!(parse_size("-1").is_err() && parse_size("").is_err());
+        assert!(parse_size("nan").is_err() && parse_size("inf").is_err());
+        assert!(parse_size("MB").is_err());
+    }
 }

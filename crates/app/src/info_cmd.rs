@@ -14,12 +14,10 @@ pub(crate) fn run(args: &InfoArgs) -> anyhow::Result<()> {
     let mut summary = summary(&model, None);
     summary["bytes"] = json!(bytes);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        crate::stdout::print(&serde_json::to_string_pretty(&summary)?)
     } else {
-        println!("{}", args.model.display());
-        println!("{}", describe(&model));
+        crate::stdout::print(&format!("{}\n{}", args.model.display(), describe(&model)))
     }
-    Ok(())
 }
 
 fn meta(model: &compress::Model) -> Value {
@@ -131,11 +129,20 @@ pub(crate) fn describe(model: &compress::Model) -> String {
     } else {
         model.blocks.iter().map(|b| b.n as f64).sum::<f64>() / model.blocks.len() as f64
     };
+    let cost = model.cost_per_pixel();
+    let savings = if cost > 0.0 {
+        format!(
+            "{:.1}× less than global PCA (N), {:.1}× less than dense T·L (l)",
+            model.n_global as f64 / cost,
+            model.lights() as f64 / cost
+        )
+    } else {
+        "the tolerance lets the model drop all of T, so every pixel renders black".to_string()
+    };
     let mut s = format!(
         "image {}×{} ({} surface pixels), cubemap R = {} (l = {}), method {}, tolerance {}\n\
          global basis N = {}; {} blocks, n mean {:.1}, max {}\n\
-         cost {:.1} multiply-adds per pixel ({:.3e} per frame): {:.1}× less than global PCA (N), \
-         {:.1}× less than dense T·L (l)\n\
+         cost {:.1} multiply-adds per pixel ({:.3e} per frame): {savings}\n\
          achieved relative error ‖T − T̃‖/‖T‖ = {:.4}",
         model.width,
         model.height,
@@ -148,10 +155,8 @@ pub(crate) fn describe(model: &compress::Model) -> String {
         model.blocks.len(),
         mean_n,
         n_max,
-        model.cost_per_pixel(),
+        cost,
         model.cost_total() as f64,
-        model.n_global as f64 / model.cost_per_pixel().max(1e-12),
-        model.lights() as f64 / model.cost_per_pixel().max(1e-12),
         model.error.rel_error,
     );
     let est = &meta["report"]["estimate"];

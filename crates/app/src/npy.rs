@@ -2,7 +2,7 @@
 //! uncompressed transport with `numpy.load`.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::Path;
 
 use anyhow::{Context, bail, ensure};
@@ -26,8 +26,8 @@ fn header(rows: usize, cols: usize) -> Vec<u8> {
 }
 
 /// Writes a row-major `rows × cols` f32 matrix, produced by `fill` in chunks of rows, to `path`
-/// atomically (a temporary file renamed into place). `fill(first_row, out)` fills `out` with
-/// the rows starting at `first_row`.
+/// through [`compress::atomic::write_with`] (whole or not at all; an error names the path).
+/// `fill(first_row, out)` fills `out` with the rows starting at `first_row`.
 pub(crate) fn write_f32_rows(
     path: &Path,
     rows: usize,
@@ -35,31 +35,42 @@ pub(crate) fn write_f32_rows(
     chunk_rows: usize,
     mut fill: impl FnMut(usize, &mut [f32]) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    let tmp = path.with_extension("npy.partial");
-    let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let mut w = BufWriter::new(file);
-    w.write_all(&header(rows, cols))?;
-    let mut buf = vec![0f32; chunk_rows.max(1) * cols];
-    let mut row = 0;
-    while row < rows {
-        let n = chunk_rows.max(1).min(rows - row);
-        let chunk = &mut buf[..n * cols];
-        fill(row, chunk)?;
-        for v in chunk.iter() {
-            w.write_all(&v.to_le_bytes())?;
+    let mut fill_error = None;
+    let result = compress::atomic::write_with(path, |w| {
+        w.write_all(&header(rows, cols))?;
+        let mut buf = vec![0f32; chunk_rows.max(1) * cols];
+        let mut row = 0;
+        while row < rows {
+            let n = chunk_rows.max(1).min(rows - row);
+            let chunk = &mut buf[..n * cols];
+            if let Err(e) = fill(row, chunk) {
+                let msg = format!("{e:#}");
+                fill_error = Some(e);
+                return Err(std::io::Error::other(msg));
+            }
+            for v in chunk.iter() {
+                w.write_all(&v.to_le_bytes())?;
+            }
+            row += n;
         }
-        row += n;
+        Ok(())
+    });
+    match (result, fill_error) {
+        (Ok(()), _) => Ok(()),
+        (Err(_), Some(e)) => Err(e.context(format!("writing {}", path.display()))),
+        (Err(e), None) => Err(e.into()),
     }
-    w.into_inner()
-        .map_err(|e| e.into_error())?
-        .sync_all()
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
 }
 
-/// Reads a 2-D little-endian f32 `.npy` matrix: `(rows, cols, data)`.
-pub(crate) fn read_f32_matrix(path: &Path) -> anyhow::Result<(usize, usize, Vec<f32>)> {
+/// Reads a 2-D little-endian f32 `.npy` matrix of at most `max_values` entries:
+/// `(rows, cols, data)`. Only a regular file is opened, and the data is read only once its
+/// declared size matches the file's.
+pub(crate) fn read_f32_matrix(
+    path: &Path,
+    max_values: usize,
+) -> anyhow::Result<(usize, usize, Vec<f32>)> {
+    let meta = std::fs::metadata(path).with_context(|| format!("opening {}", path.display()))?;
+    ensure!(meta.is_file(), "{} is not a regular file", path.display());
     let file = File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut r = BufReader::new(file);
     let mut pre = [0u8; 10];
@@ -103,15 +114,34 @@ pub(crate) fn read_f32_matrix(path: &Path) -> anyhow::Result<(usize, usize, Vec<
     let (rows, cols) = (dims[0], dims[1]);
     let count = rows
         .checked_mul(cols)
-        .with_context(|| format!("{}: shape ({shape}) overflows", path.display()))?;
-    let mut bytes = Vec::new();
-    r.read_to_end(&mut bytes)?;
+        .filter(|&c| c <= max_values)
+        .with_context(|| {
+            format!(
+                "{}: shape ({shape}) has more than the {max_values} entries expected",
+                path.display()
+            )
+        })?;
+    let header_len = (if pre[6] == 1 { 10 } else { 12 } + hlen) as u64;
+    let data_len = meta.len().saturating_sub(header_len);
+    ensure!(
+        data_len == count as u64 * 4,
+        "{}: {}: shape ({shape}) needs {} bytes of data, file has {data_len}",
+        path.display(),
+        if data_len < count as u64 * 4 {
+            "truncated"
+        } else {
+            "extra bytes"
+        },
+        count * 4,
+    );
+    let mut bytes = Vec::with_capacity(count * 4);
+    r.take(count as u64 * 4).read_to_end(&mut bytes)?;
     ensure!(
         bytes.len() == count * 4,
-        "{}: truncated: shape ({shape}) needs {} bytes of data, file has {}",
+        "{}: truncated while read: {} of {} bytes",
         path.display(),
-        count * 4,
-        bytes.len()
+        bytes.len(),
+        count * 4
     );
     let data = bytes
         .chunks_exact(4)
@@ -140,12 +170,39 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         assert_eq!((10 + hlen) % 64, 0);
-        let (r, c, data) = read_f32_matrix(&path).unwrap();
+        let (r, c, data) = read_f32_matrix(&path, 35).unwrap();
+        assert!(read_f32_matrix(&path, 34).is_err());
         assert_eq!((r, c), (rows, cols));
         assert_eq!(data[34], 17.0);
         std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
-        let err = read_f32_matrix(&path).unwrap_err().to_string();
+        let err = read_f32_matrix(&path, 35).unwrap_err().to_string();
         assert!(err.contains("truncated"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A failed write (here the rows' producer; a full disk goes the same way) keeps the old
+    /// file and leaves no temporary or `.partial` file.
+    #[test]
+    fn a_failed_write_leaves_the_old_file_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("T.npy");
+        std::fs::write(&path, b"old").unwrap();
+        let err = write_f32_rows(&path, 8, 3, 2, |first, _| {
+            anyhow::ensure!(first < 4, "row {first} cannot be traced");
+            Ok(())
+        })
+        .unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("T.npy") && msg.contains("row 4"), "{msg}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().flatten().collect();
+        assert_eq!(names.len(), 1);
+        // A folder that does not exist: the error names the path.
+        let missing = dir.path().join("no/T.npy");
+        let msg = format!(
+            "{:#}",
+            write_f32_rows(&missing, 1, 1, 1, |_, _| Ok(())).unwrap_err()
+        );
+        assert!(msg.contains("no/T.npy"), "{msg}");
     }
 }

@@ -24,11 +24,52 @@ pub(crate) fn environment(args: &RenderArgs) -> anyhow::Result<render::Environme
     }
 }
 
+/// The output format, told by the extension of `-o`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Format {
+    Png,
+    Exr,
+}
+
+/// Checks the flags and the output path before anything is read: the format, the frame
+/// parameters, and that `-o` is none of the inputs and can be written.
+fn check_args(args: &RenderArgs) -> anyhow::Result<(Format, render::FrameParams)> {
+    let ext = args
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let format = match ext.as_deref() {
+        Some("exr") => Format::Exr,
+        Some("png") => Format::Png,
+        _ => bail!("-o {} must end in .png or .exr", args.output.display()),
+    };
+    let params = args.light.frame_params()?;
+    if format == Format::Exr
+        && (args.light.exposure != 0.0 || params.tonemap != render::Tonemap::default())
+    {
+        eprintln!(
+            "warning: --exposure and --tonemap shape PNG output only; {} holds the linear image",
+            args.output.display()
+        );
+    }
+    let env = Path::new(&args.light.env);
+    let mut inputs = vec![("model", args.model.as_path())];
+    if args.light.env != "sky" {
+        inputs.push(("environment", env));
+    }
+    if let Some(r) = &args.reference {
+        inputs.push(("reference", r.as_path()));
+    }
+    crate::output_check::check_output("-o", &args.output, &inputs)?;
+    Ok((format, params))
+}
+
 pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
+    let (format, params) = check_args(args)?;
     let model = compress::Model::read(&args.model)
         .with_context(|| format!("reading {}", args.model.display()))?;
     let env = environment(args)?;
-    let params = args.light.frame_params()?;
 
     let (linear, adapter, backend, frame_ms, cost_per_pixel) = if args.cpu {
         let t = Instant::now();
@@ -70,8 +111,18 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
             cost,
         )
     };
-    if linear.iter().flatten().any(|v| !v.is_finite()) {
-        bail!("the rendered image has non-finite pixels: the model or environment is damaged");
+    // The model and the environment were checked finite when read: a non-finite pixel is an
+    // f32 overflow of their product.
+    if let Some(i) = linear.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+        let w = model.width as usize;
+        bail!(
+            "pixel (row {}, column {}) of the rendered image is not finite: the light times \
+             the model overflows f32 (largest {:e}); the environment is too bright, scale it \
+             down",
+            i / w,
+            i % w,
+            f32::MAX
+        );
     }
 
     let rel_error = match &args.reference {
@@ -79,13 +130,8 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
         None => None,
     };
 
-    let ext = args
-        .output
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("exr") => render::save_exr(
+    match format {
+        Format::Exr => render::save_exr(
             &args.output,
             &render::Image {
                 width: model.width,
@@ -93,11 +139,10 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
                 rgb: linear.clone(),
             },
         )?,
-        Some("png") => {
+        Format::Png => {
             let rgba = render::tonemap_to_srgb8(&linear, params.exposure_ev, params.tonemap);
             render::save_png(&args.output, model.width, model.height, &rgba)?
         }
-        _ => bail!("output {} must end in .png or .exr", args.output.display()),
     }
 
     if args.json {
@@ -113,7 +158,7 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
         if let Some(e) = rel_error {
             s["rel_error"] = json!(e);
         }
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        crate::stdout::print(&serde_json::to_string_pretty(&s)?)?;
     } else {
         eprintln!(
             "{}×{} on {adapter} ({backend}): {frame_ms:.3} ms per frame, {cost_per_pixel:.1} multiply-adds per pixel",
@@ -136,14 +181,24 @@ fn reference_error(
     t_path: &Path,
     linear: &[[f32; 3]],
 ) -> anyhow::Result<f64> {
-    let (rows, cols, t) = crate::npy::read_f32_matrix(t_path)?;
     let pixels = model.width as usize * model.height as usize;
+    let (rows, cols, t) = crate::npy::read_f32_matrix(t_path, pixels * model.lights())
+        .with_context(|| format!("--reference {}", t_path.display()))?;
     ensure!(
         rows == pixels && cols == model.lights(),
         "{} is {rows} × {cols}, but the model needs {pixels} pixels × {} lights",
         t_path.display(),
         model.lights()
     );
+    if let Some(i) = t.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "--reference {}: T at pixel {}, light {} is {}: the uncompressed T must be finite",
+            t_path.display(),
+            i / cols,
+            i % cols,
+            t[i]
+        );
+    }
     let cube = bake::Cubemap::new(model.cube as usize);
     let light = env.project(&cube, params.rotation());
     let (mut num, mut den) = (0.0f64, 0.0f64);
