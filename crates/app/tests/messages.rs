@@ -225,33 +225,27 @@ fn exposure_and_reference_edges() {
     let dir = tempfile::tempdir().unwrap();
     let (model, raw) = small_model(dir.path());
     let m = model.to_str().unwrap();
-    for tonemap in ["aces", "reinhard"] {
-        for ev in ["200", "1000"] {
-            let png = dir.path().join(format!("{tonemap}{ev}.png"));
-            let p = png.to_str().unwrap();
-            let out = run(&[
-                "render",
-                m,
-                "--cpu",
-                "--exposure",
-                ev,
-                "--tonemap",
-                tonemap,
-                "-o",
-                p,
-            ]);
-            success(&out, "an extreme exposure");
-            let img = image::open(&png).unwrap().to_rgba8();
-            let white = img
-                .pixels()
-                .filter(|px| px.0 == [255, 255, 255, 255])
-                .count();
-            let black = img.pixels().filter(|px| px.0[..3] == [0, 0, 0]).count();
-            // The surface pixels saturate; only the background (no light at all) stays black.
-            assert!(
-                white > black,
-                "{tonemap} at {ev}: {white} white, {black} black"
-            );
+    // The GPU (unless RELIGHT_NO_GPU says there is none) and the CPU twin alike.
+    let paths: &[&[&str]] = if render::gpu_tests_disabled() {
+        &[&["--cpu"]]
+    } else {
+        &[&["--cpu"], &[]]
+    };
+    for path in paths {
+        for tonemap in ["aces", "reinhard"] {
+            for ev in ["200", "1000"] {
+                let png = dir.path().join(format!("{tonemap}{ev}{}.png", path.len()));
+                let p = png.to_str().unwrap();
+                let mut args = vec!["render", m, "--exposure", ev, "--tonemap", tonemap, "-o", p];
+                args.extend_from_slice(path);
+                success(&run(&args), "an extreme exposure");
+                let img = image::open(&png).unwrap().to_rgba8();
+                let white = img.pixels().filter(|px| px.0 == [255; 4]).count();
+                let black = img.pixels().filter(|px| px.0[..3] == [0, 0, 0]).count();
+                // The surface pixels saturate; only the background (no light at all) is black.
+                assert!(white > black, "{args:?}: {white} white, {black} black");
+                assert_eq!(white + black, img.pixels().len(), "{args:?}: not saturated");
+            }
         }
     }
     let exr = dir.path().join("x.exr");
@@ -330,4 +324,37 @@ fn loader_warnings_are_printed() {
         err.contains("warning: image 0") && err.contains("--allow-outside-paths"),
         "{err}"
     );
+}
+
+/// An environment so bright (values near `f32::MAX`) that the GPU's f32 frame overflows is
+/// named as that, not called damaged; the CPU twin, which sums in f64, renders it.
+#[test]
+fn an_overflowing_environment_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let (model, _) = small_model(dir.path());
+    let env = dir.path().join("bright.exr");
+    let (width, height) = (16, 8);
+    let rgb = vec![[3e38f32; 3]; (width * height) as usize];
+    render::save_exr(&env, &render::Image { width, height, rgb }).unwrap();
+    let png = dir.path().join("x.png");
+    let args = [
+        "render",
+        model.to_str().unwrap(),
+        "--env",
+        env.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+    ];
+    success(&run(&[&args[..], &["--cpu"]].concat()), "the CPU twin");
+    assert!(png.exists());
+    std::fs::remove_file(&png).unwrap();
+    // The GPU, unless RELIGHT_NO_GPU says there is none.
+    if !render::gpu_tests_disabled() {
+        let err = failure(&run(&args), "the GPU frame");
+        assert!(
+            err.contains("overflows f32") && err.contains("too bright") && !err.contains("damaged"),
+            "{err}"
+        );
+        assert!(!png.exists());
+    }
 }
