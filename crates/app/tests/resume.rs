@@ -167,14 +167,21 @@ fn a_killed_bake_resumes_to_the_uninterrupted_model() {
     let first = interrupt(spawn(&out, &[]), &partial, 3, "KILL");
     assert_eq!(std::fs::read(&out).unwrap(), previous);
     assert!(partial.join("manifest.json").exists());
-    let names: Vec<String> = std::fs::read_dir(&dir)
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
+    names.sort();
+    // SIGKILL leaves the lock file naming the dead bake; the next bake takes it over.
     assert_eq!(
-        names.len(),
-        3,
-        "only the two models and the partial work: {names:?}"
+        names,
+        [
+            "out.relight",
+            "out.relight.lock",
+            "out.relight.partial",
+            "ref.relight"
+        ],
+        "only the two models, the partial work and the dead bake's lock"
     );
 
     // 2. Resuming with other inputs is refused, naming what differs, and keeps the work.
@@ -203,6 +210,10 @@ fn a_killed_bake_resumes_to_the_uninterrupted_model() {
     assert!(
         !partial.exists(),
         "the finished bake deletes its partial work"
+    );
+    assert!(
+        !dir.join("out.relight.lock").exists(),
+        "the finished bake removes its lock"
     );
 
     let want = compress::Model::read(&reference).unwrap();
