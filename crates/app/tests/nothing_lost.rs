@@ -96,14 +96,16 @@ fn a_bake_on_a_full_disk_leaves_nothing() {
     assert!(listing(dir.path()).is_empty(), "{:?}", listing(dir.path()));
 }
 
-/// `-o` that is the input, a folder, a device, or in a folder that does not exist (or is a
-/// file) is refused before any work: the input is untouched and nothing is created.
+/// `-o` (and the viewer's `--screenshot` and `--stats-json`) that is the input, a folder, a
+/// device, or in a folder that does not exist (or is a file) is refused before any work: the
+/// input is untouched and nothing is created.
 #[test]
 fn bad_output_paths_are_refused_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
     let (model, raw) = small_model(dir.path());
     let before = std::fs::read(&model).unwrap();
     let m = model.to_str().unwrap();
+    let d = dir.path().to_str().unwrap();
     let cases: Vec<(Vec<String>, &str)> = vec![
         (
             vec!["bake".into(), m.into(), "-o".into(), m.into()],
@@ -186,6 +188,29 @@ fn bad_output_paths_are_refused_before_any_work() {
         assert!(err.contains(expected), "{args:?}: {err}");
         assert!(!err.contains("effect plan"), "work started: {err}");
         assert!(t.elapsed() < Duration::from_secs(20));
+    }
+    // The viewer's scripted run checks its outputs before a window opens (none can here).
+    let shot = dir.path().join("shot.png");
+    let s = shot.to_str().unwrap();
+    let jpg = dir.path().join("shot.jpg");
+    for (args, expected) in [
+        (vec!["view", m, "--screenshot", m], "is the input"),
+        (vec!["view", m, "--screenshot", d], "is a folder"),
+        (
+            vec!["view", m, "--screenshot", jpg.to_str().unwrap()],
+            "must end in .png or .ppm",
+        ),
+        (
+            vec!["view", m, "--screenshot", s, "--stats-json", m],
+            "is the input",
+        ),
+        (
+            vec!["view", m, "--screenshot", s, "--stats-json", s],
+            "same file",
+        ),
+    ] {
+        let err = failure(&run(&args), &format!("{args:?}"));
+        assert!(err.contains(expected), "{args:?}: {err}");
     }
     // A model with an .exr name rendered onto itself.
     let exr_model = dir.path().join("m.exr");

@@ -21,7 +21,7 @@ mod stats;
 
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::{Context, bail, ensure};
 
 /// `relight view`.
 #[derive(clap::Args, Debug, Clone)]
@@ -84,6 +84,30 @@ pub(crate) fn run(args: &ViewArgs) -> anyhow::Result<()> {
         bail!("--simulate-drag needs --screenshot");
     }
     let tonemap = args.light.frame_params()?.tonemap;
+    // The files a scripted run writes are checked before the window opens, as every output is.
+    let inputs: Vec<(&str, &std::path::Path)> =
+        args.model.iter().map(|m| ("input", m.as_path())).collect();
+    for (flag, out) in [
+        ("--screenshot", &args.screenshot),
+        ("--stats-json", &args.stats_json),
+    ] {
+        if let Some(out) = out {
+            crate::output_check::check_output(flag, out, &inputs)?;
+        }
+    }
+    if let Some(shot) = &args.screenshot {
+        let ext = shot.extension().and_then(|e| e.to_str());
+        if !ext.is_some_and(|e| e.eq_ignore_ascii_case("png") || e.eq_ignore_ascii_case("ppm")) {
+            bail!("--screenshot {} must end in .png or .ppm", shot.display());
+        }
+        if let Some(stats) = &args.stats_json {
+            ensure!(
+                !crate::output_check::same_target(stats, shot),
+                "--stats-json {} and --screenshot name the same file",
+                stats.display()
+            );
+        }
+    }
     let (w, h) = crate::cli::parse_res(&args.window).context("--window")?;
     let outcome = script::Outcome::default();
     let options = eframe::NativeOptions {

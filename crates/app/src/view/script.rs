@@ -54,8 +54,7 @@ impl Outcome {
             bail!("the window closed before {} was saved", shot.display());
         }
         if let (Some(path), Some(stats)) = (&args.stats_json, &inner.stats) {
-            std::fs::write(path, serde_json::to_string_pretty(stats)?)
-                .with_context(|| format!("writing {}", path.display()))?;
+            compress::atomic::write_bytes(path, serde_json::to_string_pretty(stats)?.as_bytes())?;
         }
         eprintln!("wrote {}", shot.display());
         Ok(())
@@ -300,7 +299,7 @@ pub(crate) fn save_image(path: &Path, image: &egui::ColorImage) -> anyhow::Resul
             for p in &image.pixels {
                 bytes.extend_from_slice(&[p.r(), p.g(), p.b()]);
             }
-            std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+            Ok(compress::atomic::write_bytes(path, &bytes)?)
         }
         Some("png") => {
             let rgba: Vec<u8> = image
