@@ -25,6 +25,7 @@
 
 pub mod accuracy;
 pub mod analysis;
+pub mod atomic;
 mod basis;
 mod bf16;
 pub mod checkpoint;
@@ -42,6 +43,7 @@ pub mod settings;
 pub mod source;
 pub mod tree;
 
+pub use atomic::AtomicWriteError;
 pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use file::ModelError;

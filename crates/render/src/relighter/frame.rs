@@ -15,26 +15,6 @@ use crate::validate::{cost_with_keep, keep_counts_of};
 /// exposure or tone map changed).
 const OUTPUT_STAGE: usize = 4;
 
-/// Fails on a non-finite accuracy, angle or exposure.
-fn check_params(params: &FrameParams) -> Result<(), RenderError> {
-    if let Some(a) = params.accuracy
-        && !a.is_finite()
-    {
-        return Err(RenderError::BadParameter(format!("accuracy {a}")));
-    }
-    for (name, v) in [
-        ("yaw", params.yaw_deg),
-        ("pitch", params.pitch_deg),
-        ("roll", params.roll_deg),
-        ("exposure", params.exposure_ev),
-    ] {
-        if !v.is_finite() {
-            return Err(RenderError::BadParameter(format!("{name} = {v}")));
-        }
-    }
-    Ok(())
-}
-
 /// The bits of a frame's rotation: a frame with the same key (and environment) reuses `L_g`.
 fn rotation_key(params: &FrameParams) -> [u32; 3] {
     [
@@ -65,7 +45,7 @@ impl Relighter {
         queue: &wgpu::Queue,
         params: &FrameParams,
     ) -> Result<FrameStats, RenderError> {
-        check_params(params)?;
+        params.check()?;
         if params.accuracy != self.accuracy {
             self.set_truncation(device, queue, params.accuracy)?;
         }
