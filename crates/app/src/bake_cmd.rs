@@ -65,6 +65,12 @@ fn compress_settings(args: &BakeArgs) -> anyhow::Result<CompressSettings> {
         .method
         .parse()
         .map_err(|e| anyhow!("--method {}: {e}", args.method))?;
+    if args.resume && method == compress::Method::ImageAdaptive {
+        bail!(
+            "--resume: image-adaptive bakes keep no checkpoint to resume from; bake again, or \
+             choose a checkpointed method (--method adaptive, global, blocks:B, cpca:K, cpca-adaptive)"
+        );
+    }
     let t = args.tolerance;
     ensure!(
         (0.0..=1.0).contains(&t),

@@ -161,9 +161,14 @@ pub(crate) struct RenderArgs {
     /// Evaluate with the f64 CPU twin instead of the GPU.
     #[arg(long)]
     pub(crate) cpu: bool,
-    /// Uncompressed T (.npy from `bake --raw`) to measure the image error against T·L.
+    /// Uncompressed T (.npy from `bake --raw`) to measure the image error against T·L, for
+    /// this frame and under the probe lights.
     #[arg(long)]
     pub(crate) reference: Option<PathBuf>,
+    /// Seed of the probe set's suns for --reference (another seed than the bake's checks
+    /// lights the bake never saw).
+    #[arg(long, default_value_t = render::probes::DEFAULT_SEED)]
+    pub(crate) probe_seed: u64,
     /// Print a machine-readable summary on stdout.
     #[arg(long)]
     pub(crate) json: bool,

@@ -93,6 +93,14 @@ fn time_split(report: &Value) -> Option<String> {
     let g = &t["global_basis_split"];
     let f = |v: &Value| v.as_f64();
     let sizes = report["n_by_sample"].as_array().map_or(0, Vec::len);
+    if report["image_error"].is_object() {
+        return Some(format!(
+            "\ntime: tile pass {:.1} s (tracing the rows, factoring the nodes, choosing the blocks), \
+             total {:.1} s",
+            f(&t["tiles"])?,
+            f(&t["total"])?
+        ));
+    }
     let mut s = format!(
         "\ntime: sample rows {:.1} s, Gram {:.1} s, subspace iteration {:.1} s, choosing N {:.1} s \
          ({sizes} sample size{}), μ estimate {:.1} s",
@@ -156,7 +164,7 @@ pub(crate) fn describe(model: &compress::Model) -> String {
     };
     let mut s = format!(
         "image {}×{} ({} surface pixels), cubemap R = {} (l = {}), method {}, tolerance {}\n\
-         global basis N = {}; {} blocks, n mean {:.1}, max {}\n\
+         {} N = {}; {} blocks, n mean {:.1}, max {}\n\
          cost {:.1} multiply-adds per pixel ({:.3e} per frame): {savings}\n\
          {}\n\
          achieved relative error ‖T − T̃‖/‖T‖ = {:.4}",
@@ -167,6 +175,11 @@ pub(crate) fn describe(model: &compress::Model) -> String {
         model.lights(),
         model.method,
         model.tolerance,
+        if model.lit.is_empty() {
+            "global basis"
+        } else {
+            "lit lights (V_g selects them)"
+        },
         model.n_global,
         model.blocks.len(),
         mean_n,

@@ -126,7 +126,14 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
     }
 
     let rel_error = match &args.reference {
-        Some(path) => Some(reference_error(&model, &env, &params, path, &linear)?),
+        Some(path) => Some(reference_error(
+            &model,
+            &env,
+            &params,
+            path,
+            &linear,
+            args.probe_seed,
+        )?),
         None => None,
     };
 
@@ -211,6 +218,7 @@ fn reference_error(
     params: &render::FrameParams,
     t_path: &Path,
     linear: &[[f32; 3]],
+    probe_seed: u64,
 ) -> anyhow::Result<Reference> {
     let pixels = model.width as usize * model.height as usize;
     let (rows, cols, t) = crate::npy::read_f32_matrix(t_path, pixels * model.lights())
@@ -255,7 +263,7 @@ fn reference_error(
         lum.push(render::probes::luminance(linear[x].map(f64::from)));
     }
     let image = compress::accuracy::image_error(&lum_ref, &lum, compress::accuracy::FLOOR);
-    let set = crate::pipeline::default_probes(&cube)?;
+    let set = render::probes::probe_set(&cube, render::probes::ProbeKinds::ALL, probe_seed)?;
     let source = compress::DenseSource {
         width: model.width as usize,
         height: model.height as usize,

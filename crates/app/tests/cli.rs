@@ -125,6 +125,33 @@ fn bake_info_render_round_trip() {
         .as_f64()
         .expect("render --reference reports rel_error");
     assert!(e < 0.1, "relit image error {e} against T·L");
+    // The image error the bake reports holds under its probes when measured against T (the
+    // floor there comes from the exact mean, the bake's from a sample: 10 % margin) ...
+    let reported = bake["image_error"]["worst"]
+        .as_f64()
+        .expect("bake reports image_error");
+    assert!(reported <= 0.05, "bake's image error {reported}");
+    let measured = cpu["probe_error"]["worst"].as_f64().unwrap();
+    assert!(
+        measured <= 0.055,
+        "measured image error {measured} (bake said {reported})"
+    );
+    // ... and suns drawn with another seed, which the bake never saw, stay within 3 ε: the
+    // margin that grazing fresh suns take on the default scene at 256², R = 32.
+    let fresh = ok_json(&[
+        "render",
+        m,
+        "--cpu",
+        "--reference",
+        r,
+        "--probe-seed",
+        "99",
+        "-o",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    let worst = fresh["probe_error"]["worst"].as_f64().unwrap();
+    assert!(worst <= 0.15, "fresh suns: worst image error {worst}");
     let img = std::fs::read(&png).unwrap();
     assert_eq!(&img[1..4], b"PNG");
 

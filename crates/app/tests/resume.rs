@@ -10,10 +10,12 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 /// Slow enough (16 sub-texel samples) that the 16 tiles of 16×16 take seconds, small enough to
-/// bake three times in a test.
-const BAKE: [&str; 13] = [
+/// bake three times in a test. The Frobenius method, the one that keeps a checkpoint.
+const BAKE: [&str; 15] = [
     "bake",
     "default",
+    "--method",
+    "adaptive",
     "--res",
     "64",
     "--cube",
@@ -256,7 +258,8 @@ fn resume_without_saved_work_bakes_from_the_start() {
     let out = dir.join("m.relight");
     let o = relight()
         .args([
-            "bake", "default", "--res", "16", "--cube", "2", "--resume", "-o",
+            "bake", "default", "--method", "adaptive", "--res", "16", "--cube", "2", "--resume",
+            "-o",
         ])
         .arg(&out)
         .output()
@@ -269,7 +272,8 @@ fn resume_without_saved_work_bakes_from_the_start() {
     // --resume with --raw (whose T is traced in memory, never saved) is refused by the CLI.
     let o = relight()
         .args([
-            "bake", "default", "--res", "16", "--cube", "2", "--resume", "--raw",
+            "bake", "default", "--method", "adaptive", "--res", "16", "--cube", "2", "--resume",
+            "--raw",
         ])
         .arg(dir.join("t.npy"))
         .arg("-o")

@@ -19,7 +19,7 @@ use crate::env::{Environment, SkyParams, decode_env_image, rotation, sky_environ
 use crate::{DEFAULT_ENV_RES, RenderError};
 
 /// Sun directions in the set: 8 bands of `cos θ` × 8 sectors of azimuth.
-pub const SUNS: usize = 64;
+pub const SUNS: usize = 256;
 
 /// The seed of the sun directions a model's accuracy is defined by; tests draw others.
 pub const DEFAULT_SEED: u64 = 0x5eed_2007;
@@ -150,7 +150,7 @@ fn suns(cube: &Cubemap, seed: u64) -> Vec<(String, Vec<[f64; 3]>)> {
     });
     let dome = dim_sky(cube);
     let mut rng = SplitMix(seed);
-    let (bands, sectors) = (8, SUNS / 8);
+    let (bands, sectors) = (16, SUNS / 16);
     let mut out = Vec::with_capacity(SUNS);
     for b in 0..bands {
         for s in 0..sectors {
