@@ -232,13 +232,6 @@ pub(crate) struct BasisCache {
     /// for each batch when fresh); freed before each eigen problem.
     fetch_buf: Vec<f32>,
     fa_buf: Vec<f32>,
-    /// Whether the Gram updates take the bf16 route ([`crate::bf16`]; see
-    /// [`BasisCache::use_bf16`]), and whether any did: the fitted rows' energy is then the
-    /// Gram's trace ([`BasisCache::fit_energy`]).
-    bf16: bool,
-    gram_bf16: bool,
-    /// The bf16 route's packed rows, reused from batch to batch (12 MB on the default scene).
-    bf16_packed: Vec<u32>,
     /// Time split.
     pub seconds: BasisSeconds,
     /// Work split.
@@ -276,9 +269,6 @@ impl BasisCache {
             gram_scratch: Vec::new(),
             fetch_buf: Vec::new(),
             fa_buf: Vec::new(),
-            bf16: false,
-            gram_bf16: false,
-            bf16_packed: Vec::new(),
             seconds: BasisSeconds::default(),
             flops: BasisFlops::default(),
         }
@@ -479,14 +469,8 @@ impl BasisCache {
                     Some(pos) => cols.iter().map(|&j| pos[j]).collect(),
                     None => (0..a).collect(),
                 };
-                if self.bf16 {
-                    let scratch = (&mut self.gram_scratch, &mut self.bf16_packed);
-                    add_gram_bf16(g.as_mut(), &fa, a, unscale, &at, scratch);
-                    self.gram_bf16 = true;
-                } else {
-                    let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
-                    add_gram_f32(g.as_mut(), fa, unscale, &at, &mut self.gram_scratch);
-                }
+                let fa = MatRef::from_row_major_slice(&fa, fit_idx.len(), a);
+                add_gram_f32(g.as_mut(), fa, unscale, &at, &mut self.gram_scratch);
                 self.flops.gram += (fit_idx.len() * a * a) as f64;
             }
             Fit::Gram(_) => {}
@@ -528,25 +512,6 @@ impl BasisCache {
         self.seconds.gram += t0.elapsed().as_secs_f64();
 
         Ok(())
-    }
-
-    /// Sends the Gram updates down the bf16 route ([`crate::bf16`]) where the processor has
-    /// it and a basis of `energy` leaves at least [`crate::bf16::MIN_TAIL`] of the energy, else
-    /// the f32 route; set before the first rows are added (it only decides the updates after
-    /// it).
-    pub(crate) fn use_bf16(&mut self, energy: f64) {
-        self.bf16 = crate::bf16::serves(1.0 - energy);
-    }
-
-    /// `‖F‖²` of the fitted rows as the Gram holds them: their squared norms in f64 on the
-    /// f32 route (whose Gram's trace agrees to ~10⁻⁷), the Gram's trace where any update took
-    /// the bf16 route, whose rounding moved it by 10⁻⁴ on the default scene (the Ritz values
-    /// are energies of the rounded rows, and N is chosen on a fraction of their total).
-    fn fit_energy(&self) -> f64 {
-        match &self.fit {
-            Fit::Gram(g) if self.gram_bf16 => (0..g.nrows()).map(|i| g[(i, i)]).sum(),
-            _ => self.norm2_fit,
-        }
     }
 
     /// Rows sampled so far.
@@ -701,7 +666,6 @@ impl BasisCache {
         // Not beside the operator copies at the eigen problem's peak.
         self.fetch_buf = Vec::new();
         self.fa_buf = Vec::new();
-        self.bf16_packed = Vec::new();
         let l = self.lights;
         let rows_in_op = if cv {
             self.fit_rows
@@ -793,9 +757,9 @@ impl BasisCache {
             // In-sample: the fraction `energy` of the operator's rows (the fitted ones when
             // some are held out, whose loss then only estimates the budget).
             let total = if cv {
-                self.fit_energy()
+                self.norm2_fit
             } else {
-                self.fit_energy() + self.norm2_hold
+                self.norm2_fit + self.norm2_hold
             };
             let n = count_for_energy(&lambda[..accept], total, energy, exact);
             self.seconds.choose += t0.elapsed().as_secs_f64();
@@ -1159,35 +1123,6 @@ fn add_gram_f32(
         );
         add_lower_at(g.as_mut(), part.as_ref(), at, |x| x as f64 * unscale);
         r += k;
-    }
-}
-
-/// [`add_gram_f32`] through bf16 products ([`crate::bf16::syrk_lower`]), each partial sum
-/// over the same [`GRAM_F32_ROWS`] rows in f32: the exact Gram of the rows rounded to bf16, to
-/// the accuracy of those sums.
-fn add_gram_bf16(
-    g: faer::MatMut<'_, f64>,
-    f: &[f32],
-    w: usize,
-    unscale: f64,
-    at: &[usize],
-    (scratch, packed): (&mut Vec<f32>, &mut Vec<u32>),
-) {
-    debug_assert_eq!(at.len(), w);
-    if scratch.len() < w * w {
-        scratch.resize(w * w, 0.0);
-    }
-    let mut g = g;
-    for rows in f.chunks(GRAM_F32_ROWS * w.max(1)) {
-        crate::bf16::syrk_lower(
-            rows,
-            rows.len() / w.max(1),
-            w,
-            &mut scratch[..w * w],
-            packed,
-        );
-        let part = MatRef::from_column_major_slice(&scratch[..w * w], w, w);
-        add_lower_at(g.as_mut(), part, at, |x| x as f64 * unscale);
     }
 }
 
@@ -1617,8 +1552,7 @@ pub(crate) fn global_basis(
         basis.gram = BasisGram::of(basis.v.as_ref());
         (basis.support, basis.v_support) = GlobalBasis::support_of(basis.v.as_ref());
         // Budget estimates: the loss on the held-out rows when N was chosen on them, else the
-        // in-sample loss over every sampled row (optimistic, exact when every row is sampled,
-        // for the rows as the Gram holds them: rounded to bf16 on that route).
+        // in-sample loss over every sampled row (optimistic, exact when every row is sampled).
         let t0 = Instant::now();
         let b = &basis;
         basis.loss2_est = if cv {
@@ -1652,9 +1586,8 @@ pub(crate) fn global_basis(
 const HOLD_F32_MIN_LOSS: f64 = 2e-4;
 
 /// `Σ_sampled ‖t (I − V Vᵀ)‖²` for any `V` with Gram `G = VᵀV`, from the cached fit and
-/// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`, for the fitted
-/// rows `F` as their Gram holds them (rounded to bf16 on that route, [`BasisCache::fit_energy`]). `v` is given
-/// (`l × N`) lies on the lit lights (the rest of `A` is zero) and is restricted to them.
+/// held-out rows: `‖F‖² − 2 tr(Vᵀ A V) + tr(G Vᵀ A V)` with `A = FᵀF + HᵀH`. `v` (`l × N`)
+/// lies on the lit lights (the rest of `A` is zero) and is restricted to them.
 fn in_sample_loss2(cache: &mut BasisCache, v: MatRef<'_, f64>, g: MatRef<'_, f64>) -> f64 {
     let lit = cache.support();
     let op = cache.operator(&lit);
@@ -1669,7 +1602,7 @@ fn in_sample_loss2(cache: &mut BasisCache, v: MatRef<'_, f64>, g: MatRef<'_, f64
             trg += g[(i, j)] * m[(j, i)];
         }
     }
-    (cache.fit_energy() + cache.norm2_hold - 2.0 * tr + trg).max(0.0)
+    (cache.norm2_fit + cache.norm2_hold - 2.0 * tr + trg).max(0.0)
 }
 
 /// Near-lossless energies: the thin SVD of the sampled rows (refetched), which resolves small
@@ -3023,63 +2956,5 @@ mod tests {
             assert_eq!(got, want.as_slice(), "pixel {p}");
             assert_eq!(n2.to_bits(), sum_squares(full).to_bits(), "pixel {p}");
         }
-    }
-
-    /// The bf16 Gram route chooses the basis the f32 route does: on rows around a constant
-    /// whose spectrum falls as a power law (40 components over 96 lights, energies from 1 to
-    /// 6·10⁻⁴ of the first), N within one and the loss of the whole image within 2 % of the
-    /// f32 route's, at the default tolerance's energy (N = 31 both, the losses equal to 10⁻⁴);
-    /// the f32 route serves where the processor lacks bf16 products or the energy leaves less
-    /// than [`crate::bf16::MIN_TAIL`].
-    #[test]
-    fn the_bf16_gram_route_chooses_the_f32_routes_basis() {
-        let (w, h, l, k) = (48usize, 48usize, 96usize, 40usize);
-        let mut rng = Pcg64::seed_from_u64(12);
-        let comps: Vec<Vec<f32>> = (0..k)
-            .map(|_| (0..l).map(|_| rng.random_range(-1.0f32..1.0)).collect())
-            .collect();
-        let src = dense(w, h, l, |_, _| 0.0);
-        let t: Vec<f32> = (0..w * h)
-            .flat_map(|_| {
-                let c: Vec<f32> = (0..k)
-                    .map(|i| rng.random_range(-1.0f32..1.0) * (1.0 + i as f32).powf(-1.0))
-                    .collect();
-                (0..l)
-                    .map(|j| 0.5 + (0..k).map(|i| c[i] * comps[i][j]).sum::<f32>())
-                    .collect::<Vec<f32>>()
-            })
-            .collect();
-        let src = crate::DenseSource { t, ..src };
-        let active: Vec<u32> = (0..(w * h) as u32).collect();
-        let energy = 1.0 - 0.05f64.powi(2) / 2.0;
-        let fit = |bf16: bool| {
-            let mut c = BasisCache::new(&active, l, 7);
-            c.bf16 = bf16;
-            let b = global_basis(&mut c, &src, 1500, energy, true, &|_, _| {}, &|_| true)
-                .expect("basis");
-            assert_eq!(c.gram_bf16, bf16);
-            // The loss of every row of the image, in f64.
-            let rows = Mat::from_fn(w * h, l, |p, j| src.t[p * l + j] as f64);
-            let x = matmul(rows.as_ref(), b.v.as_ref());
-            let loss = crate::rows::global_loss2(rows.squared_norm_l2(), x.as_ref(), &b.gram);
-            (b.n(), loss / rows.squared_norm_l2())
-        };
-        let (n32, loss32) = fit(false);
-        let mut c = BasisCache::new(&active, l, 7);
-        c.use_bf16(1.0 - 1e-4);
-        assert!(!c.bf16, "a tail under BF16_MIN_TAIL keeps the f32 route");
-        if !crate::bf16::available() {
-            eprintln!("no AVX-512 BF16 on this processor: only the f32 route ran (N {n32})");
-            return;
-        }
-        c.use_bf16(energy);
-        assert!(c.bf16);
-        let (n16, loss16) = fit(true);
-        eprintln!("N {n32} (f32) {n16} (bf16), image loss {loss32:.4e} (f32) {loss16:.4e} (bf16)");
-        assert!(n16.abs_diff(n32) <= 1, "N {n16} against {n32}");
-        assert!(
-            (loss16 - loss32).abs() <= 0.02 * loss32,
-            "{loss16} against {loss32}"
-        );
     }
 }

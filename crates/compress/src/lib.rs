@@ -25,7 +25,6 @@
 
 pub mod analysis;
 mod basis;
-mod bf16;
 pub mod checkpoint;
 mod cpca;
 pub mod file;

@@ -80,8 +80,7 @@ pub fn memory_estimate_for(
     };
     let kept = (4.0 * s * l).min(crate::basis::ROW_CACHE_MAX_BYTES as f64 + 0.8 * s * l);
     let cache = 8.0 * (fit + l * n) + kept + 32.0 * s + 16.0 * p;
-    // One batch of rows (f32 as fetched, f64 for the product, and its bf16 pairs on that
-    // route) and, on the Gram route, its batch Gram before it is scattered into the cache's.
+    // One batch of rows (f32 as fetched, f64 for the product) and, on the Gram route, its batch Gram before it is scattered into the cache's.
     let batch_gram = if lights <= LIGHT_GRAM_MAX { l * l } else { 0.0 };
     let fitting = 8.0 * (5.0 * l * n + 2.0 * n * n + batch_gram) + 14.0 * SAMPLE_BATCH * l;
     let basis = 8.0 * (l * n + n * n);

@@ -2,6 +2,8 @@
 //! final truncation (DESIGN §5).
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rayon::prelude::*;
 use std::time::Instant;
 
 use faer::Mat;
@@ -267,11 +269,7 @@ fn compress_once(
     let (basis, fitted) = match saved.as_ref().and_then(|a| a.load_basis(l)) {
         Some(b) => (b, false),
         None => {
-            let cache = cache.get_or_insert_with(|| {
-                let mut c = BasisCache::new(&active, l, settings.seed);
-                c.use_bf16(settings.energy_fraction());
-                c
-            });
+            let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
             // The bar counts sample rows fetched out of the sample being reached (it grows
             // with each doubling of the stability rule).
             let rows_done = |done: usize, total: usize| {
@@ -704,60 +702,6 @@ fn exact_budget(s: &Sums, eps2: f64, tolerance: f64) -> Result<f64, CompressErro
 
 type Streamed = (Vec<Leaf>, Sums, TreeStats);
 
-/// Active pixels in each of `rects`: the work of a tile, for [`longest_first`].
-fn active_counts(source: &dyn TransportSource, rects: &[Rect]) -> Vec<usize> {
-    rects
-        .iter()
-        .map(|&r| crate::rows::active_in(source, r).len())
-        .collect()
-}
-
-/// `f(i)` for every `i < weights.len()` on the rayon pool, results in index order. Each thread
-/// takes the heaviest item not yet started (longest processing time first), so the pass does
-/// not end with one thread on a large tile while the other waits: rayon's halving of the index
-/// range left the default scene (256², R = 32: 16 tiles of 0 to 4096 active pixels, up to 2.6 s
-/// each) with one thread idle for the last 0.8 s. The results, and so the model, do not depend
-/// on the order. After an error no further item starts, and the error returned is that of the
-/// lowest index that failed.
-fn longest_first<R: Send, E: Send>(
-    weights: &[usize],
-    f: impl Fn(usize) -> Result<R, E> + Sync,
-) -> Result<Vec<R>, E> {
-    let mut order: Vec<usize> = (0..weights.len()).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse(weights[i]));
-    let next = AtomicUsize::new(0);
-    let failed = std::sync::atomic::AtomicBool::new(false);
-    let slots: Vec<std::sync::Mutex<Option<Result<R, E>>>> = weights
-        .iter()
-        .map(|_| std::sync::Mutex::new(None))
-        .collect();
-    rayon::scope(|s| {
-        for _ in 0..rayon::current_num_threads().min(order.len()) {
-            s.spawn(|_| {
-                while !failed.load(Ordering::Relaxed) {
-                    let Some(&i) = order.get(next.fetch_add(1, Ordering::Relaxed)) else {
-                        break;
-                    };
-                    let r = f(i);
-                    if r.is_err() {
-                        failed.store(true, Ordering::Relaxed);
-                    }
-                    *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
-                }
-            });
-        }
-    });
-    // A slot is empty only when some item failed, and that item's error is returned.
-    let mut out = Vec::with_capacity(slots.len());
-    for r in slots
-        .into_iter()
-        .filter_map(|s| s.into_inner().unwrap_or_else(|e| e.into_inner()))
-    {
-        out.push(r?);
-    }
-    Ok(out)
-}
-
 /// The bounded-memory pass of the adaptive and fixed-block methods: tiles in parallel, each
 /// projected and factored, only its leaves kept.
 fn streamed(
@@ -783,9 +727,9 @@ fn streamed(
         done: 0,
         total,
     });
-    let weights = active_counts(source, &rects);
-    let per_tile: Vec<TileResult> =
-        longest_first(&weights, |i| -> Result<TileResult, CompressError> {
+    let per_tile: Vec<TileResult> = (0..rects.len())
+        .into_par_iter()
+        .map(|i| -> Result<TileResult, CompressError> {
             let rect = rects[i];
             let saved = store
                 .as_ref()
@@ -823,7 +767,8 @@ fn streamed(
                 total,
             });
             Ok(result)
-        })?;
+        })
+        .collect::<Result<_, _>>()?;
     let mut leaves = Vec::new();
     let mut sums = Sums::default();
     let mut stats = TreeStats::default();
@@ -860,30 +805,32 @@ pub(crate) fn project_all(
         total,
     });
     let width = source.width() as u32;
-    let weights = active_counts(source, &rects);
-    let parts: Vec<TileData> = longest_first(&weights, |i| -> Result<TileData, CompressError> {
-        let rect = rects[i];
-        let saved = store
-            .as_ref()
-            .and_then(|s| s.load_projected(i, rect, width, basis.n()));
-        let td = match saved {
-            Some(t) => t,
-            None => {
-                let t = project_tile(source, rect, basis, timers, None)?;
-                if let Some(s) = &store {
-                    s.save_projected(i, &t);
+    let parts: Vec<TileData> = (0..rects.len())
+        .into_par_iter()
+        .map(|i| -> Result<TileData, CompressError> {
+            let rect = rects[i];
+            let saved = store
+                .as_ref()
+                .and_then(|s| s.load_projected(i, rect, width, basis.n()));
+            let td = match saved {
+                Some(t) => t,
+                None => {
+                    let t = project_tile(source, rect, basis, timers, None)?;
+                    if let Some(s) = &store {
+                        s.save_projected(i, &t);
+                    }
+                    t
                 }
-                t
-            }
-        };
-        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-        progress(Progress {
-            stage: "tiles",
-            done: d,
-            total,
-        });
-        Ok(td)
-    })?;
+            };
+            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(Progress {
+                stage: "tiles",
+                done: d,
+                total,
+            });
+            Ok(td)
+        })
+        .collect::<Result<_, _>>()?;
     let p: usize = parts.iter().map(|t| t.pixels.len()).sum();
     let mut x = Mat::<f64>::zeros(p, basis.n());
     let mut pixels = Vec::with_capacity(p);
@@ -897,50 +844,4 @@ pub(crate) fn project_all(
         sums.loss2 += t.loss2;
     }
     Ok(Projected { pixels, x, sums })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::longest_first;
-    use std::sync::Mutex;
-
-    /// Every item runs once, heaviest first (in order on one thread), and the results come back
-    /// in index order; after a failure the error of the lowest failing index is returned.
-    #[test]
-    fn longest_first_keeps_index_order_and_reports_errors() {
-        let weights = [3, 0, 9, 9, 1, 4, 0, 7];
-        let run = |threads: usize| {
-            let started = Mutex::new(Vec::new());
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let out = pool.install(|| {
-                longest_first(&weights, |i| -> Result<usize, String> {
-                    started.lock().unwrap().push(i);
-                    Ok(10 * i)
-                })
-            });
-            assert_eq!(out.unwrap(), (0..8).map(|i| 10 * i).collect::<Vec<_>>());
-            started.into_inner().unwrap()
-        };
-        assert_eq!(run(1), [2, 3, 7, 5, 0, 4, 1, 6]);
-        let mut started = run(3);
-        started.sort();
-        assert_eq!(started, (0..8).collect::<Vec<_>>());
-
-        let err = longest_first(&weights, |i| -> Result<usize, String> {
-            if i == 5 || i == 0 {
-                Err(format!("tile {i}"))
-            } else {
-                Ok(i)
-            }
-        });
-        let err = err.unwrap_err();
-        assert!(err == "tile 0" || err == "tile 5", "{err}");
-        assert_eq!(
-            longest_first(&[], |i| -> Result<usize, ()> { Ok(i) }),
-            Ok(vec![])
-        );
-    }
 }
