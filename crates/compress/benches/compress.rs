@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use compress::linalg::{FactorPath, factor};
+use compress::factor::{FactorPath, factor};
 #[path = "common/plane.rs"]
 mod plane;
 

@@ -9,9 +9,10 @@ use std::f64::consts::PI;
 use faer::Mat;
 use serde::Serialize;
 
-use crate::linalg::{descending_eigenvalues, matmul};
-use crate::params::loglog_slope;
-use crate::rows::{Rect, active_in, fetch_rows};
+use crate::dense::{descending_eigenvalues, matmul};
+use crate::fetch::fetch_rows;
+use crate::mu::loglog_slope;
+use crate::tile::{Rect, active_in};
 use crate::{CompressError, CompressSettings, Method, TransportSource, compress};
 
 /// One point of a dimensionality curve.

@@ -12,10 +12,11 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
 use crate::CompressError;
-use crate::leaf::Leaf;
-use crate::linalg::{Spectrum, dimension, factor, factor_to, gather_rows, matmul};
-use crate::rows::Rect;
-use crate::tree::{BlockCtx, TreeStats, cost, mu};
+use crate::dense::{gather_rows, matmul};
+use crate::factor::{FactorPath, Spectrum, factor, factor_leading, value_tails};
+use crate::leaf::{BlockCtx, Leaf};
+use crate::metric::{SplitStats, cost};
+use crate::tile::Rect;
 
 /// Reassignment sweeps refining each binary split (each costs a factorisation of both halves).
 const SPLIT_SWEEPS: usize = 2;
@@ -85,14 +86,14 @@ fn bases_of(
         .par_iter()
         .map(|rows| {
             let xc = gather_rows(x, rows);
-            let spec = factor(xc.as_ref(), ctx.path)?;
+            let spec = factor(xc.as_ref(), FactorPath::Auto)?;
             Ok((xc, spec))
         })
         .collect::<Result<_, CompressError>>()?;
     let mean_n = specs
         .iter()
         .zip(clusters)
-        .map(|((_, s), rows)| s.smallest_n(ctx.tau * rows.len() as f64) as f64)
+        .map(|((_, s), rows)| ctx.split.vectors(&s.tails, rows.len()) as f64)
         .sum::<f64>()
         / clusters.len().max(1) as f64;
     let bases = specs
@@ -100,7 +101,7 @@ fn bases_of(
         .zip(clusters)
         .map(|((xc, s), rows)| {
             let mm = m
-                .unwrap_or_else(|| s.smallest_n(ctx.tau * rows.len() as f64))
+                .unwrap_or_else(|| ctx.split.vectors(&s.tails, rows.len()))
                 .max(1);
             right_basis(xc.as_ref(), s, mm)
         })
@@ -185,9 +186,9 @@ fn leaf_of(
 ) -> Result<Leaf, CompressError> {
     rows.sort_unstable();
     let xc = gather_rows(x, rows);
-    let spec = factor_to(xc.as_ref(), ctx.path, ctx.tau_keep * rows.len() as f64)?;
+    let spec = factor_leading(xc.as_ref(), ctx.keep.allowance(rows.len()))?;
     let px: Vec<u32> = rows.iter().map(|&r| pixels[r]).collect();
-    let k = spec.smallest_n(ctx.tau_keep * rows.len() as f64);
+    let k = ctx.keep.vectors(&spec.tails, rows.len());
     Ok(Leaf::new(
         bounding(&px, width),
         px,
@@ -272,9 +273,9 @@ pub(crate) fn cpca_adaptive(
     iters: usize,
     ctx: &BlockCtx<'_>,
     seed: u64,
-) -> Result<(Vec<Leaf>, TreeStats), CompressError> {
+) -> Result<(Vec<Leaf>, SplitStats), CompressError> {
     let rows: Vec<usize> = (0..x.nrows()).collect();
-    let mut stats = TreeStats::default();
+    let mut stats = SplitStats::default();
     let mut done: Vec<Vec<usize>> = Vec::new();
     for c in cluster(x, &rows, initial, iters, ctx, seed)? {
         let (_, parts) = best_split(x, c, iters, ctx, &mut stats)?;
@@ -293,13 +294,13 @@ fn best_split(
     c: Vec<usize>,
     iters: usize,
     ctx: &BlockCtx<'_>,
-    stats: &mut TreeStats,
+    stats: &mut SplitStats,
 ) -> Result<(f64, Vec<Vec<usize>>), CompressError> {
     let min_size = (ctx.min_block * ctx.min_block).max(1);
     let xc = gather_rows(x, &c);
-    let spec = factor(xc.as_ref(), ctx.path)?;
+    let spec = factor(xc.as_ref(), FactorPath::Auto)?;
     let p = c.len();
-    let n = spec.smallest_n(ctx.tau * p as f64);
+    let n = ctx.split.vectors(&spec.tails, p);
     let c_here = cost(n, p, ctx.n_global);
     if n == 0 || p < 2 * min_size {
         return Ok((c_here, vec![c]));
@@ -317,14 +318,9 @@ fn best_split(
     let mut nj = Vec::new();
     for h in &halves {
         let xh = gather_rows(x, h);
-        let floor = ctx.tau * h.len() as f64;
-        nj.push(dimension(xh.as_ref(), ctx.path, floor)?);
+        nj.push(ctx.split.vectors(&value_tails(xh.as_ref())?, h.len()));
     }
-    stats.splits_tried += 1;
-    if let Some(m) = mu(n, &nj) {
-        stats.mu_sum += m;
-        stats.mu_count += 1;
-    }
+    stats.tried(n, &nj);
     let mut c_split = 0.0;
     let mut parts = Vec::new();
     for h in halves {

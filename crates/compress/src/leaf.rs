@@ -1,32 +1,39 @@
-//! Leaves of every method (blocks, clusters) and the final truncation that makes the error
-//! guarantee exact.
+//! Leaves: the blocks (or clusters) every method ends with, each with its vectors, its
+//! coefficients and the exact tails of its truncation, and their assembly into the model.
 //!
-//! `‖T‖_F` and the global loss are only known once every row has been seen, so a streamed
-//! method decides its block structure with the sample's estimate of the per-pixel budget and
-//! keeps, per leaf, the vectors it would need for a budget `KEEP` times smaller together with
-//! the exact tail energies `tails[j] = Σ_{k ≥ j} σ_k²`. After the pass the exact budget `B` is
-//! known and [`choose_tau`] picks the largest per-pixel threshold `τ` whose truncation
-//! (`n_i = min { j : tails_i[j] ≤ τ p_i }`) has total loss `Σ tails_i[n_i] ≤ B`, so the blocks
-//! share the budget in proportion to their pixel count (DESIGN §5.4) and the reported error is
-//! the exact sum of discarded singular values. If even the kept vectors cannot meet `B`, the
-//! caller re-runs the pass with the exact budget.
+//! A streamed leaf keeps the vectors of a budget [`crate::budget::KEEP`] times smaller than the
+//! estimated one, with the exact tail energies `tails[j] = Σ_{k ≥ j} σ_k²` of the stored
+//! factors, so that the exact budget, known only after the pass, can truncate it
+//! ([`crate::budget::final_threshold`]) and the reported error is the exact sum of what is
+//! discarded.
 
 use faer::{Mat, MatRef};
 
-use crate::basis::BasisGram;
-use crate::linalg::{Spectrum, matmul, par_for, to_f32_rows};
+use crate::budget::Budget;
+use crate::dense::{matmul, par_for, to_f32_rows};
+use crate::factor::Spectrum;
+use crate::global_loss::BasisGram;
 use crate::model::Block;
-use crate::rows::Rect;
-use crate::rows::TileRows;
+use crate::tile::{PixelRows, ProjectedTile, Rect, SupportRows};
 
-/// The ratio between the estimated per-pixel budget and the one whose vectors a streamed leaf
-/// keeps: room for the sample to underestimate the global loss by up to half of the blocks'
-/// budget (about half of itself, since the two shares are near equal). The held-out estimate
-/// was 11 % above the exact loss on the default scene (256², R = 32), and a sample of every row
-/// makes it exact; beyond that the pass runs again with the exact budget. 0.5 rather than 0.25:
-/// the leaves' exact tails ([`Leaf::exact`]) cost in proportion to the vectors kept, 4687 of
-/// which the default scene's 125 leaves kept for the 2212 they use at 0.25.
-pub(crate) const KEEP: f64 = 0.5;
+/// What every block of a pass shares: the global basis, the error budgets and the smallest
+/// block side.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BlockCtx<'a> {
+    /// `N`.
+    pub n_global: usize,
+    /// `V_gᵀ V_g` of the stored basis, for the exact loss accounting of [`Leaf`].
+    pub gram: &'a BasisGram,
+    /// The stored basis on its support (`V_g[support, :]`), for the exact errors of leaves
+    /// whose tile kept its rows ([`ProjectedTile::rows`]).
+    pub v: Option<MatRef<'a, f64>>,
+    /// The budget the split decisions use.
+    pub split: Budget,
+    /// The budget whose vectors a leaf keeps (at most `split`).
+    pub keep: Budget,
+    /// Smallest block side the quadtree may split down to.
+    pub min_block: usize,
+}
 
 /// One block or cluster with its first `k` vectors.
 #[derive(Clone, Debug)]
@@ -94,18 +101,16 @@ impl Leaf {
     }
 
     /// [`Leaf::new`] for a leaf whose rows `x` came from f32 products (`X̃`,
-    /// [`crate::rows::Basis32`]): its vectors `U` are those of `X̃` (`spec`), rounded to the f32
+    /// [`crate::project::BasisF32`]): its vectors `U` are those of `X̃` (`spec`), rounded to the f32
     /// `Û` the model stores, and everything else is computed from the rows `T` themselves
     /// (`rows` of the tile's kept `tile`), so that the tails are the exact errors of the stored
     /// factors whatever the rounding of `X̃`:
     /// - the coefficients are `C = Ûᵀ T V_g` (`(Ûᵀ T) V_g`: `2k(p + N)s` flops for `s` lit
-    ///   lights: on the default scene, with 4687 vectors kept over 125 leaves, about a sixth of
-    ///   the projection's flops, 1.2–1.4 thread-seconds), the
-    ///   optimal ones for `Û` against the true `X = T V_g`, stored as the f32 `Ŵ`;
+    ///   lights), the optimal ones for `Û` against the true `X = T V_g`, stored as the f32 `Ŵ`;
     /// - keeping `n` vectors reconstructs `T̃ = Û_n Ŵ_n V_gᵀ`, whose error
     ///   `‖T‖² − 2⟨C_n, Ŵ_n⟩ + ⟨(Û_nᵀ Û_n) ∘ (Ŵ_n G Ŵ_nᵀ), 1⟩` (with `G = V_gᵀ V_g`) holds the
     ///   global loss of these rows as well;
-    /// - `tails[n]` is that error less the rows' estimated global loss (their [`TileRows::est`],
+    /// - `tails[n]` is that error less the rows' estimated global loss (their [`SupportRows::est`],
     ///   which the tile's `loss2` sums), so that `loss2 + Σ tails` is the exact `‖T − T̃‖²`
     ///   and only its split into global and block parts is estimated. A tail can then be a
     ///   little below 0 (a leaf whose vectors capture all of its rows); none is clamped.
@@ -117,7 +122,7 @@ impl Leaf {
         rect: Rect,
         pixels: Vec<u32>,
         rows: &[usize],
-        tile: &TileRows,
+        tile: &SupportRows,
         spec: &Spectrum,
         k: usize,
         gram: &BasisGram,
@@ -181,57 +186,47 @@ impl Leaf {
         }
     }
 
+    /// The leaf of a block of `tile` (its rows `rows` of the tile, covering `rect`, with
+    /// spectrum `spec`), keeping the vectors of `ctx.keep`: exact from the tile's kept rows on
+    /// the f32 route, else from the block's projected rows (`x` where they were gathered).
+    pub(crate) fn of_block(
+        tile: &ProjectedTile,
+        px: &PixelRows<'_>,
+        rect: Rect,
+        rows: &[usize],
+        spec: &Spectrum,
+        x: Option<&Mat<f64>>,
+        ctx: &BlockCtx<'_>,
+    ) -> Leaf {
+        let k = ctx.keep.vectors(&spec.tails, rows.len());
+        let pixels = rows.iter().map(|&i| tile.pixels[i]).collect();
+        if let (Some(kept), Some(v)) = (&tile.rows, ctx.v) {
+            return Leaf::exact(rect, pixels, rows, kept, spec, k, ctx.gram, v);
+        }
+        let quad = rows.iter().map(|&i| tile.quad[i]).sum();
+        let gathered;
+        let x = match x {
+            Some(x) => x,
+            None => {
+                gathered = px.gather(rows);
+                &gathered
+            }
+        };
+        Leaf::new(rect, pixels, x.as_ref(), spec, k, ctx.gram, quad)
+    }
+
+    /// Pixels `p`.
     pub(crate) fn p(&self) -> usize {
         self.pixels.len()
     }
 
+    /// Vectors kept `k`.
     pub(crate) fn k(&self) -> usize {
         self.sigma.len()
     }
-
-    /// Vectors kept at per-pixel threshold `tau` (clamped to the `k` stored).
-    pub(crate) fn n_at(&self, tau: f64) -> usize {
-        let budget = tau * self.p() as f64;
-        self.tails
-            .iter()
-            .position(|&t| t <= budget)
-            .unwrap_or(self.k())
-    }
 }
 
-fn loss_at(leaves: &[Leaf], tau: f64) -> f64 {
-    leaves.iter().map(|l| l.tails[l.n_at(tau)]).sum()
-}
-
-/// Largest per-pixel threshold whose truncation loses at most `budget` (squared); `None` when
-/// the stored vectors cannot meet it.
-pub(crate) fn choose_tau(leaves: &[Leaf], budget: f64) -> Option<f64> {
-    if loss_at(leaves, 0.0) > budget {
-        return None;
-    }
-    let hi0 = leaves
-        .iter()
-        .map(|l| l.tails[0] / l.p().max(1) as f64)
-        .fold(0.0, f64::max);
-    if loss_at(leaves, hi0) <= budget {
-        return Some(hi0);
-    }
-    let (mut lo, mut hi) = (0.0, hi0);
-    for _ in 0..200 {
-        let mid = 0.5 * (lo + hi);
-        if mid <= lo || mid >= hi {
-            break;
-        }
-        if loss_at(leaves, mid) <= budget {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Some(lo)
-}
-
-/// The model's block arrays, built from leaves truncated at `tau`.
+/// The model's block arrays, built from leaves truncated at one budget.
 pub(crate) struct Assembled {
     pub blocks: Vec<Block>,
     pub pixels: Vec<u32>,
@@ -242,8 +237,9 @@ pub(crate) struct Assembled {
     pub loss2: f64,
 }
 
-/// Truncates every leaf at `tau` and concatenates the factors; blocks with no pixel are dropped.
-pub(crate) fn assemble(leaves: &[Leaf], tau: f64, n_global: usize) -> Assembled {
+/// Truncates every leaf to `budget` and concatenates the factors; blocks with no pixel are
+/// dropped.
+pub(crate) fn assemble(leaves: &[Leaf], budget: Budget, n_global: usize) -> Assembled {
     let mut a = Assembled {
         blocks: Vec::with_capacity(leaves.len()),
         pixels: Vec::new(),
@@ -253,7 +249,7 @@ pub(crate) fn assemble(leaves: &[Leaf], tau: f64, n_global: usize) -> Assembled 
         loss2: 0.0,
     };
     for leaf in leaves.iter().filter(|l| l.p() > 0) {
-        let n = leaf.n_at(tau);
+        let n = budget.vectors(&leaf.tails, leaf.p());
         let k = leaf.k();
         a.loss2 += leaf.tails[n];
         a.blocks.push(Block {
@@ -281,7 +277,7 @@ pub(crate) fn assemble(leaves: &[Leaf], tau: f64, n_global: usize) -> Assembled 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linalg::{FactorPath, factor};
+    use crate::factor::{FactorPath, factor};
     use rand::{Rng, SeedableRng};
 
     /// The tails of a leaf built from f32-rounded rows `X̃` are the exact errors of the stored
@@ -331,7 +327,7 @@ mod tests {
         let est: Vec<f64> = (0..p)
             .map(|i| norm2[i] - (0..big_n).map(|j| x[(i, j)] * x[(i, j)]).sum::<f64>())
             .collect();
-        let tile = TileRows {
+        let tile = SupportRows {
             t: rows.iter().flat_map(|r| r[..s].iter().copied()).collect(),
             s,
             norm2: norm2.clone(),

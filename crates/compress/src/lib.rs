@@ -7,17 +7,12 @@
 //! patch size `p* = N (rμ − 1)/(1 − μ)` (eq. 27); with the baselines of Nayar et al. 2004 (fixed
 //! blocks) and Sloan et al. 2003 (clustered PCA).
 //!
-//! `compress` is pure linear algebra: it knows nothing of scenes or GPUs.
-//!
-//! Pipeline ([`compress`]): a stratified random sample of rows gives the global basis `V_g`
-//! (energy `1 − ε²/2` of the fitted rows, the loss estimated on held-out rows;
-//! [`CompressSettings::energy`] overrides; see `basis.rs` for the sample cache, the incremental
-//! Gram and the randomized eigensolver); every tile of rows is fetched
-//! from the [`TransportSource`], projected (`X = T V_g`) and factored by the chosen
-//! [`Method`]; a final truncation makes `‖T − T̃‖_F ≤ ε ‖T‖_F` exact (see `leaf.rs`: each leaf
-//! keeps spare vectors and exact tail energies, so the budget, which needs `‖T‖_F` and the
-//! global loss over every row, is applied after the pass; if the spares do not suffice the
-//! pass is repeated once with the exact budget).
+//! `compress` is pure linear algebra: it knows nothing of scenes or GPUs. Its stages
+//! ([`compress`], module `pipeline`): a stratified random sample of rows gives the global basis
+//! `V_g` (`basis`); a few patches estimate μ and p* (`mu`); every tile of rows is fetched from
+//! the [`TransportSource`], projected (`X = T V_g`, `project`) and factored by the chosen
+//! [`Method`] (`tree`, `fixed`, `cpca`); a final truncation (`budget`) makes
+//! `‖T − T̃‖_F ≤ ε ‖T‖_F` exact.
 //!
 //! Model contents: per block, `U_i` (`p_i × n_i`, orthonormal columns), `W_i = U_iᵀ X_i =
 //! S_i V_iᵀ` (`n_i × N`) and exactly `n_i` singular values (descending), so the renderer can
@@ -25,31 +20,46 @@
 
 pub mod analysis;
 mod basis;
+mod budget;
 pub mod checkpoint;
 mod cpca;
+mod dense;
+pub mod factor;
+mod fetch;
 pub mod file;
+mod fixed;
+mod global_loss;
 mod leaf;
-pub mod linalg;
 mod memory;
+pub mod metric;
 pub mod model;
-pub mod params;
+pub mod mu;
+mod pass;
 mod pipeline;
-mod rows;
+mod project;
+mod qr;
+mod report;
+mod row_cache;
+mod runs;
 pub mod settings;
 pub mod source;
-pub mod tree;
+mod stability;
+#[cfg(test)]
+mod test_matrices;
+mod tile;
+mod tree;
 
-pub use basis::{BasisFlops, BasisSeconds, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
+pub use basis::{LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
+pub use dense::FAER_TASKS;
 pub use file::ModelError;
 pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
-pub use pipeline::{
-    CompressReport, FIRST_GROWTH, Flops, N_STABLE, STABLE_SAMPLE_MAX, Seconds, compress,
-    compress_with_checkpoint,
-};
+pub use pipeline::{compress, compress_with_checkpoint};
+pub use report::{BasisFlops, BasisSeconds, CompressReport, Flops, MuEstimate, Seconds};
 pub use settings::{CompressSettings, Method, Progress};
 pub use source::{DenseSource, SourceError, TransportSource};
+pub use stability::{FIRST_GROWTH, N_STABLE, STABLE_SAMPLE_MAX};
 
 /// Errors of [`compress`] (model file errors are [`ModelError`]).
 #[derive(Debug, thiserror::Error)]

@@ -1,12 +1,14 @@
 //! An upper estimate of the heap a compression needs, before any work starts, so that a
 //! caller can refuse sizes that cannot fit.
 
-use crate::basis::LIGHT_GRAM_MAX;
+use crate::basis::{BATCH, LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
+use crate::project::{CHUNK, F32_PROJECTION_MIN_TOLERANCE};
+use crate::stability::STABLE_SAMPLE_MAX;
 use crate::{CompressSettings, Method};
 
-/// Rows per source call while sampling (`basis.rs`) and per projection chunk (`rows.rs`).
-const SAMPLE_BATCH: f64 = 2048.0;
-const PROJECT_CHUNK: f64 = 512.0;
+/// Rows per source call while sampling and per projection chunk.
+const SAMPLE_BATCH: f64 = BATCH as f64;
+const PROJECT_CHUNK: f64 = CHUNK as f64;
 /// Matrix-product packing buffers and factorisation workspaces a worker touches (measured).
 const WORKSPACE: f64 = 3e6;
 
@@ -52,7 +54,7 @@ pub fn memory_estimate(
 /// asked one; never more than every pixel.
 fn largest_sample(settings: &CompressSettings, pixels: usize) -> f64 {
     let s = if settings.energy.is_none() && settings.n_stable.is_finite() {
-        settings.sample_rows.max(crate::STABLE_SAMPLE_MAX)
+        settings.sample_rows.max(STABLE_SAMPLE_MAX)
     } else {
         settings.sample_rows
     };
@@ -78,7 +80,7 @@ pub fn memory_estimate_for(
     } else {
         0.8 * s * l
     };
-    let kept = (4.0 * s * l).min(crate::basis::ROW_CACHE_MAX_BYTES as f64 + 0.8 * s * l);
+    let kept = (4.0 * s * l).min(ROW_CACHE_MAX_BYTES as f64 + 0.8 * s * l);
     let cache = 8.0 * (fit + l * n) + kept + 32.0 * s + 16.0 * p;
     // One batch of rows (f32 as fetched, f64 for the product) and, on the Gram route, its batch Gram before it is scattered into the cache's.
     let batch_gram = if lights <= LIGHT_GRAM_MAX { l * l } else { 0.0 };
@@ -97,7 +99,7 @@ pub fn memory_estimate_for(
             } else {
                 3.0
             };
-            let kept_rows = if settings.tolerance >= crate::rows::F32_PROJECTION_MIN_TOLERANCE {
+            let kept_rows = if settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE {
                 4.0 * tile * l
             } else {
                 0.0

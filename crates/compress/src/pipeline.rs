@@ -1,139 +1,26 @@
-//! `compress`: global basis, per-tile projection, the chosen method's blocks, and the exact
-//! final truncation (DESIGN §5).
+//! `compress`: the stages of one compression (DESIGN §5), each its own function: the global
+//! basis, the μ estimate, the pass over the tiles and the exact final truncation; and the
+//! retries with a larger sample around them.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-use rayon::prelude::*;
 use std::time::Instant;
 
-use faer::Mat;
-use serde::Serialize;
-
-use crate::basis::{BasisCache, BasisSeconds, CachedRows, GlobalBasis, global_basis};
-use crate::checkpoint::{Attempt, Checkpoint, TileResult, Tiles};
-use crate::leaf::{KEEP, Leaf, assemble, choose_tau};
-use crate::linalg::FactorPath;
-use crate::params::{MuEstimate, estimate_mu};
-use crate::rows::{
-    Basis32, F32_PROJECTION_MIN_TOLERANCE, Rect, TileData, Timers, project_tile, tiles,
-};
-use crate::tree::{BlockCtx, TreeStats, fixed_blocks, quadtree, single_leaf};
+use crate::basis::{self, BasisCache, GlobalBasis};
+use crate::budget::{self, Budget, KEEP, Sums};
+use crate::checkpoint::{Attempt, Checkpoint};
+use crate::cpca;
+use crate::fixed::single_leaf;
+use crate::leaf::{BlockCtx, Leaf, assemble};
+use crate::metric::SplitStats;
+use crate::mu::estimate_mu;
+use crate::pass::{project_all, streamed};
+use crate::project::F32_PROJECTION_MIN_TOLERANCE;
+use crate::report::{CompressReport, MuEstimate, StageTimers};
+use crate::row_cache::CachedRows;
+use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
+use crate::tile::Rect;
 use crate::{
-    CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource, cpca,
+    CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource,
 };
-
-/// Wall and thread-summed times of a compression, in seconds.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct Seconds {
-    /// Sampling rows and fitting `V_g` (wall, the last attempt).
-    pub global_basis: f64,
-    /// Where the global basis time went, summed over every attempt (sample growth, retries).
-    pub global_basis_split: BasisSeconds,
-    /// The §5.1 μ estimate (wall).
-    pub mu_estimate: f64,
-    /// The pass over all tiles (wall), including rows, projection and per-tile blocks.
-    pub tiles: f64,
-    /// Inside the source's `rows` (summed over threads: the bake when the source traces).
-    pub rows: f64,
-    /// `X = T V_g` (summed over threads).
-    pub projection: f64,
-    /// Block factorisations of the quadtree / fixed blocks (summed over threads).
-    pub blocks: f64,
-    /// CPCA clustering and cluster factorisation (wall).
-    pub clustering: f64,
-    /// Final truncation and assembly (wall).
-    pub finalize: f64,
-    /// Everything (wall).
-    pub total: f64,
-}
-
-/// Counted floating-point operations (a multiply-add is two).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct Flops {
-    /// The global basis, summed over every attempt.
-    pub global_basis: crate::BasisFlops,
-    /// `X = T V_g` and the exact global loss of every pass over the rows (summed over
-    /// threads, as [`Seconds::projection`]): f32 products on the streamed methods' f32 route
-    /// (tolerances from 0.01), whose exact leaf errors count with the blocks' time instead.
-    pub projection: f64,
-}
-
-/// What a compression did and achieved; serialised into `relight bake --json`.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct CompressReport {
-    /// Method (`adaptive`, `global`, `blocks:B`, `cpca:K`, `cpca-adaptive`).
-    pub method: String,
-    /// Image width.
-    pub width: usize,
-    /// Image height.
-    pub height: usize,
-    /// Lights `l`.
-    pub lights: usize,
-    /// Active pixels `P`.
-    pub active_pixels: usize,
-    /// Tolerance ε.
-    pub tolerance: f64,
-    /// Energy fraction the global basis was fitted to.
-    pub energy: f64,
-    /// Global basis count `N`.
-    #[serde(rename = "N")]
-    pub n_global: usize,
-    /// Rows in the global-basis sample.
-    pub sample_rows: usize,
-    /// Whether the global loss was estimated on sample rows held out of the fit (the
-    /// default energy), rather than in-sample.
-    pub loss_estimated_on_held_out_rows: bool,
-    /// `[rows, N]` for nested stratified sub-samples (¼, ½, all): N should be stable.
-    pub n_by_sample: Vec<[usize; 2]>,
-    /// Timings.
-    pub seconds: Seconds,
-    /// Floating-point operations of the global basis (every attempt) and of `X = T V_g` with
-    /// its loss `Σ x G xᵀ` (`2 p l N + 2 p N²` per pass over `p` rows): with [`Seconds`], the
-    /// achieved rates.
-    pub flops: Flops,
-    /// The §5.1 parameter estimate (μ, p*, predicted clusters).
-    pub estimate: MuEstimate,
-    /// Mean μ over the splits the quadtree / binary CPCA evaluated.
-    pub mu_measured: Option<f64>,
-    /// Splits evaluated.
-    pub splits_tried: usize,
-    /// Splits taken (`d > 0`).
-    pub splits_taken: usize,
-    /// Blocks (clusters) in the model.
-    pub blocks: usize,
-    /// Mean `n_i` over blocks.
-    pub mean_n: f64,
-    /// Largest `n_i`.
-    pub max_n: usize,
-    /// `Σ n_i N`: the global-to-local term of the cost.
-    pub cost_global_term: u64,
-    /// `Σ n_i p_i`: the local-to-pixel term of the cost.
-    pub cost_pixel_term: u64,
-    /// `Σ n_i (N + p_i)`.
-    pub cost_total: u64,
-    /// `cost_total / P`.
-    pub cost_per_pixel: f64,
-    /// `N`: what global PCA costs per pixel, for comparison.
-    pub global_pca_cost_per_pixel: f64,
-    /// `‖T‖_F`.
-    pub norm_t: f64,
-    /// `‖T (I − V_g V_gᵀ)‖_F`.
-    pub global_loss: f64,
-    /// Block truncation loss `(Σ_i Σ_{k ≥ n_i} σ_ik²)^½`.
-    pub block_loss: f64,
-    /// Achieved `‖T − T̃‖_F / ‖T‖_F` (exact, up to the f32 rounding of the stored factors).
-    pub rel_error: f64,
-    /// The sample's estimate of `‖T‖_F`.
-    pub norm_t_estimate: f64,
-    /// The sample's estimate of the global loss.
-    pub global_loss_estimate: f64,
-    /// Whether the streamed pass had to be repeated with the exact budget.
-    pub second_pass: bool,
-    /// Times the compression was repeated with a 2× larger sample because the global basis
-    /// left too little of the budget, or grown (see [`FIRST_GROWTH`]) because the last growth
-    /// moved N by more than [`N_STABLE`] (default energy only).
-    pub sample_retries: usize,
-}
 
 /// Compresses the transport matrix of `source` (DESIGN §5).
 ///
@@ -147,10 +34,9 @@ pub struct CompressReport {
 /// the budget is not an error: the compression is repeated with a sample twice as large (at
 /// most all active rows, whose exact fit always leaves half the budget), and `sample_retries`
 /// in the report says how often. The sample also grows while N is not stable
-/// ([`FIRST_GROWTH`]-fold the first time from a small first sample, then doubling): until two
-/// consecutive sample sizes
-/// give Ns within [`N_STABLE`] (10 %) of each other, or the sample is every active row
-/// (`n_by_sample` lists them).
+/// ([`crate::FIRST_GROWTH`]-fold the first time from a small first sample, then doubling):
+/// until two consecutive sample sizes give Ns within [`crate::N_STABLE`] of each other, or the
+/// sample is every active row (`n_by_sample` lists them).
 pub fn compress(
     source: &dyn TransportSource,
     settings: &CompressSettings,
@@ -173,7 +59,7 @@ pub fn compress_with_checkpoint(
     progress: &(dyn Fn(Progress) + Sync),
     checkpoint: Option<&Checkpoint>,
 ) -> Result<(Model, CompressReport), CompressError> {
-    crate::linalg::fix_parallelism();
+    crate::dense::fix_parallelism();
     if checkpoint.is_some_and(|c| !c.matches(source, settings)) {
         return Err(CompressError::Settings(
             "the checkpoint was opened for other settings or another source".into(),
@@ -189,13 +75,7 @@ pub fn compress_with_checkpoint(
         match compress_once(source, &s, progress, checkpoint, &mut cache) {
             // N moved by more than N_STABLE with the last growth: a larger sample.
             Ok(None) => {
-                let cold = s.sample_rows <= crate::basis::COLD_SAMPLE;
-                let growth = if n_growths == 0 && cold {
-                    FIRST_GROWTH
-                } else {
-                    2
-                };
-                s.sample_rows = s.sample_rows.saturating_mul(growth);
+                s.sample_rows = grown(s.sample_rows, n_growths == 0);
                 n_growths += 1;
                 retries += 1;
             }
@@ -216,6 +96,51 @@ pub fn compress_with_checkpoint(
     }
 }
 
+/// The image a compression covers: its shape, cubemap and active pixels.
+struct Image {
+    width: usize,
+    height: usize,
+    lights: usize,
+    cube: usize,
+    /// Per pixel: 1 where it sees the scene.
+    mask: Vec<u8>,
+    /// The active pixels, ascending.
+    active: Vec<u32>,
+}
+
+impl Image {
+    /// The image of `source`, refusing a light count that is no cubemap and an image without
+    /// an active pixel.
+    fn of(source: &dyn TransportSource) -> Result<Image, CompressError> {
+        let (width, height, lights) = (source.width(), source.height(), source.lights());
+        let cube = ((lights / 6) as f64).sqrt().round() as usize;
+        if lights == 0 || 6 * cube * cube != lights {
+            return Err(CompressError::Settings(format!(
+                "{lights} lights is not a cubemap size 6·R²"
+            )));
+        }
+        let mask: Vec<u8> = (0..width * height)
+            .map(|p| u8::from(source.active(p)))
+            .collect();
+        let active: Vec<u32> = (0..width * height)
+            .filter(|&p| mask[p] != 0)
+            .map(|p| p as u32)
+            .collect();
+        if active.is_empty() {
+            return Err(CompressError::NoActivePixels);
+        }
+        Ok(Image {
+            width,
+            height,
+            lights,
+            cube,
+            mask,
+            active,
+        })
+    }
+}
+
+/// One attempt at a given sample size: `None` when the sample must grow for N's stability.
 fn compress_once(
     source: &dyn TransportSource,
     settings: &CompressSettings,
@@ -226,50 +151,123 @@ fn compress_once(
     let saved = checkpoint.map(|c| c.attempt(settings.sample_rows));
     let t_start = Instant::now();
     settings.validate()?;
-    let (width, height, l) = (source.width(), source.height(), source.lights());
-    let cube = ((l / 6) as f64).sqrt().round() as usize;
-    if l == 0 || 6 * cube * cube != l {
-        return Err(CompressError::Settings(format!(
-            "{l} lights is not a cubemap size 6·R²"
-        )));
+    let image = Image::of(source)?;
+    let eps2 = settings.tolerance * settings.tolerance;
+
+    let t0 = Instant::now();
+    let basis = match global_basis(
+        source,
+        settings,
+        &image,
+        progress,
+        checkpoint,
+        saved.as_ref(),
+        cache,
+    )? {
+        Ok(b) => b,
+        Err(stop) => return stop.into_result(settings.tolerance),
+    };
+    let mut report = report_of_basis(&image, settings, &basis, cache.as_ref());
+    report.seconds.global_basis = t0.elapsed().as_secs_f64();
+    let estimate = budget::estimated(eps2, basis.norm2_est, basis.loss2_est, image.active.len());
+    let timers = StageTimers::default();
+    // From here on, the rows the sample fetched come from the cache, the others from `source`.
+    let rows = &CachedRows {
+        inner: source,
+        cache: cache.as_ref(),
+        stash: Default::default(),
+    };
+
+    let t0 = Instant::now();
+    if let Some(m) = mu_stage(
+        rows,
+        settings,
+        &basis,
+        estimate,
+        &image,
+        &timers,
+        progress,
+        saved.as_ref(),
+    )? {
+        report.estimate = m;
     }
-    let mask: Vec<u8> = (0..width * height)
-        .map(|p| u8::from(source.active(p)))
-        .collect();
-    let active: Vec<u32> = (0..width * height)
-        .filter(|&p| mask[p] != 0)
-        .map(|p| p as u32)
-        .collect();
-    if active.is_empty() {
-        return Err(CompressError::NoActivePixels);
-    }
-    let big_p = active.len();
+    report.seconds.mu_estimate = t0.elapsed().as_secs_f64();
+
+    let ctx = BlockCtx {
+        n_global: basis.n(),
+        gram: &basis.gram,
+        v: Some(basis.v_support.as_ref()),
+        split: estimate,
+        keep: estimate.scaled(KEEP),
+        min_block: settings.min_block,
+    };
+    let (leaves, sums, stats) = match settings.method {
+        Method::Adaptive | Method::Blocks(_) => streamed_stage(
+            rows,
+            settings,
+            &basis,
+            &ctx,
+            &image,
+            &timers,
+            progress,
+            saved.as_ref(),
+            &mut report,
+        )?,
+        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => clustered_stage(
+            rows,
+            settings,
+            &basis,
+            &ctx,
+            &image,
+            &timers,
+            progress,
+            saved.as_ref(),
+            &mut report,
+        )?,
+    };
+
+    let t0 = Instant::now();
+    let model = finalize(&leaves, sums, settings, &basis, image, progress)?;
+    report.seconds.finalize = t0.elapsed().as_secs_f64();
+    report_of_model(&mut report, &model, &timers, &stats);
+    report.seconds.total = t_start.elapsed().as_secs_f64();
+    Ok(Some((model, report)))
+}
+
+/// Stage 1: the global basis, loaded from the checkpoint or fitted to the cached sample grown
+/// to `settings.sample_rows`; or why the attempt stops before the pass.
+fn global_basis(
+    source: &dyn TransportSource,
+    settings: &CompressSettings,
+    image: &Image,
+    progress: &(dyn Fn(Progress) + Sync),
+    checkpoint: Option<&Checkpoint>,
+    saved: Option<&Attempt<'_>>,
+    cache: &mut Option<BasisCache>,
+) -> Result<Result<GlobalBasis, Stop>, CompressError> {
     let eps2 = settings.tolerance * settings.tolerance;
     let energy = settings.energy_fraction();
-
-    // 1. Global basis.
     progress(Progress {
         stage: "global basis",
         done: cache.as_ref().map_or(0, BasisCache::sample_len),
-        total: settings.sample_rows.min(big_p),
+        total: settings.sample_rows.min(image.active.len()),
     });
-    let t0 = Instant::now();
     // A basis whose sample is grown for N's stability (checked below) is not used: only its N
-    // and history are read (`global_basis` leaves the rest unfinished).
+    // and history are read (`basis::fit` leaves the rest unfinished).
     let grows = |b: &GlobalBasis| {
         b.held_out
             && b.sample.len() < STABLE_SAMPLE_MAX
             && !n_is_stable(&b.n_by_sample, settings.n_stable)
     };
-    let used = |b: &GlobalBasis| !grows(b);
     // An attempt saved as stopped (its sample grew) needs nothing more than its verdict.
-    if let Some(stop) = saved.as_ref().and_then(Attempt::load_stop) {
-        return stop.into_result(settings.tolerance);
+    if let Some(stop) = saved.and_then(Attempt::load_stop) {
+        return Ok(Err(stop));
     }
-    let (basis, fitted) = match saved.as_ref().and_then(|a| a.load_basis(l)) {
+    let (basis, fitted) = match saved.and_then(|a| a.load_basis(image.lights)) {
         Some(b) => (b, false),
         None => {
-            let cache = cache.get_or_insert_with(|| BasisCache::new(&active, l, settings.seed));
+            let cache = cache
+                .get_or_insert_with(|| BasisCache::new(&image.active, image.lights, settings.seed));
             // The bar counts sample rows fetched out of the sample being reached (it grows
             // with each doubling of the stability rule).
             let rows_done = |done: usize, total: usize| {
@@ -279,262 +277,310 @@ fn compress_once(
                     total,
                 })
             };
+            let held_out = settings.energy.is_none();
             // Earlier attempts whose basis was loaded did not grow the cache: replay them, so
             // this fit starts where it would in an uninterrupted run.
             for rows in checkpoint.map(Checkpoint::take_replays).unwrap_or_default() {
-                global_basis(
-                    cache,
-                    source,
-                    rows,
-                    energy,
-                    settings.energy.is_none(),
-                    &rows_done,
-                    &|_| false,
-                )?;
+                basis::fit(cache, source, rows, energy, held_out, &rows_done, &|_| {
+                    false
+                })?;
             }
-            let b = global_basis(
+            let used = |b: &GlobalBasis| !grows(b);
+            let b = basis::fit(
                 cache,
                 source,
                 settings.sample_rows,
                 energy,
-                settings.energy.is_none(),
+                held_out,
                 &rows_done,
                 &used,
             )?;
             (b, true)
         }
     };
-    let stop = stop_of(&basis, settings, eps2, grows(&basis));
-    if fitted && let Some(a) = &saved {
-        // A stopped attempt keeps only its verdict: its basis (36 MB at the default scene's
-        // N) is never read again, as a resume skips straight to the next sample.
+    let verdict = SampleVerdict {
+        loss2: basis.loss2_est,
+        norm2: basis.norm2_est,
+        held_out: basis.held_out,
+        grows: grows(&basis),
+    };
+    let stop = stop_of(verdict, settings.energy.is_some(), eps2);
+    if fitted && let Some(a) = saved {
+        // A stopped attempt keeps only its verdict: its basis is never read again, as a
+        // resume skips straight to the next sample.
         match stop {
             Some(s) => a.save_stop(s),
             None => a.save_basis(&basis),
         }
     }
     if let Some(s) = stop {
-        return s.into_result(settings.tolerance);
-    }
-    let n_global = basis.n();
-    let mut report = CompressReport {
-        method: settings.method.to_string(),
-        width,
-        height,
-        lights: l,
-        active_pixels: big_p,
-        tolerance: settings.tolerance,
-        energy,
-        n_global,
-        sample_rows: basis.sample.len(),
-        n_by_sample: basis.n_by_sample.clone(),
-        loss_estimated_on_held_out_rows: basis.held_out,
-        norm_t_estimate: basis.norm2_est.sqrt(),
-        global_loss_estimate: basis.loss2_est.sqrt(),
-        global_pca_cost_per_pixel: n_global as f64,
-        ..Default::default()
-    };
-    report.seconds.global_basis = t0.elapsed().as_secs_f64();
-    if let Some(c) = cache.as_ref() {
-        report.seconds.global_basis_split = c.seconds.clone();
-        report.flops.global_basis = c.flops.clone();
+        return Ok(Err(s));
     }
     progress(Progress {
         stage: "global basis",
         done: basis.sample.len(),
         total: basis.sample.len(),
     });
-    let budget_est = eps2 * basis.norm2_est - basis.loss2_est;
-    let tau_est = budget_est.max(0.0) / big_p as f64;
-    let timers = Timers::default();
-    // From here on, the rows the sample fetched come from the cache, the others from `source`.
-    let source = &CachedRows {
-        inner: source,
-        cache: cache.as_ref(),
-        stash: Default::default(),
-    };
+    Ok(Ok(basis))
+}
 
-    // 2. μ estimate (§5.1).
-    let t0 = Instant::now();
-    if let Some(step) = basis.sample.len().checked_div(settings.mu_centres) {
-        progress(Progress {
-            stage: "mu estimate",
-            done: 0,
-            total: 1,
-        });
-        let step = step.max(1);
-        let centres: Vec<u32> = basis
-            .sample
-            .iter()
-            .skip(step / 2)
-            .step_by(step)
-            .take(settings.mu_centres)
-            .copied()
-            .collect();
-        let max_side = settings.tile.clamp(2, 32);
-        report.estimate = match saved.as_ref().and_then(|a| a.load_mu()) {
-            Some(m) => m,
-            None => {
-                // The patches' unsampled rows are kept for the pass over the tiles.
-                source.stash.keep(true);
-                let fast = settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE;
-                let m = estimate_mu(
-                    source, &basis, &centres, max_side, tau_est, big_p, &timers, fast,
-                );
-                source.stash.keep(false);
-                let m = m?;
-                if let Some(a) = &saved {
-                    a.save_mu(&m);
-                }
-                m
-            }
-        };
-        progress(Progress {
-            stage: "mu estimate",
-            done: 1,
-            total: 1,
-        });
+/// The report's fields that the global basis settles.
+fn report_of_basis(
+    image: &Image,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    cache: Option<&BasisCache>,
+) -> CompressReport {
+    let mut report = CompressReport {
+        method: settings.method.to_string(),
+        width: image.width,
+        height: image.height,
+        lights: image.lights,
+        active_pixels: image.active.len(),
+        tolerance: settings.tolerance,
+        energy: settings.energy_fraction(),
+        n_global: basis.n(),
+        sample_rows: basis.sample.len(),
+        n_by_sample: basis.n_by_sample.clone(),
+        loss_estimated_on_held_out_rows: basis.held_out,
+        norm_t_estimate: basis.norm2_est.sqrt(),
+        global_loss_estimate: basis.loss2_est.sqrt(),
+        global_pca_cost_per_pixel: basis.n() as f64,
+        ..Default::default()
+    };
+    if let Some(c) = cache {
+        report.seconds.global_basis_split = c.seconds.clone();
+        report.flops.global_basis = c.flops.clone();
     }
-    report.seconds.mu_estimate = t0.elapsed().as_secs_f64();
+    report
+}
 
-    let ctx = BlockCtx {
-        n_global,
-        gram: &basis.gram,
-        v: Some(basis.v_support.as_ref()),
-        tau: tau_est,
-        tau_keep: tau_est * KEEP,
-        min_block: settings.min_block,
-        path: FactorPath::Auto,
+/// Stage 2: the §5.1 μ estimate on patches around sample pixels, loaded from the checkpoint or
+/// measured against the estimated budget; `None` when `mu_centres` is 0.
+#[expect(clippy::too_many_arguments, reason = "the stage's inputs")]
+fn mu_stage(
+    rows: &CachedRows<'_>,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    estimate: Budget,
+    image: &Image,
+    timers: &StageTimers,
+    progress: &(dyn Fn(Progress) + Sync),
+    saved: Option<&Attempt<'_>>,
+) -> Result<Option<MuEstimate>, CompressError> {
+    let Some(step) = basis.sample.len().checked_div(settings.mu_centres) else {
+        return Ok(None);
     };
-    let (leaves, sums, stats) = match settings.method {
-        Method::Adaptive | Method::Blocks(_) => {
-            let pass = |ctx: &BlockCtx<'_>| {
-                let store = saved.as_ref().map(|a| a.leaves(ctx.tau, ctx.tau_keep));
-                streamed(source, settings, &basis, ctx, &timers, progress, store)
-            };
-            let t0 = Instant::now();
-            let (leaves, sums, stats) = pass(&ctx)?;
-            report.seconds.tiles = t0.elapsed().as_secs_f64();
-            let budget = exact_budget(&sums, eps2, settings.tolerance)?;
-            if choose_tau(&leaves, budget).is_some() {
-                (leaves, sums, stats)
-            } else {
-                // The sample overestimated the budget: repeat with the exact one, which
-                // `choose_tau` then meets by construction.
-                report.second_pass = true;
-                let tau = budget / big_p as f64;
-                let exact = BlockCtx {
-                    tau,
-                    tau_keep: tau,
-                    ..ctx
-                };
-                let t0 = Instant::now();
-                let out = pass(&exact)?;
-                report.seconds.tiles += t0.elapsed().as_secs_f64();
-                out
+    progress(Progress {
+        stage: "mu estimate",
+        done: 0,
+        total: 1,
+    });
+    let step = step.max(1);
+    let centres: Vec<u32> = basis
+        .sample
+        .iter()
+        .skip(step / 2)
+        .step_by(step)
+        .take(settings.mu_centres)
+        .copied()
+        .collect();
+    let max_side = settings.tile.clamp(2, 32);
+    let m = match saved.and_then(|a| a.load_mu()) {
+        Some(m) => m,
+        None => {
+            // The patches' unsampled rows are kept for the pass over the tiles.
+            rows.stash.keep(true);
+            let f32_projection = settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE;
+            let m = estimate_mu(
+                rows,
+                basis,
+                &centres,
+                max_side,
+                estimate,
+                image.active.len(),
+                timers,
+                f32_projection,
+            );
+            rows.stash.keep(false);
+            let m = m?;
+            if let Some(a) = saved {
+                a.save_mu(&m);
             }
+            m
         }
-        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
-            let t0 = Instant::now();
-            let store = saved.as_ref().map(|a| a.projected());
-            let all = project_all(source, settings.tile, &basis, &timers, progress, store)?;
-            report.seconds.tiles = t0.elapsed().as_secs_f64();
-            let budget = exact_budget(&all.sums, eps2, settings.tolerance)?;
-            let tau = budget / big_p as f64;
-            let exact = BlockCtx {
-                tau,
-                tau_keep: tau,
-                ..ctx
-            };
-            let t0 = Instant::now();
-            progress(Progress {
-                stage: "clustering",
-                done: 0,
-                total: 1,
-            });
+    };
+    progress(Progress {
+        stage: "mu estimate",
+        done: 1,
+        total: 1,
+    });
+    Ok(Some(m))
+}
+
+/// Stage 3 of the adaptive and fixed-block methods: the streamed pass with the estimated
+/// budget, repeated once with the exact budget where the leaves' spare vectors cannot meet it.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the stage's inputs and its report"
+)]
+fn streamed_stage(
+    rows: &CachedRows<'_>,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    ctx: &BlockCtx<'_>,
+    image: &Image,
+    timers: &StageTimers,
+    progress: &(dyn Fn(Progress) + Sync),
+    saved: Option<&Attempt<'_>>,
+    report: &mut CompressReport,
+) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
+    let eps2 = settings.tolerance * settings.tolerance;
+    let pass = |ctx: &BlockCtx<'_>| {
+        let store = saved.map(|a| a.leaves(ctx.split.tau(), ctx.keep.tau()));
+        streamed(rows, settings, basis, ctx, timers, progress, store)
+    };
+    let t0 = Instant::now();
+    let (leaves, sums, stats) = pass(ctx)?;
+    report.seconds.tiles = t0.elapsed().as_secs_f64();
+    let exact = budget::exact(&sums, eps2, settings.tolerance)?;
+    if budget::final_threshold(&tails_of(&leaves), exact).is_some() {
+        return Ok((leaves, sums, stats));
+    }
+    // The sample overestimated the budget: repeat with the exact one, which the final
+    // truncation then meets by construction.
+    report.second_pass = true;
+    let per_pixel = budget::exact_per_pixel(exact, image.active.len());
+    let exact_ctx = BlockCtx {
+        split: per_pixel,
+        keep: per_pixel,
+        ..*ctx
+    };
+    let t0 = Instant::now();
+    let out = pass(&exact_ctx)?;
+    report.seconds.tiles += t0.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// Stage 3 of global PCA and the clustering methods: every row projected, then one block or
+/// the clusters, factored with the exact budget.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the stage's inputs and its report"
+)]
+fn clustered_stage(
+    rows: &CachedRows<'_>,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    ctx: &BlockCtx<'_>,
+    image: &Image,
+    timers: &StageTimers,
+    progress: &(dyn Fn(Progress) + Sync),
+    saved: Option<&Attempt<'_>>,
+    report: &mut CompressReport,
+) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
+    let eps2 = settings.tolerance * settings.tolerance;
+    let t0 = Instant::now();
+    let store = saved.map(|a| a.projected());
+    let all = project_all(rows, settings.tile, basis, timers, progress, store)?;
+    report.seconds.tiles = t0.elapsed().as_secs_f64();
+    let exact = budget::exact(&all.sums, eps2, settings.tolerance)?;
+    let per_pixel = budget::exact_per_pixel(exact, image.active.len());
+    let exact_ctx = BlockCtx {
+        split: per_pixel,
+        keep: per_pixel,
+        ..*ctx
+    };
+    let t0 = Instant::now();
+    progress(Progress {
+        stage: "clustering",
+        done: 0,
+        total: 1,
+    });
+    let width = image.width as u32;
+    let (x, pixels) = (all.x.as_ref(), &all.pixels);
+    let (leaves, stats) = match settings.method {
+        Method::Global => {
             let full = Rect {
                 x0: 0,
                 y0: 0,
-                w: width as u32,
-                h: height as u32,
+                w: width,
+                h: image.height as u32,
             };
-            let (leaves, stats) = match settings.method {
-                Method::Global => (
-                    vec![single_leaf(
-                        full,
-                        all.pixels.clone(),
-                        all.x.as_ref(),
-                        &exact,
-                    )?],
-                    TreeStats::default(),
-                ),
-                Method::Cpca(k) => (
-                    cpca::cpca(
-                        all.x.as_ref(),
-                        &all.pixels,
-                        width as u32,
-                        k,
-                        settings.cpca_iterations,
-                        &exact,
-                        settings.seed,
-                    )?,
-                    TreeStats::default(),
-                ),
-                _ => cpca::cpca_adaptive(
-                    all.x.as_ref(),
-                    &all.pixels,
-                    width as u32,
-                    settings.cpca_initial,
-                    settings.cpca_iterations,
-                    &exact,
-                    settings.seed,
-                )?,
-            };
-            progress(Progress {
-                stage: "clustering",
-                done: 1,
-                total: 1,
-            });
-            report.seconds.clustering = t0.elapsed().as_secs_f64();
-            (leaves, all.sums, stats)
+            let leaf = single_leaf(full, pixels.clone(), x, &exact_ctx)?;
+            (vec![leaf], SplitStats::default())
         }
+        Method::Cpca(k) => {
+            let (iters, seed) = (settings.cpca_iterations, settings.seed);
+            let leaves = cpca::cpca(x, pixels, width, k, iters, &exact_ctx, seed)?;
+            (leaves, SplitStats::default())
+        }
+        _ => cpca::cpca_adaptive(
+            x,
+            pixels,
+            width,
+            settings.cpca_initial,
+            settings.cpca_iterations,
+            &exact_ctx,
+            settings.seed,
+        )?,
     };
+    progress(Progress {
+        stage: "clustering",
+        done: 1,
+        total: 1,
+    });
+    report.seconds.clustering = t0.elapsed().as_secs_f64();
+    Ok((leaves, all.sums, stats))
+}
 
-    // 3. Exact truncation to the budget.
-    let t0 = Instant::now();
+/// Each leaf's tails and pixel count, as the final truncation reads them.
+fn tails_of(leaves: &[Leaf]) -> Vec<(&[f64], usize)> {
+    leaves.iter().map(|l| (l.tails.as_slice(), l.p())).collect()
+}
+
+/// Stage 4: the exact truncation of every leaf to the budget, and the model.
+fn finalize(
+    leaves: &[Leaf],
+    sums: Sums,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    image: Image,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Model, CompressError> {
     progress(Progress {
         stage: "finalize",
         done: 0,
         total: 1,
     });
-    let budget = exact_budget(&sums, eps2, settings.tolerance)?;
-    let tau = choose_tau(&leaves, budget).ok_or(CompressError::Factorization {
-        what: "budget allocation (internal: the exact pass cannot meet its budget)",
-    })?;
-    let a = assemble(&leaves, tau, n_global);
-    report.seconds.finalize = t0.elapsed().as_secs_f64();
+    let eps2 = settings.tolerance * settings.tolerance;
+    let exact = budget::exact(&sums, eps2, settings.tolerance)?;
+    let threshold =
+        budget::final_threshold(&tails_of(leaves), exact).ok_or(CompressError::Factorization {
+            what: "budget allocation (internal: the exact pass cannot meet its budget)",
+        })?;
+    let n_global = basis.n();
+    let a = assemble(leaves, threshold, n_global);
     progress(Progress {
         stage: "finalize",
         done: 1,
         total: 1,
     });
-
-    let norm_t = sums.norm2.sqrt();
     let rel_error = if sums.norm2 > 0.0 {
         ((sums.loss2 + a.loss2).max(0.0) / sums.norm2).sqrt()
     } else {
         0.0
     };
     let error = ErrorStats {
-        norm_t,
+        norm_t: sums.norm2.sqrt(),
         global_loss: sums.loss2.sqrt(),
         block_loss: a.loss2.max(0.0).sqrt(),
         rel_error,
     };
-    let model = Model {
-        width: width as u32,
-        height: height as u32,
-        cube: cube as u32,
+    Ok(Model {
+        width: image.width as u32,
+        height: image.height as u32,
+        cube: image.cube as u32,
         n_global: n_global as u32,
         tolerance: settings.tolerance,
         method: settings.method.to_string(),
@@ -547,301 +593,38 @@ fn compress_once(
         w: a.w,
         sigma: a.sigma,
         albedo: Vec::new(),
-        mask,
+        mask: image.mask,
         normal: Vec::new(),
-    };
+    })
+}
 
-    report.seconds.rows = Timers::secs(&timers.rows);
-    report.seconds.projection = Timers::secs(&timers.projection);
+/// The report's fields that the model and the pass's timers settle.
+fn report_of_model(
+    report: &mut CompressReport,
+    model: &Model,
+    timers: &StageTimers,
+    stats: &SplitStats,
+) {
+    let n_global = model.n_global as u64;
+    report.seconds.rows = StageTimers::secs(&timers.rows);
+    report.seconds.projection = StageTimers::secs(&timers.projection);
     report.flops.projection = timers
         .projection_flops
         .load(std::sync::atomic::Ordering::Relaxed) as f64;
-    report.seconds.blocks = Timers::secs(&timers.blocks);
-    report.mu_measured = (stats.mu_count > 0).then(|| stats.mu_sum / stats.mu_count as f64);
+    report.seconds.blocks = StageTimers::secs(&timers.blocks);
+    report.mu_measured = stats.mean_mu();
     report.splits_tried = stats.splits_tried;
     report.splits_taken = stats.splits_taken;
-    report.blocks = model.blocks.len();
-    report.mean_n =
-        model.blocks.iter().map(|b| b.n as f64).sum::<f64>() / model.blocks.len().max(1) as f64;
-    report.max_n = model.blocks.iter().map(|b| b.n as usize).max().unwrap_or(0);
-    report.cost_global_term = model
-        .blocks
-        .iter()
-        .map(|b| b.n as u64 * n_global as u64)
-        .sum();
-    report.cost_pixel_term = model.blocks.iter().map(|b| b.n as u64 * b.p as u64).sum();
+    let blocks = &model.blocks;
+    report.blocks = blocks.len();
+    report.mean_n = blocks.iter().map(|b| b.n as f64).sum::<f64>() / blocks.len().max(1) as f64;
+    report.max_n = blocks.iter().map(|b| b.n as usize).max().unwrap_or(0);
+    report.cost_global_term = blocks.iter().map(|b| b.n as u64 * n_global).sum();
+    report.cost_pixel_term = blocks.iter().map(|b| b.n as u64 * b.p as u64).sum();
     report.cost_total = model.cost_total();
     report.cost_per_pixel = model.cost_per_pixel();
-    report.norm_t = norm_t;
-    report.global_loss = error.global_loss;
-    report.block_loss = error.block_loss;
-    report.rel_error = rel_error;
-    report.seconds.total = t_start.elapsed().as_secs_f64();
-    Ok(Some((model, report)))
-}
-
-/// Default largest relative change of N over the last growth of the sample for N to count
-/// as stable (default energy, [`CompressSettings::n_stable`]): while N moves more, the sample
-/// grows ([`FIRST_GROWTH`]-fold the first time from a small first sample, then doubling, up
-/// to every active row).
-pub const N_STABLE: f64 = 0.1;
-
-/// The first growth of the sample for N's stability is fourfold where the sample it grows
-/// from has at most 4096 rows (the default first sample: the largest a subspace iteration
-/// starts cold on); later ones, and every growth from a larger sample (a larger first sample,
-/// or one a retry for the budget has already doubled), double. Every fitted sample size
-/// costs a subspace iteration whose price is set by its block width (≈ 1.25 N) and the lit
-/// lights, not by the rows, and the rows a skipped size would have fetched are all in the
-/// larger sample anyway: so going from a small first sample straight to 4× saves one
-/// iteration of the chain (the warm start's block is widened by the growth of both
-/// doublings, see the basis module), and comparing N over a fourfold growth is the stricter
-/// test of stability. (From a larger first sample that stricter test would fail where two
-/// doublings pass: from 8192 rows, 609 → 733 over 4× where 609 → 696 → 733 stops at 32768.) On the default scene (256², R = 32) the chain 4096 → 16384 → 32768
-/// counts 3.35·10¹¹ flops of subspace iteration against 4.03·10¹¹ for 4096 → 8192 → 16384 →
-/// 32768, and its timer read lower in each of five alternating rounds (medians 4.59 against
-/// 4.99 s), for the same final sample and a model 0.3 % cheaper per pixel (51.34 against 51.49
-/// multiply-adds: its last block is wider, 1092 columns against 1010).
-pub const FIRST_GROWTH: usize = 4;
-
-/// The sample stops doubling for N's stability at this many rows (the held-out rows it keeps
-/// cost `⅕ s l` f64: 2 GB at l = 6144); doublings for the budget may go on to every row.
-pub const STABLE_SAMPLE_MAX: usize = 65536;
-
-/// Whether the last two sample sizes in `history` (`[rows, N]`, see
-/// [`CompressReport::n_by_sample`]) gave Ns within `tol` (relative) of each other; always with
-/// an infinite `tol`.
-fn n_is_stable(history: &[[usize; 2]], tol: f64) -> bool {
-    if tol.is_infinite() {
-        return true;
-    }
-    match history {
-        [.., [_, a], [_, b]] if *a > 0 && *b > 0 => {
-            (*b as f64 - *a as f64).abs() <= tol * *a as f64
-        }
-        _ => false,
-    }
-}
-
-/// Why an attempt ends before its pass over the tiles; a checkpoint keeps only this of it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) enum Stop {
-    /// N moved by more than [`N_STABLE`] with the last growth: a larger sample.
-    Grow,
-    /// The (estimated) global loss `loss2` of `‖T‖² ≈ norm2` leaves the blocks too little of
-    /// the budget: a larger sample with the default energy, else the error.
-    NoBudget {
-        /// Estimated squared global loss.
-        loss2: f64,
-        /// Estimated `‖T‖²`.
-        norm2: f64,
-    },
-}
-
-impl Stop {
-    fn into_result<T>(self, tolerance: f64) -> Result<Option<T>, CompressError> {
-        match self {
-            Stop::Grow => Ok(None),
-            Stop::NoBudget { loss2, norm2 } => Err(no_budget(loss2, norm2, tolerance)),
-        }
-    }
-}
-
-/// Whether the attempt with `basis` stops before the pass (`grows`: the sample grows for N's
-/// stability).
-fn stop_of(
-    basis: &GlobalBasis,
-    settings: &CompressSettings,
-    eps2: f64,
-    grows: bool,
-) -> Option<Stop> {
-    // Default energy: N must be stable as the sample grows (issue: "N stable as the sample
-    // grows"): while the last growth moved it by more than N_STABLE, fit a larger sample,
-    // also before the expensive pass. The held-out flag says the sample is not every row.
-    // (Checked before the budget, which would only ask for the same larger sample: a too
-    // small budget retries with a doubled sample too, whenever rows are held out.)
-    if grows {
-        return Some(Stop::Grow);
-    }
-    let (loss2, norm2) = (basis.loss2_est, basis.norm2_est);
-    let budget_est = eps2 * norm2 - loss2;
-    // A given energy whose global loss alone exceeds the tolerance; with the default energy,
-    // held-out rows that say the basis leaves under a tenth of the budget to the blocks: fit
-    // a larger sample before the expensive pass (see `compress`).
-    let short = if settings.energy.is_some() {
-        budget_est < -1e-12 * norm2
-    } else {
-        basis.held_out && budget_est < 0.1 * eps2 * norm2
-    };
-    short.then_some(Stop::NoBudget { loss2, norm2 })
-}
-
-/// Exact sums over all active rows.
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct Sums {
-    pub norm2: f64,
-    pub loss2: f64,
-}
-
-fn no_budget(loss2: f64, norm2: f64, tolerance: f64) -> CompressError {
-    CompressError::NoBlockBudget {
-        global_rel: (loss2 / norm2.max(f64::MIN_POSITIVE)).sqrt(),
-        tolerance,
-    }
-}
-
-/// `ε² ‖T‖² − ‖T (I − V Vᵀ)‖²` (squared), refusing when the global loss alone exceeds the tolerance (up to
-/// 1e-12 of ‖T‖², f64 rounding of the sums).
-fn exact_budget(s: &Sums, eps2: f64, tolerance: f64) -> Result<f64, CompressError> {
-    let b = eps2 * s.norm2 - s.loss2;
-    if b < -1e-12 * s.norm2 {
-        return Err(no_budget(s.loss2, s.norm2, tolerance));
-    }
-    // 1e-12 ‖T‖² of slack for the rounding of the f64 sums (so that ε = 1 gives the empty model).
-    Ok(b.max(0.0) + 1e-12 * s.norm2)
-}
-
-type Streamed = (Vec<Leaf>, Sums, TreeStats);
-
-/// The bounded-memory pass of the adaptive and fixed-block methods: tiles in parallel, each
-/// projected and factored, only its leaves kept.
-fn streamed(
-    source: &CachedRows<'_>,
-    settings: &CompressSettings,
-    basis: &GlobalBasis,
-    ctx: &BlockCtx<'_>,
-    timers: &Timers,
-    progress: &(dyn Fn(Progress) + Sync),
-    store: Option<Tiles<'_>>,
-) -> Result<Streamed, CompressError> {
-    let tile = match settings.method {
-        Method::Blocks(b) => b * settings.tile.div_ceil(b),
-        _ => settings.tile,
-    };
-    let rects = tiles(source.width(), source.height(), tile);
-    let done = AtomicUsize::new(0);
-    let total = rects.len();
-    let width = source.width() as u32;
-    let fast = (settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE).then(|| Basis32::new(basis));
-    progress(Progress {
-        stage: "tiles",
-        done: 0,
-        total,
-    });
-    let per_tile: Vec<TileResult> = (0..rects.len())
-        .into_par_iter()
-        .map(|i| -> Result<TileResult, CompressError> {
-            let rect = rects[i];
-            let saved = store
-                .as_ref()
-                .and_then(|s| s.load_leaves(i, rect, width, ctx.n_global));
-            let result = match saved {
-                Some(r) => r,
-                None => {
-                    let td = project_tile(source, rect, basis, timers, fast.as_ref())?;
-                    let t0 = Instant::now();
-                    let (leaves, stats) = match settings.method {
-                        Method::Blocks(b) => {
-                            (fixed_blocks(&td, width, b, ctx)?, TreeStats::default())
-                        }
-                        _ => quadtree(&td, width, ctx)?,
-                    };
-                    Timers::add(&timers.blocks, t0);
-                    let sums = Sums {
-                        norm2: td.norm2,
-                        loss2: td.loss2,
-                    };
-                    if let Some(f) = &fast {
-                        f.recycle(td);
-                    }
-                    let r = (leaves, sums, stats);
-                    if let Some(s) = &store {
-                        s.save_leaves(i, rect, &r);
-                    }
-                    r
-                }
-            };
-            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-            progress(Progress {
-                stage: "tiles",
-                done: d,
-                total,
-            });
-            Ok(result)
-        })
-        .collect::<Result<_, _>>()?;
-    let mut leaves = Vec::new();
-    let mut sums = Sums::default();
-    let mut stats = TreeStats::default();
-    for (l, s, st) in per_tile {
-        leaves.extend(l);
-        sums.norm2 += s.norm2;
-        sums.loss2 += s.loss2;
-        stats.merge(&st);
-    }
-    Ok((leaves, sums, stats))
-}
-
-/// Every active row projected: `X` (P × N) with its pixels, for the clustering methods.
-pub(crate) struct Projected {
-    pub pixels: Vec<u32>,
-    pub x: Mat<f64>,
-    pub sums: Sums,
-}
-
-pub(crate) fn project_all(
-    source: &CachedRows<'_>,
-    tile: usize,
-    basis: &GlobalBasis,
-    timers: &Timers,
-    progress: &(dyn Fn(Progress) + Sync),
-    store: Option<Tiles<'_>>,
-) -> Result<Projected, CompressError> {
-    let rects = tiles(source.width(), source.height(), tile);
-    let done = AtomicUsize::new(0);
-    let total = rects.len();
-    progress(Progress {
-        stage: "tiles",
-        done: 0,
-        total,
-    });
-    let width = source.width() as u32;
-    let parts: Vec<TileData> = (0..rects.len())
-        .into_par_iter()
-        .map(|i| -> Result<TileData, CompressError> {
-            let rect = rects[i];
-            let saved = store
-                .as_ref()
-                .and_then(|s| s.load_projected(i, rect, width, basis.n()));
-            let td = match saved {
-                Some(t) => t,
-                None => {
-                    let t = project_tile(source, rect, basis, timers, None)?;
-                    if let Some(s) = &store {
-                        s.save_projected(i, &t);
-                    }
-                    t
-                }
-            };
-            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-            progress(Progress {
-                stage: "tiles",
-                done: d,
-                total,
-            });
-            Ok(td)
-        })
-        .collect::<Result<_, _>>()?;
-    let p: usize = parts.iter().map(|t| t.pixels.len()).sum();
-    let mut x = Mat::<f64>::zeros(p, basis.n());
-    let mut pixels = Vec::with_capacity(p);
-    let mut sums = Sums::default();
-    for t in parts {
-        x.as_mut()
-            .subrows_mut(pixels.len(), t.pixels.len())
-            .copy_from(t.x.view());
-        pixels.extend_from_slice(&t.pixels);
-        sums.norm2 += t.norm2;
-        sums.loss2 += t.loss2;
-    }
-    Ok(Projected { pixels, x, sums })
+    report.norm_t = model.error.norm_t;
+    report.global_loss = model.error.global_loss;
+    report.block_loss = model.error.block_loss;
+    report.rel_error = model.error.rel_error;
 }

@@ -9,7 +9,7 @@ use compress::analysis::{
     FlatlandLobe, cost_vs_block_size, dimensionality, dimensionality_vs_area,
     flatland_dimensionality, flatland_spectrum,
 };
-use compress::params::loglog_slope;
+use compress::mu::loglog_slope;
 
 /// Eq. (8), Fig. 4: the sorted Toeplitz eigenvalues follow the sorted truncated DFT of g.
 /// The step's `g = π − |x|` does not decay inside the patch, so eq. (8)'s summability condition

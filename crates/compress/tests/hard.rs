@@ -3,7 +3,7 @@
 mod common;
 
 use common::{measured_error, orthonormality_defect};
-use compress::linalg::{FactorPath, factor};
+use compress::factor::{FactorPath, factor};
 use compress::{CompressError, CompressSettings, DenseSource, Method, compress};
 
 fn dense(w: usize, h: usize, r: usize, f: impl Fn(usize, usize) -> f32) -> DenseSource {

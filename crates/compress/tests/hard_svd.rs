@@ -3,7 +3,7 @@
 //! --method blocks:16` failed with "thin SVD did not converge"). It is tall and numerically of
 //! rank 3. The factorisation must still succeed, through QR, with an exact spectrum.
 
-use compress::linalg::{FactorPath, factor};
+use compress::factor::{FactorPath, factor};
 use faer::Mat;
 
 fn fixture() -> Mat<f64> {

@@ -1,6 +1,6 @@
 //! The d-metric (paper eqs. 19–23) decides splits as the equations say.
 
-use compress::tree::{cost, d_metric, mu, split_gain};
+use compress::metric::{cost, d_metric, mu, split_gain};
 use compress::{CompressSettings, DenseSource, Method, compress};
 
 #[test]
@@ -99,7 +99,7 @@ fn splitting_does_not_pay_when_every_quadrant_is_full_rank() -> anyhow::Result<(
 /// paying.
 #[test]
 fn scale_local_p_star_matches_eq_27_for_a_constant_mu() {
-    use compress::params::{p_star, p_star_scale_local};
+    use compress::mu::{p_star, p_star_scale_local};
     let areas = [16.0, 64.0, 256.0, 1024.0];
     for mu in [0.3, 0.4, 0.5, 0.6] {
         let want = p_star(100, mu, 4.0).unwrap_or(f64::NAN);
@@ -122,7 +122,7 @@ fn scale_local_p_star_matches_eq_27_for_a_constant_mu() {
 /// fine scan, an independent reference), and lies between eq. (27)'s `p*/r` and `p*`.
 #[test]
 fn p_opt_is_the_minimum_of_the_constant_mu_cost_model() {
-    use compress::params::{mu_from_slope, p_opt, p_star};
+    use compress::mu::{mu_from_slope, p_opt, p_star};
     let n_global = 150;
     for s in [0.3, 0.5, 0.6, 0.75, 0.9] {
         let cost = |p: f64| p.powf(s) * (1.0 + n_global as f64 / p);

@@ -2,11 +2,15 @@
 //! `μ = r^(−s)`, and the optimal patch size `p* = N (rμ − 1)/(1 − μ)` (eq. 27).
 
 use rayon::prelude::*;
-use serde::Serialize;
 
-use crate::basis::{CachedRows, GlobalBasis};
-use crate::linalg::{FactorPath, dimension, gather_rows};
-use crate::rows::{Basis32, Rect, TileX, Timers, active_in, project, project32};
+use crate::basis::GlobalBasis;
+use crate::budget::Budget;
+use crate::dense::gather_rows;
+use crate::factor::value_tails;
+use crate::project::{BasisF32, project, project_f32};
+use crate::report::{MuEstimate, StageTimers};
+use crate::row_cache::CachedRows;
+use crate::tile::{ProjectedRows, Rect, active_in};
 use crate::{CompressError, TransportSource};
 
 /// Least-squares slope of `ln y` against `ln x` over the points with `x, y > 0`; `None` with
@@ -59,31 +63,6 @@ pub fn p_opt(n_global: usize, slope: f64) -> Option<f64> {
         return None;
     }
     Some((n_global as f64 * (1.0 - slope) / slope).max(0.0))
-}
-
-/// The §5.1 estimate, as reported.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct MuEstimate {
-    /// Patch centres used (pixel indices).
-    pub centres: Vec<u32>,
-    /// `(p, n)` for each centre and patch side.
-    pub points: Vec<Vec<(usize, usize)>>,
-    /// Mean over the centres of the fitted log–log slope, weighted by each centre's largest
-    /// dimensionality.
-    pub slope: Option<f64>,
-    /// `μ = 4^(−s)` (quadtree, r = 4).
-    pub mu: Option<f64>,
-    /// `μ = 2^(−s)` (binary CPCA, r = 2).
-    pub mu_binary: Option<f64>,
-    /// `p*` for r = 4.
-    pub p_star: Option<f64>,
-    /// `p*` for r = 2.
-    pub p_star_binary: Option<f64>,
-    /// Predicted CPCA cluster count `P / p*` (r = 2).
-    pub predicted_clusters: Option<usize>,
-    /// The minimum of the constant-μ cost model, [`p_opt`]: the predicted best fixed block
-    /// area.
-    pub p_opt: Option<f64>,
 }
 
 /// Mean patch areas and the scale-local `μ_k = Σ n(p_k) / Σ n(p_{k+1})` between consecutive
@@ -149,12 +128,10 @@ pub fn p_star_scale_local(n_global: usize, areas: &[f64], mu4: &[f64], r: f64) -
     Some(star[0])
 }
 
-/// Estimates μ from square patches of sides 2, 4, … up to `max_side` around `centres`, each
-/// truncated to the per-pixel squared budget `tau`. With `fast` the patches are projected
-/// by f32 products as the tile pass's (`X̃`, [`project32`]): the estimate only counts
-/// dimensions against a budget, which the products' rounding (~10⁻⁷ of an entry) does not
-/// move, at half the f64 projection's time (the f64 products were most of the stage: 4 × 1024
-/// rows by 3590 × 734 on the default scene, 2.2·10¹⁰ flops).
+/// Estimates μ from square patches of sides 4, 8, … up to `max_side` around `centres`, each
+/// truncated to `budget`. With `f32_projection` the patches are projected by f32 products as
+/// the tile pass's (`X̃`, [`project_f32`]): the estimate only counts dimensions against a
+/// budget, which the products' rounding (~10⁻⁷ of an entry) does not move.
 #[expect(
     clippy::too_many_arguments,
     reason = "the estimate's inputs and its route"
@@ -164,12 +141,12 @@ pub(crate) fn estimate_mu(
     basis: &GlobalBasis,
     centres: &[u32],
     max_side: usize,
-    tau: f64,
+    budget: Budget,
     active_count: usize,
-    timers: &Timers,
-    fast: bool,
+    timers: &StageTimers,
+    f32_projection: bool,
 ) -> Result<MuEstimate, CompressError> {
-    let b32 = fast.then(|| Basis32::new(basis));
+    let b32 = f32_projection.then(|| BasisF32::new(basis));
     let (w, h) = (source.width() as u32, source.height() as u32);
     let mut est = MuEstimate {
         centres: centres.to_vec(),
@@ -203,8 +180,8 @@ pub(crate) fn estimate_mu(
         .map(|(&c, pixels)| -> Result<_, CompressError> {
             let (cx, cy) = (c % w, c / w);
             let x = match &b32 {
-                Some(b32) => project32(source, pixels, basis, b32, timers)?.0,
-                None => TileX::Columns(project(source, pixels, basis, timers)?.0),
+                Some(b32) => project_f32(source, pixels, basis, b32, timers)?.0,
+                None => ProjectedRows::ColumnMajor(project(source, pixels, basis, timers)?.0),
             };
             let x = x.view();
             let mut pts = Vec::new();
@@ -220,9 +197,8 @@ pub(crate) fn estimate_mu(
                     .collect();
                 if !rows.is_empty() {
                     let xr = gather_rows(x, &rows);
-                    let floor = tau * rows.len() as f64;
                     // Only the dimensionality: the spectrum's values, no vectors.
-                    let n = dimension(xr.as_ref(), FactorPath::Auto, floor)?;
+                    let n = budget.vectors(&value_tails(xr.as_ref())?, rows.len());
                     pts.push((rows.len(), n));
                 }
                 side *= 2;
@@ -252,8 +228,7 @@ pub(crate) fn estimate_mu(
         est.p_opt = p_opt(basis.n(), s);
     }
     // The scale-local form ([`scale_local`], [`p_star_scale_local`]) is not used for the
-    // reported p*: on the synthetic bench scene it moved p* further from the best fixed block
-    // (306 against 213 for the single slope at 128², best block 64).
+    // reported p*: on the synthetic bench scene it moved p* further from the best fixed block.
     est.predicted_clusters = est
         .p_star_binary
         .map(|p| ((active_count as f64 / p.max(1.0)).round() as usize).max(1));

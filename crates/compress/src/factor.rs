@@ -1,10 +1,6 @@
 //! Block factorisation in f64: the singular value decomposition of a projected block
-//! `X_i = T_i V_g` (p × N) and the truncation rule of DESIGN §5.4.
-//!
-//! Linear algebra comes from [`faer`]: a maintained pure-Rust crate with a blocked, parallel
-//! f64 matmul, a divide-and-conquer SVD and a self-adjoint eigensolver whose accuracy matches
-//! LAPACK's, no system BLAS to link, and a Rayon backend that composes with the tile
-//! parallelism here.
+//! `X_i = T_i V_g` (p × N), `X_i = U_i Σ_i V_iᵀ`, with the tails `Σ_{k ≥ n} σ_k²` that the
+//! error budget ([`crate::budget`]) truncates on.
 //!
 //! Two routes, chosen by block shape ([`FactorPath::Auto`]):
 //! - **Gram** (wide blocks, `p ≤ N`): eigenvectors `U` of the `p × p` Gram matrix `X Xᵀ`, then
@@ -15,9 +11,13 @@
 //! - **SVD** (tall blocks, `p > N`): faer's thin SVD. Recovering `U = X V Σ⁻¹` from the smaller
 //!   `N × N` Gram matrix would lose orthogonality for small singular values, so it is not used.
 
-use faer::{Accum, Mat, MatRef, Par, Side};
+use faer::{Accum, Mat, MatRef, Side};
 
 use crate::CompressError;
+use crate::dense::{
+    col_slice_mut, columns, descending_eigenvalues, divided, fix_parallelism, gram_lower, matmul,
+    par_for,
+};
 
 /// Which factorisation route a block takes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -83,74 +83,6 @@ pub fn tails_of(sigma: &[f64]) -> Vec<f64> {
     energy_tails(&energies, 0.0)
 }
 
-/// Tasks that faer splits each parallel product and factorisation into: a constant, not the
-/// core count. faer's QR and SVD round differently when the same matrix is split into 1, 2 or
-/// 7 tasks (its matmul and eigensolver do not), so with the core count the model would depend
-/// on the machine, and a bake resumed with another `RAYON_NUM_THREADS` would not finish the
-/// model the interrupted run was writing. With a fixed split the bits are the same on any
-/// rayon pool (`tests/threads.rs`); 16 tasks keep 16 cores busy and cost nothing measurable on
-/// 2.
-pub const FAER_TASKS: usize = 16;
-
-pub(crate) fn par() -> Par {
-    Par::rayon(FAER_TASKS)
-}
-
-/// Products of at most this many multiply-adds run on the calling thread.
-pub(crate) const SEQ_PRODUCT_MAX: usize = 1 << 22;
-
-/// [`par`] for an `m × k` by `k × n` product, or [`Par::Seq`] for a small one: faer splits
-/// even a 16 × 734 Gram product into rayon tasks, and their scheduling (thread wake-ups and
-/// yields, 25 % of a small block's factorisation) costs more than the product. A product's
-/// bits do not depend on the split.
-pub(crate) fn par_for(m: usize, k: usize, n: usize) -> Par {
-    if m.saturating_mul(k).saturating_mul(n) <= SEQ_PRODUCT_MAX {
-        Par::Seq
-    } else {
-        par()
-    }
-}
-
-/// Points faer's global setting, which its high-level factorisations (`qr`, `thin_svd`,
-/// `self_adjoint_eigen`) read, at [`par`]. Called on entry to every public function that
-/// factorises.
-pub(crate) fn fix_parallelism() {
-    faer::set_global_parallelism(par());
-}
-
-/// The lower triangle of the Gram matrix `X Xᵀ` of `x`'s rows, or with `cols` `XᵀX` of its
-/// columns, the upper triangle zero: what the symmetric eigen solvers read (`Side::Lower`),
-/// in half the flops of the whole product. On the default scene (256², R = 32, its dense
-/// dump, timers added for the measurement) the quadtree's and μ estimate's Gram products took
-/// 0.51 thread-seconds in one run against 0.73 in two runs of the whole product, for the same
-/// model to the bit.
-pub(crate) fn gram_lower(x: MatRef<'_, f64>, cols: bool) -> Mat<f64> {
-    use faer::linalg::matmul::triangular::{self, BlockStructure};
-    let x = if cols { x.transpose() } else { x };
-    let m = x.nrows();
-    let mut c = Mat::<f64>::zeros(m, m);
-    triangular::matmul(
-        c.as_mut(),
-        BlockStructure::TriangularLower,
-        Accum::Replace,
-        x,
-        BlockStructure::Rectangular,
-        x.transpose(),
-        BlockStructure::Rectangular,
-        1.0,
-        par_for(m, x.ncols(), m),
-    );
-    c
-}
-
-/// `A · B` in f64.
-pub(crate) fn matmul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
-    let mut c = Mat::<f64>::zeros(a.nrows(), b.ncols());
-    let par = par_for(a.nrows(), a.ncols(), b.ncols());
-    faer::linalg::matmul::matmul(c.as_mut(), Accum::Replace, a, b, 1.0, par);
-    c
-}
-
 /// The spectrum of `x` (p × N) by the route `path` picks for its shape.
 pub fn factor(x: MatRef<'_, f64>, path: FactorPath) -> Result<Spectrum, CompressError> {
     fix_parallelism();
@@ -189,8 +121,8 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
     let evd = gram_eigen(&g)?;
     let vecs = evd.U();
     // W = Uᵀ X; its row norms are the singular values (accurate even for tiny ones). Summed
-    // column by column (contiguous; a strided robust norm per row cost 2 % of the default
-    // bake), on the scaled rows, whose entries are at most √(pN): no overflow.
+    // column by column (contiguous), on the scaled rows, whose entries are at most √(pN): no
+    // overflow.
     let w = matmul(vecs.transpose(), xs.as_ref());
     let mut sq = vec![0.0f64; p];
     for j in 0..w.ncols() {
@@ -302,19 +234,6 @@ fn descending(norms: &[f64]) -> Vec<usize> {
     order
 }
 
-/// The spectrum by `path`, of which only the part down to squared truncation errors of
-/// `floor` is needed: with [`FactorPath::Auto`], tall blocks take [`factor_leading`].
-pub(crate) fn factor_to(
-    x: MatRef<'_, f64>,
-    path: FactorPath,
-    floor: f64,
-) -> Result<Spectrum, CompressError> {
-    match path {
-        FactorPath::Auto => factor_leading(x, floor),
-        _ => factor(x, path),
-    }
-}
-
 /// Singular values below this fraction of the largest are where [`factor_leading`]'s column
 /// Gram route stops trusting its vectors: `U = X V / σ` is orthonormal to about
 /// `2⁻⁵³ (σ₀ / σ_k)²`, 10⁻⁸ here.
@@ -322,8 +241,7 @@ const LEADING_SIGMA_MIN: f64 = 1e-4;
 
 /// The leading part of the spectrum of a tall `x` (p > N) that a caller needs for squared
 /// truncation errors down to `floor`, through the eigen decomposition of the `N × N` column
-/// Gram `XᵀX` (`2pN² + 9N³` flops: 0.11 s against 0.32 s for the thin SVD of a 1309 × 734
-/// block). The singular values are the norms of `X v_k` and the tails are exact (`V` is
+/// Gram `XᵀX` (`2pN² + 9N³` flops, a third of the thin SVD's on the quadtree's tall roots). The singular values are the norms of `X v_k` and the tails are exact (`V` is
 /// orthonormal); the vectors `X v_k / σ_k` are kept down to [`LEADING_SIGMA_MIN`] `σ₀` only,
 /// so `u` may have fewer columns than the full spectrum and `tails[u.ncols()]` is then not 0
 /// but at most `floor`. Where those vectors cannot reach `floor`, or `x` is not tall, this is
@@ -379,22 +297,15 @@ pub(crate) fn energy_tails(lambda: &[f64], extra: f64) -> Vec<f64> {
     tails
 }
 
-/// The smallest `n` with `tails[n] ≤ floor` for `x` by `path`, from the spectrum's values
-/// alone ([`energies`]) on [`FactorPath::Auto`].
-pub(crate) fn dimension(
-    x: MatRef<'_, f64>,
-    path: FactorPath,
-    floor: f64,
-) -> Result<usize, CompressError> {
-    Ok(match path {
-        FactorPath::Auto => smallest_n(&energy_tails(&energies(x)?, 0.0), floor),
-        _ => factor(x, path)?.smallest_n(floor),
-    })
+/// The tails `Σ_{k ≥ n} σ_k²` of `x`'s spectrum from its values alone ([`energies`]), for a
+/// block whose dimension is all that is needed.
+pub(crate) fn value_tails(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
+    Ok(energy_tails(&energies(x)?, 0.0))
 }
 
 /// The squared singular values of `x`, descending, without any vectors: the eigenvalues of
-/// the smaller of its two Gram matrices (`min(p, N)² max(p, N) + (4/3) min(p, N)³` flops, a
-/// third of [`factor_leading`]'s on the default scene's tile roots), computed on `x` scaled
+/// the smaller of its two Gram matrices (`min(p, N)² max(p, N) + (4/3) min(p, N)³` flops),
+/// computed on `x` scaled
 /// to a unit largest entry. Each is accurate to about `10⁻¹⁵ ‖X‖²_F` absolutely (rounding
 /// can make an exact zero a tiny negative, clamped to 0): enough to compare tails against
 /// per-block budgets, not to resolve singular values below `10⁻⁸ σ₀`.
@@ -411,19 +322,6 @@ pub(crate) fn energies(x: MatRef<'_, f64>) -> Result<Vec<f64>, CompressError> {
         .into_iter()
         .map(|l| l.max(0.0) * scale * scale)
         .collect())
-}
-
-/// The eigenvalues of the symmetric `m` (its lower triangle), descending; `what` names the
-/// factorisation in the error.
-pub(crate) fn descending_eigenvalues(
-    m: MatRef<'_, f64>,
-    what: &'static str,
-) -> Result<Vec<f64>, CompressError> {
-    let mut ev = m
-        .self_adjoint_eigenvalues(Side::Lower)
-        .map_err(|_| CompressError::Factorization { what })?;
-    ev.reverse();
-    Ok(ev)
 }
 
 fn factor_svd(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
@@ -458,95 +356,6 @@ fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), Compress
     let svd = cp.thin_R().thin_svd().map_err(|_| fail)?;
     let u = matmul(cp.compute_thin_Q().as_ref(), svd.U());
     Ok((u, svd.S().column_vector().to_owned()))
-}
-
-/// Copies rows `rows` of `x` into a new matrix, column by column (element-wise `from_fn`
-/// copies, with their bounds-checked indexing, took 6 % of the tile pass's samples, the
-/// quadtree's row gathers 3.5 %).
-pub(crate) fn gather_rows(x: MatRef<'_, f64>, rows: &[usize]) -> Mat<f64> {
-    map_columns(x, rows.len(), false, |_, src, to| {
-        for (d, &r) in to.iter_mut().zip(rows) {
-            *d = src[r];
-        }
-    })
-}
-
-/// `x / scale`, element by element (the same divisions as an element-wise `from_fn`, column by
-/// column).
-pub(crate) fn divided(x: MatRef<'_, f64>, scale: f64) -> Mat<f64> {
-    map_columns(x, x.nrows(), false, |_, src, to| {
-        for (d, &v) in to.iter_mut().zip(src) {
-            *d = v / scale;
-        }
-    })
-}
-
-/// A contiguous column (every column of an owned matrix is) as a slice.
-pub(crate) fn col_slice<'a, T>(c: faer::ColRef<'a, T>) -> &'a [T] {
-    c.try_as_col_major().expect("contiguous").as_slice()
-}
-
-/// A contiguous column (every column of an owned matrix is) as a mutable slice.
-pub(crate) fn col_slice_mut<'a, T>(c: faer::ColMut<'a, T>) -> &'a mut [T] {
-    c.try_as_col_major_mut().expect("contiguous").as_slice_mut()
-}
-
-/// A `rows × x.ncols()` matrix whose column `j` is written by `fill(j, column j of x, column
-/// j)`, both as contiguous slices (a strided `x` is copied first); the columns in parallel
-/// with `parallel` (for large matrices outside the tile pass's parallel tiles).
-pub(crate) fn map_columns<S, D>(
-    x: MatRef<'_, S>,
-    rows: usize,
-    parallel: bool,
-    fill: impl Fn(usize, &[S], &mut [D]) + Sync,
-) -> Mat<D>
-where
-    S: faer::traits::ComplexField + Sync,
-    D: faer::traits::ComplexField + Send,
-{
-    let owned;
-    let x = match x.try_as_col_major() {
-        Some(c) => c,
-        None => {
-            owned = x.to_owned();
-            owned
-                .as_ref()
-                .try_as_col_major()
-                .expect("an owned matrix is column-major")
-        }
-    };
-    let mut out = Mat::<D>::zeros(rows, x.ncols());
-    let write = |(j, col): (usize, faer::ColMut<'_, D>)| {
-        let to = col_slice_mut(col);
-        fill(j, x.col(j).as_slice(), to);
-    };
-    if parallel {
-        use rayon::prelude::*;
-        out.as_mut().par_col_iter_mut().enumerate().for_each(write);
-    } else {
-        out.col_iter_mut().enumerate().for_each(write);
-    }
-    out
-}
-
-/// The columns `order[j]` of `m`, in that order.
-fn columns(m: MatRef<'_, f64>, order: &[usize]) -> Mat<f64> {
-    let mut out = Mat::<f64>::zeros(m.nrows(), order.len());
-    for (j, mut col) in out.col_iter_mut().enumerate() {
-        col.copy_from(m.col(order[j]));
-    }
-    out
-}
-
-/// Row-major f32 copy of the first `k` columns of `m`.
-pub(crate) fn to_f32_rows(m: MatRef<'_, f64>, k: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(m.nrows() * k);
-    for i in 0..m.nrows() {
-        for j in 0..k {
-            out.push(m[(i, j)] as f32);
-        }
-    }
-    out
 }
 
 #[cfg(test)]
@@ -620,7 +429,7 @@ mod tests {
     /// The values-only spectrum (tile roots' split decisions, the μ patches) against the thin
     /// SVD: every squared singular value to 1e-12 of the block's energy, tall and wide, at
     /// entries spanning 10¹⁰ and rank one (the zero energies clamped to 0, never negative),
-    /// and an all-zero block; `dimension` then picks the SVD's n at every budget.
+    /// and an all-zero block; their tails then give the SVD's n at every budget.
     #[test]
     fn energies_match_the_svd() -> anyhow::Result<()> {
         let tall = decaying(300, 80, 0.8);
@@ -647,10 +456,11 @@ mod tests {
                     s * s
                 );
             }
+            let tails = value_tails(x.as_ref())?;
             for frac in [0.5, 1e-2, 1e-4, 1e-6] {
                 let floor = frac * energy;
                 assert_eq!(
-                    dimension(x.as_ref(), FactorPath::Auto, floor)?,
+                    smallest_n(&tails, floor),
                     svd.smallest_n(floor),
                     "{name} at {frac}"
                 );
