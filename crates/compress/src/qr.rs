@@ -6,7 +6,7 @@
 use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, MatRef, Side};
 
-use crate::dense::{matmul, par};
+use crate::dense::par;
 
 /// Orthonormal basis of the column span of `a`: the Q factor of its thin QR with R's diagonal
 /// positive (the column signs kept). Two Cholesky QR passes (CholQR2) where they are stable,
@@ -30,30 +30,14 @@ pub(crate) fn condition(a: MatRef<'_, f64>) -> Mat<f64> {
 /// One pass leaves an orthogonality error of about `u κ(A)²`, the second removes it while
 /// `κ(A) ≲ u^(−1/2) ≈ 10⁸` (Yamamoto et al. 2015). `None` (use Householder) when the first
 /// Cholesky breaks down or its diagonal spans more than 10⁷ (κ at least that large; rank
-/// deficient blocks, such as the hard cases' rank-one rows, end here), or when the second
-/// pass is not close to the identity (its factor's diagonal outside [0.9, 1.1]).
+/// deficient blocks end here), or when the second pass is not close to the identity (its
+/// factor's diagonal outside [0.9, 1.1]).
 pub(crate) fn chol_qr(a: MatRef<'_, f64>, passes: usize) -> Option<Mat<f64>> {
     if a.ncols() == 0 || a.nrows() < a.ncols() {
         return None;
     }
-    chol_qr_r(a.to_owned(), passes, false, None).map(|(q, ..)| q)
-}
-
-/// [`chol_qr`] on `a` in place (`a` at least as tall as wide, with a column), with the upper
-/// triangular `R` of `A = Q R` (the product of the passes' factors `Lᵀ`) where `with_r`, else
-/// an empty matrix. With `enough = Some(t)` the passes stop after the first where
-/// [`orthogonality_probe`] puts `Q` within `t` of orthonormal. Also returns the passes made
-/// and, where they stopped early, that probe.
-#[expect(clippy::type_complexity, reason = "a private helper's four results")]
-pub(crate) fn chol_qr_r(
-    mut q: Mat<f64>,
-    passes: usize,
-    with_r: bool,
-    enough: Option<f64>,
-) -> Option<(Mat<f64>, Mat<f64>, usize, Option<f64>)> {
-    debug_assert!(q.ncols() > 0 && q.nrows() >= q.ncols());
+    let mut q = a.to_owned();
     let n = q.ncols();
-    let mut r = Mat::<f64>::zeros(0, 0);
     for pass in 0..passes {
         let mut g = Mat::<f64>::zeros(n, n);
         triangular::matmul(
@@ -89,43 +73,8 @@ pub(crate) fn chol_qr_r(
             q.as_mut().transpose_mut(),
             par(),
         );
-        if with_r {
-            // A = Q_new Lᵀ R_old.
-            let mut lt = Mat::<f64>::zeros(n, n);
-            for j in 0..n {
-                for i in j..n {
-                    lt[(j, i)] = l[(i, j)];
-                }
-            }
-            r = if pass == 0 {
-                lt
-            } else {
-                matmul(lt.as_ref(), r.as_ref())
-            };
-        }
-        if let Some(t) = enough.filter(|_| pass + 1 < passes) {
-            let probe = orthogonality_probe(q.as_ref());
-            if probe <= t {
-                return Some((q, r, pass + 1, Some(probe)));
-            }
-        }
     }
-    Some((q, r, passes, None))
-}
-
-/// An estimate of `‖QᵀQ − I‖₂` from four fixed ±1 probe vectors `x`: the largest
-/// `‖Qᵀ(Q x) − x‖ / ‖x‖`, a lower bound that is near the norm for the diffuse errors a
-/// Cholesky QR pass leaves (`4 · 4 m n` flops, against the `2 m n²` of a pass).
-pub(crate) fn orthogonality_probe(q: MatRef<'_, f64>) -> f64 {
-    let n = q.ncols();
-    let x = Mat::<f64>::from_fn(n, 4, |i, j| {
-        let h = (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15) >> (13 + 7 * j);
-        if h & 1 == 0 { 1.0 } else { -1.0 }
-    });
-    let z = matmul(q.transpose(), matmul(q, x.as_ref()).as_ref()) - &x;
-    (0..4)
-        .map(|j| z.col(j).norm_l2() / x.col(j).norm_l2())
-        .fold(0.0, f64::max)
+    Some(q)
 }
 
 /// The Q factor of a Householder thin QR of `a`, column signs kept (R's diagonal positive).
@@ -147,55 +96,8 @@ pub(crate) fn householder_q(a: MatRef<'_, f64>) -> Mat<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dense::matmul;
     use crate::test_matrices::{conditioned, orthogonality};
-
-    /// A Cholesky QR told to stop once one pass is within `t` of orthonormal
-    /// ([`orthogonality_probe`], as the Nyström step does): after one pass on a block with
-    /// κ = 10² (orthogonal to ~10⁻¹²), both passes on κ = 3·10⁶ (one leaves ~10⁻⁴), `Q R = A` to
-    /// rounding either way; the probe is within a factor 10 below the largest entry of
-    /// `QᵀQ − I` and never above its 2-norm; and the N columns a used basis takes are made
-    /// orthonormal to rounding by one more pass.
-    #[test]
-    fn a_cholesky_qr_stops_at_the_first_pass_that_is_orthonormal_enough() {
-        for (kappa, passes) in [(1e2, 1), (3e6, 2)] {
-            let a = conditioned(600, 80, kappa, 4);
-            let (q, r, made, probe) = chol_qr_r(
-                a.clone(),
-                2,
-                true,
-                Some(crate::basis::ritz::NYSTROM_ORTH_MAX),
-            )
-            .unwrap();
-            assert_eq!(
-                (made, probe.is_some()),
-                (passes, passes == 1),
-                "κ {kappa:e}"
-            );
-            assert!(
-                (matmul(q.as_ref(), r.as_ref()) - &a).norm_max() < 1e-13,
-                "κ {kappa:e}"
-            );
-            let one = chol_qr(a.as_ref(), 1).unwrap();
-            let (dev, probe) = (
-                orthogonality(one.as_ref()),
-                orthogonality_probe(one.as_ref()),
-            );
-            let g = matmul(one.as_ref().transpose(), one.as_ref()) - Mat::<f64>::identity(80, 80);
-            let two_norm = g.singular_values().unwrap()[0];
-            assert!(
-                probe <= two_norm * (1.0 + 1e-6) && probe >= dev / 10.0,
-                "{probe:e} {dev:e}"
-            );
-            if passes == 1 {
-                assert!(dev < 1e-10 && orthogonality(q.as_ref()) < 1e-10);
-            } else {
-                assert!(dev > crate::basis::ritz::NYSTROM_ORTH_MAX, "{dev:e}");
-                assert!(orthogonality(q.as_ref()) < 1e-13);
-            }
-            let v = chol_qr(one.as_ref().subcols(0, 50), 1).unwrap();
-            assert!(orthogonality(v.as_ref()) < 1e-13, "κ {kappa:e}");
-        }
-    }
 
     /// Up to κ = 10⁶ two Cholesky passes give Householder's Q (same signs) to rounding; one
     /// pass is a well-conditioned basis of the same span.

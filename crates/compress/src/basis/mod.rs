@@ -26,7 +26,6 @@ use rayon::prelude::*;
 use crate::dense::{F32_FLOOR, gather_rows, scatter_rows, to_f32_rows};
 use crate::fetch::{fetch_rows, sum_squares};
 use crate::global_loss::BasisGram;
-use crate::qr::{chol_qr, householder_q};
 use crate::report::{BasisFlops, BasisSeconds};
 use crate::runs::{gather_runs, index_runs};
 use crate::{CompressError, TransportSource};
@@ -105,17 +104,14 @@ pub(crate) const COLD_SAMPLE: usize = 4096;
 const WARM_GROWTH: f64 = 1.35;
 const WARM_GROWTH_MIN: f64 = 1.1;
 
-/// The subspace iteration's power steps run in f32 ([`GramF32`], twice the f64 rate). The
-/// first step in f32 costs nothing measurable (the energies agree with the f64 route's to
-/// 10⁻¹²), the last one loses the directions whose eigenvalues are below ~10⁻⁶ of the largest:
-/// up to 10⁻⁸ of the total energy in the unit test. So every step runs in f32 only where the
-/// energy left to the tail, `1 − energy`, is at least this (10⁻⁸ is then below 10⁻⁴ of it;
-/// the default tolerance 0.05 leaves 1.25·10⁻³), else only the first, and the Rayleigh–Ritz
-/// product in f64. Where every step is f32, the iteration ends with a Nyström step on the last
-/// power step's product instead (one operator product fewer), and no f64 copy of the operator
-/// is made. The Ritz values only choose N: every loss the model reports is computed from the
-/// rows.
-const F32_LAST_STEP_MIN_BUDGET: f64 = 1e-4;
+/// The subspace iteration runs on the f32 image of the light Gram ([`GramF32`]) where the
+/// energy the basis leaves to the tail, `1 − energy`, is at least this, and in f64 below it.
+/// f32 products run at twice the f64 rate (`stages` bench, `basis_eigen`: 2.1×), but their
+/// rounding loses the directions whose eigenvalues are below ~10⁻⁶ of the largest, up to 10⁻⁷
+/// of the total energy (`ritz::tests`): at this floor that is 10⁻³ of the tail, and the
+/// default tolerance 0.05 leaves 1.25·10⁻³. The Ritz values only choose N: every loss the
+/// model reports is computed from the rows.
+const F32_OPERATOR_MIN_TAIL: f64 = 1e-4;
 
 /// What one compression keeps of its global-basis sample across sample growths and retries.
 pub(crate) struct BasisCache {
@@ -137,15 +133,13 @@ pub(crate) struct BasisCache {
     pub flops: BasisFlops,
 }
 
-/// The operator of one subspace iteration: the Gram in f64 (or through the rows) and in f32,
-/// and which products take the f32 one.
-struct FitOperator {
-    f64: Option<Mat<f64>>,
-    f32: Option<GramF32>,
-    /// Power steps below this index run in f32.
-    f32_steps: usize,
-    /// Whether the iteration ends in f32 too, by a Nyström step.
-    f32_ending: bool,
+/// The operator of one subspace iteration.
+enum Operator {
+    /// The light Gram's f32 image, with the held-out rows' Gram added where they are in it.
+    F32(GramF32),
+    /// The light Gram in f64 (`None`: through the fitted rows), with the held-out rows applied
+    /// through their rows where they are in it.
+    F64(Option<Mat<f64>>),
 }
 
 impl BasisCache {
@@ -253,11 +247,11 @@ impl BasisCache {
         Ok(())
     }
 
-    /// The operator of a fit of `energy` (`exclude_held_out`: the held-out rows are not in it).
-    fn fit_operator(&mut self, energy: f64, exclude_held_out: bool, a: usize) -> FitOperator {
-        let all_f32 = 1.0 - energy >= F32_LAST_STEP_MIN_BUDGET;
+    /// The operator of a fit of `energy` on `a` lit lights (`exclude_held_out`: the held-out
+    /// rows are not in it).
+    fn operator(&mut self, energy: f64, exclude_held_out: bool, a: usize) -> Operator {
         match self.gram.lower() {
-            Some(g) if all_f32 => {
+            Some(g) if 1.0 - energy >= F32_OPERATOR_MIN_TAIL => {
                 let mut o = GramF32::from_lower(g);
                 if !exclude_held_out {
                     // Every sampled row in the operator: the held-out rows' Gram is added into
@@ -266,26 +260,9 @@ impl BasisCache {
                     o.add_held_out(self.rows.batches(), &pos);
                     self.flops.gram += (self.rows.hold_rows * a * a) as f64;
                 }
-                FitOperator {
-                    f64: None,
-                    f32: Some(o),
-                    f32_steps: usize::MAX,
-                    f32_ending: true,
-                }
+                Operator::F32(o)
             }
-            _ => {
-                let op = self.gram.operator();
-                let f32 = op
-                    .as_ref()
-                    .filter(|_| exclude_held_out)
-                    .map(|o| GramF32::from_lower(o.as_ref()));
-                FitOperator {
-                    f64: op,
-                    f32,
-                    f32_steps: 1,
-                    f32_ending: false,
-                }
-            }
+            _ => Operator::F64(self.gram.operator()),
         }
     }
 
@@ -305,7 +282,7 @@ impl BasisCache {
         };
         let support = self.gram.support();
         let a = support.len().max(1);
-        let op = self.fit_operator(energy, exclude_held_out, a);
+        let op = self.operator(energy, exclude_held_out, a);
         let cap = a.min(rows_in_op).max(1);
         // Warm start: room for N to grow with the sample (by the growth the last sizes
         // measured), since a block too small to hold the new N is thrown away and redone larger.
@@ -325,36 +302,28 @@ impl BasisCache {
             self.rows.norm2_fit + self.rows.norm2_hold
         };
         let held = (!exclude_held_out).then(|| self.rows.batches());
+        // Whether the products go through the fitted rows' operator alone (the held-out rows
+        // are out of it, or in its f32 image).
+        let fit_only = exclude_held_out || matches!(op, Operator::F32(_));
         loop {
             let t0 = Instant::now();
             let mut rng = Pcg64::seed_from_u64(self.rng.random());
             let warm = self.warm.as_ref().map(|w| w.start(b, &support, l));
             // `fit` only fits a sample with a non-zero entry, so some light is lit.
             debug_assert!(!support.is_empty());
-            let RitzBlock {
-                q,
-                u,
-                lambda,
-                products,
-                passes,
-                orthonormal,
-            } = ritz(
-                |q, step| match (&op.f32, step) {
-                    (Some(o), Some(k)) if k < op.f32_steps => o.apply(q),
-                    (Some(o), None) if op.f32_ending => o.apply(q),
-                    _ => self.gram.apply(op.f64.as_ref(), &support, q, held),
+            let RitzBlock { q, u, lambda } = ritz(
+                |q| match &op {
+                    Operator::F32(o) => o.apply(q),
+                    Operator::F64(g) => self.gram.apply(g.as_ref(), &support, q, held),
                 },
                 a,
                 b,
                 warm.as_ref().map(|w| w.as_ref()),
                 POWER_STEPS,
-                op.f32_ending,
                 &mut rng,
             )?;
             self.seconds.eigen += t0.elapsed().as_secs_f64();
-            let nystrom = products < POWER_STEPS + 1;
-            let through_rows = exclude_held_out || op.f32_ending;
-            self.flops.eigen += self.ritz_flops(a, b, through_rows, products, passes, nystrom);
+            self.flops.eigen += self.ritz_flops(a, b, fit_only);
             let exact = b == cap;
             let accept = if exact { b } else { (b * 4 / 5).max(1) };
             let t0 = Instant::now();
@@ -365,7 +334,6 @@ impl BasisCache {
                 u,
                 support: support.clone(),
                 n,
-                orthonormal,
             };
             match n {
                 Some(n) => {
@@ -386,22 +354,12 @@ impl BasisCache {
         }
     }
 
-    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns: its `products` operator
-    /// products (`2 a² b` each through the Gram, plus `4 h a b` for `h` held-out rows applied
-    /// through their rows unless `fit_only`; `4 s a b` through the rows), one per power step
-    /// plus the Rayleigh–Ritz one unless the Nyström step (`nystrom`) finished it, which adds
-    /// about `3 b³` of `b × b` factorisations and products; its `passes` Cholesky QR passes
-    /// (`2 a b²` each); and the Rayleigh–Ritz product `Qᵀ Z` or the Nyström step's `Q₁ᵀ Y`
-    /// (`2 a b²`; the rotation `Q U` is counted where [`Self::basis`] forms it).
-    fn ritz_flops(
-        &self,
-        a: usize,
-        b: usize,
-        fit_only: bool,
-        products: usize,
-        passes: usize,
-        nystrom: bool,
-    ) -> f64 {
+    /// Flops of one [`ritz`] call on `a` lit lights with `b` columns: its `POWER_STEPS + 1`
+    /// operator products (`2 a² b` each through the Gram, plus `4 h a b` for `h` held-out rows
+    /// applied through their rows unless `fit_only`; `4 s a b` through the rows), as many
+    /// Cholesky QR passes (`2 a b²` each) and the Rayleigh–Ritz product `Qᵀ Z` (`2 a b²`; the
+    /// rotation `Q U` is counted where [`Self::basis`] forms it).
+    fn ritz_flops(&self, a: usize, b: usize, fit_only: bool) -> f64 {
         let (l, b) = (a as f64, b as f64);
         let rows = if fit_only {
             self.rows.fit_rows
@@ -418,8 +376,8 @@ impl BasisCache {
         } else {
             4.0 * rows * l * b
         };
-        let small = if nystrom { 3.0 * b * b * b } else { 0.0 };
-        products as f64 * product + passes as f64 * 2.0 * l * b * b + 2.0 * l * b * b + small
+        let steps = (POWER_STEPS + 1) as f64;
+        steps * product + steps * 2.0 * l * b * b + 2.0 * l * b * b
     }
 
     /// The first `k` Ritz vectors of the last fit (`l × k`, orthonormal): `Q U` for those
@@ -429,14 +387,7 @@ impl BasisCache {
         let k = k.min(w.q.ncols());
         self.flops.eigen += 2.0 * (w.q.nrows() * w.q.ncols() * k) as f64;
         let t0 = Instant::now();
-        let mut v = w.vectors(k);
-        if !w.orthonormal && k > 0 {
-            // One Cholesky QR pass on the N columns: from within NYSTROM_ORTH_MAX of
-            // orthonormal to rounding.
-            v = chol_qr(v.as_ref(), 1).unwrap_or_else(|| householder_q(v.as_ref()));
-            self.flops.eigen += 2.0 * (w.q.nrows() * k * k) as f64;
-        }
-        let v = scatter_rows(v.as_ref(), &w.support, self.lights);
+        let v = scatter_rows(w.vectors(k).as_ref(), &w.support, self.lights);
         self.seconds.eigen += t0.elapsed().as_secs_f64();
         Some(v)
     }
