@@ -5,17 +5,14 @@ use faer::Mat;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-use super::holdout::{hold_times, hold_times_f32};
 use super::*;
-use crate::global_loss::global_loss2;
 use crate::test_matrices::dense;
 
-/// The held-out loss estimate through f32 products agrees with the f64 one to 10⁻⁴ of
-/// itself where it is taken (a low-rank scene with noise, its loss well above
-/// `HOLD_F32_MIN_LOSS`), and an exact low-rank fit, whose loss the f32 products could not
-/// resolve, is estimated in f64: zero to rounding.
+/// The held-out loss estimate is the loss of the held-out rows themselves, scaled to every
+/// row: on a low-rank scene with noise, and zero to rounding on an exact low-rank fit; the
+/// held-out rows are those the sample holds out, in sampling order.
 #[test]
-fn the_f32_held_out_loss_estimate_matches_the_f64_one() {
+fn the_held_out_loss_estimate_is_the_held_out_rows_loss() {
     let (w, h, l) = (48usize, 48usize, 64usize);
     let scene = |noise: f32, seed: u64| {
         let mut rng = Pcg64::seed_from_u64(seed);
@@ -51,27 +48,30 @@ fn the_f32_held_out_loss_estimate_matches_the_f64_one() {
         let energy = if lossy { 0.999 } else { 0.99999 };
         let b = fit(&mut c, &src, 2200, energy, true, &|_, _| {}, &|_| true).expect("basis");
         assert!(b.held_out);
-        let loss2 = |x: Mat<f64>| global_loss2(c.rows.norm2_hold, x.as_ref(), &b.gram);
-        let l64 = loss2(hold_times(&c.rows, l, &b.support, b.v_support.as_ref()));
-        let l32 = loss2(hold_times_f32(&c.rows, l, &b.support, b.v_support.as_ref()));
+        // ‖h − h V Vᵀ‖² of every held-out row, in f64 from the source's rows.
+        let (mut want, mut norm2) = (0.0, 0.0);
+        for (_, &p) in b
+            .sample
+            .iter()
+            .enumerate()
+            .filter(|&(k, _)| sample::held_out(k))
+        {
+            let t = &src.t[p as usize * l..(p as usize + 1) * l];
+            let row = Mat::from_fn(1, l, |_, j| t[j] as f64);
+            let x = crate::dense::matmul(row.as_ref(), b.v.as_ref());
+            let back = crate::dense::matmul(x.as_ref(), b.v.as_ref().transpose());
+            want += (0..l)
+                .map(|j| (row[(0, j)] - back[(0, j)]).powi(2))
+                .sum::<f64>();
+            norm2 += row.squared_norm_l2();
+        }
         let est = b.loss2_est * c.rows.hold_rows as f64 / active.len() as f64;
-        eprintln!(
-            "noise {noise}: N {}, held-out loss² {l64:.6e} (f64) {l32:.6e} (f32) of ‖H‖² {:.6e}",
-            b.n(),
-            c.rows.norm2_hold
-        );
         if lossy {
-            assert!(l64 > 2e-4 * c.rows.norm2_hold, "{l64}");
-            assert!((l32 - l64).abs() <= 1e-4 * l64, "{l32} against {l64}");
-            assert!(
-                (est - l32).abs() <= 1e-12 * l32,
-                "{est} is not the f32 estimate"
-            );
+            assert!(want > 1e-4 * norm2, "{want}");
+            assert!((est - want).abs() <= 1e-9 * want, "{est} against {want}");
         } else {
-            // The rows' own f32 rounding; the f32 products would say thousands of times more.
-            assert!(l64 <= 1e-9 * c.rows.norm2_hold, "{l64}");
-            assert!(l32 > 100.0 * l64, "{l32}");
-            assert!((est - l64).abs() <= 1e-12 * l64, "{est} is not the f64 one");
+            // The rows' own f32 rounding.
+            assert!(want <= 1e-9 * norm2 && est <= 1e-9 * norm2, "{est} {want}");
         }
     }
 }
