@@ -158,11 +158,9 @@ impl CachedRows<'_> {
 
     /// The rows of `pixels` on the lights of `support` (ascending, as its runs
     /// `support_runs`): row `k` at `t[k s .. (k + 1) s]` (`t` must be zero), and each whole
-    /// row's squared norm pushed onto `norm2`, bit for bit as [`sum_squares`] of the full row
-    /// gives it. A cached row goes from its batch's lights to the support directly, where the
-    /// full row of `l` entries (zeroed, scattered, checked for non-finite entries again and
-    /// read once more for its norm and its support) would be four passes over each row; the
-    /// others are fetched from the source. Returns the time spent in that fetch, which the
+    /// row's squared norm pushed onto `norm2` ([`sum_squares`] of the full row). A cached row
+    /// goes from its batch's lights to the support directly, without its full `l` entries;
+    /// the others are fetched from the source. Returns the time spent in that fetch, which the
     /// caller counts as the source's rather than its own.
     pub(crate) fn rows_on_support(
         &self,
@@ -181,7 +179,7 @@ impl CachedRows<'_> {
             let row = &mut t[k * s..(k + 1) * s];
             match self
                 .cache
-                .and_then(|c| c.rows().row_on_support(p, support_runs, l, row))
+                .and_then(|c| c.rows().row_on_support(p, support_runs, row))
             {
                 Some(n2) => norm2[first + k] = n2,
                 None => missing.push(k),
@@ -211,11 +209,10 @@ mod tests {
     use rand_pcg::Pcg64;
 
     /// A cached row served on the basis support ([`CachedRows::rows_on_support`]) is the
-    /// full row gathered, and its squared norm is [`sum_squares`] of the full row to the bit:
-    /// for lit runs that start and end anywhere among the eight lanes and in the tail past the
-    /// last multiple of eight (`l = 75`), entries from 10⁻²⁰ to 10¹⁰, lights the support
-    /// lacks and support lights no row reaches; rows the sample did not take come from the
-    /// source, as they are.
+    /// full row gathered, and its squared norm is [`sum_squares`] of the full row to the bit,
+    /// as for a row traced again: for lit runs that start and end anywhere (`l = 75`), entries
+    /// from 10⁻²⁰ to 10¹⁰, lights the support lacks and support lights no row reaches; rows the
+    /// sample did not take come from the source, as they are.
     #[test]
     fn rows_on_the_support_are_the_full_rows_gathered_to_the_bit() {
         let (w, h, l) = (8usize, 6usize, 75usize);

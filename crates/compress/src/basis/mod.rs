@@ -241,6 +241,7 @@ impl BasisCache {
             runs: col_runs,
             data,
             hold: hold_idx,
+            norm2: row_norm2,
         };
         self.rows.push(pixels, batch);
         self.seconds.gram += t0.elapsed().as_secs_f64();
@@ -452,8 +453,8 @@ fn column_maxima(rows: &[f32], l: usize) -> Vec<f32> {
 }
 
 /// One parallel pass over a batch's rows (`l` lights each): each row on the `a` lights of
-/// `runs`, its squared norm, and with `scale` the fitted rows `fit_idx` (ascending) on those
-/// lights scaled, entries below [`F32_FLOOR`] zero. Returns `(rows on the lights, scaled fitted
+/// `runs`, its squared norm over all lights, and with `scale` the fitted rows `fit_idx`
+/// (ascending) on those lights scaled, entries below [`F32_FLOOR`] zero. Returns `(rows on the lights, scaled fitted
 /// rows, squared norms)`.
 fn split_batch(
     rows: &[f32],
@@ -496,7 +497,7 @@ fn split_batch(
         .zip(row_norm2.par_iter_mut())
         .for_each(|(((d, row), f), n2)| {
             gather_runs(row, runs, d);
-            *n2 = sum_squares(d);
+            *n2 = sum_squares(row);
             if let Some(f) = f {
                 for (y, &x) in f.iter_mut().zip(d.iter()) {
                     let v = x * scale;

@@ -128,6 +128,8 @@ pub(crate) struct Batch {
     pub data: Vec<f32>,
     /// The rows of `data` that are held out.
     pub hold: Vec<usize>,
+    /// `‖t‖²` of each row of `data` over all its lights ([`crate::fetch::sum_squares`]).
+    pub norm2: Vec<f64>,
 }
 
 impl Batch {
@@ -252,13 +254,16 @@ impl SampleRows {
             batch
         } else {
             let mut held = Vec::with_capacity(batch.hold.len() * a);
+            let mut norm2 = Vec::with_capacity(batch.hold.len());
             for (k, &i) in batch.hold.iter().enumerate() {
                 held.extend_from_slice(batch.row(i));
+                norm2.push(batch.norm2[i]);
                 self.at.insert(pixels[i], (b, k as u32));
             }
             Batch {
                 data: held,
                 hold: (0..batch.hold.len()).collect(),
+                norm2,
                 ..batch
             }
         };
@@ -277,13 +282,12 @@ impl SampleRows {
     }
 
     /// The kept row of `pixel` on the lights of `support_runs`, written into `row` (which
-    /// must be zero: only the row's lit runs are written), and its squared norm as
-    /// [`crate::fetch::sum_squares`] of the whole row gives it; `None` when it is not kept.
+    /// must be zero: only the row's lit runs are written), and its squared norm; `None` when
+    /// it is not kept.
     pub(crate) fn row_on_support(
         &self,
         pixel: u32,
         support_runs: &[IndexRun],
-        l: usize,
         row: &mut [f32],
     ) -> Option<f64> {
         let &(b, r) = self.at.get(&pixel)?;
@@ -305,47 +309,6 @@ impl SampleRows {
                 j += 1;
             }
         }
-        Some(sum_squares_on_runs(vals, &k.runs, l))
+        Some(k.norm2[r as usize])
     }
-}
-
-/// `Σ x²` of a row of `l` entries that is zero outside the lights of `runs` (`vals` on them),
-/// bit for bit as [`crate::fetch::sum_squares`] of the whole row: the same eight lanes by light
-/// index (zeros add nothing exactly), each summed in light order, and the entries past the
-/// last multiple of eight summed apart, as there.
-fn sum_squares_on_runs(vals: &[f32], runs: &[IndexRun], l: usize) -> f64 {
-    let mut acc = [0.0f64; 8];
-    let body = l - l % 8;
-    let mut tail = 0.0f64;
-    for r in runs {
-        let (mut j, end) = (r.from, r.from + r.len);
-        let v = &vals[r.at..r.at + r.len];
-        let mut i = 0;
-        // Up to the next multiple of eight, one lane at a time.
-        while j < end && j % 8 != 0 && j < body {
-            acc[j % 8] += v[i] as f64 * v[i] as f64;
-            j += 1;
-            i += 1;
-        }
-        // Whole groups of eight, lane k taking light 8m + k.
-        let whole = (end.min(body).saturating_sub(j)) / 8 * 8;
-        for c in v[i..i + whole].chunks_exact(8) {
-            for (a, &x) in acc.iter_mut().zip(c) {
-                *a += x as f64 * x as f64;
-            }
-        }
-        j += whole;
-        i += whole;
-        while j < end && j < body {
-            acc[j % 8] += v[i] as f64 * v[i] as f64;
-            j += 1;
-            i += 1;
-        }
-        while j < end {
-            tail += v[i] as f64 * v[i] as f64;
-            j += 1;
-            i += 1;
-        }
-    }
-    acc.iter().sum::<f64>() + tail
 }
