@@ -131,10 +131,10 @@ fn factor_gram(x: MatRef<'_, f64>) -> Result<Spectrum, CompressError> {
         }
     }
     let norms: Vec<f64> = sq.iter().map(|&s2| s2.sqrt() * scale).collect();
-    Ok(by_norms(vecs, &norms).0)
+    Ok(by_norms(vecs, &norms))
 }
 
-/// The eigen decomposition of a block's Gram matrix `X Xᵀ` (both Gram routes).
+/// The eigen decomposition of a block's Gram matrix `X Xᵀ`.
 fn gram_eigen(g: &Mat<f64>) -> Result<faer::linalg::solvers::SelfAdjointEigen<f64>, CompressError> {
     g.self_adjoint_eigen(Side::Lower)
         .map_err(|_| CompressError::Factorization {
@@ -142,92 +142,18 @@ fn gram_eigen(g: &Mat<f64>) -> Result<faer::linalg::solvers::SelfAdjointEigen<f6
         })
 }
 
-/// The Gram routes' spectrum from the eigenvectors `vecs` and the norms of the rows of
-/// `W = vecsᵀ X`, which are the singular values: both by descending norm, and that order.
-fn by_norms(vecs: MatRef<'_, f64>, norms: &[f64]) -> (Spectrum, Vec<usize>) {
+/// The Gram route's spectrum from the eigenvectors `vecs` and the norms of the rows of
+/// `W = vecsᵀ X`, which are the singular values, by descending norm.
+fn by_norms(vecs: MatRef<'_, f64>, norms: &[f64]) -> Spectrum {
     let order = descending(norms);
     let u = columns(vecs, &order);
     let sigma: Vec<f64> = order.iter().map(|&k| norms[k]).collect();
     let tails = tails_of(&sigma);
-    (Spectrum { u, sigma, tails }, order)
-}
-
-/// The Gram route of [`factor`] for a small block whose rows are given one by one, each a
-/// contiguous slice of `N` entries (as the quadtree holds a tile's `X`, `tree::PixelRows`),
-/// without gathering them into a matrix: `G = X Xᵀ` as dot products and `W = Uᵀ X` as sums of
-/// rows, which for a handful of rows cost a fraction of faer's products, whose dispatch
-/// dominates at these sizes. `scale` is the block's largest magnitude: `G` is formed in units
-/// of `2^⌈log₂ scale⌉` squared (exactly), as [`factor_gram`] scales its rows. Returns the
-/// spectrum and all of `W` in its order (row-major, `p · N`): its first rows are the
-/// coefficients a parent merges. `None` where `scale` is so far from 1 (outside 2^±400) that
-/// the unscaled products could leave f64's range; [`factor`] then serves.
-pub(crate) fn factor_rows(
-    rows: &[&[f64]],
-    scale: f64,
-) -> Result<Option<(Spectrum, Vec<f64>)>, CompressError> {
-    let p = rows.len();
-    let n = rows.first().map_or(0, |r| r.len());
-    if scale == 0.0 || p == 0 || n == 0 {
-        let u = Mat::from_fn(p, p, |i, j| if i == j { 1.0 } else { 0.0 });
-        let spec = Spectrum {
-            u,
-            sigma: vec![0.0; p],
-            tails: vec![0.0; p + 1],
-        };
-        return Ok(Some((spec, vec![0.0; p * n])));
-    }
-    let e = scale.log2().ceil();
-    if !(-400.0..=400.0).contains(&e) {
-        return Ok(None);
-    }
-    let inv2 = 2f64.powi(-2 * e as i32);
-    let mut g = Mat::<f64>::zeros(p, p);
-    for i in 0..p {
-        for k in 0..=i {
-            let d = dot(rows[i], rows[k]) * inv2;
-            g[(i, k)] = d;
-            g[(k, i)] = d;
-        }
-    }
-    let evd = gram_eigen(&g)?;
-    let vecs = evd.U();
-    // W = Uᵀ X, row by row: w_r = Σ_i U[i, r] x_i.
-    let mut w = vec![0.0f64; p * n];
-    for (r, wr) in w.chunks_exact_mut(n).enumerate() {
-        for (i, x) in rows.iter().enumerate() {
-            let c = vecs[(i, r)];
-            if c != 0.0 {
-                for (d, &v) in wr.iter_mut().zip(x.iter()) {
-                    *d += c * v;
-                }
-            }
-        }
-    }
-    let norms: Vec<f64> = w.chunks_exact(n).map(|wr| dot(wr, wr).sqrt()).collect();
-    let (spec, order) = by_norms(vecs, &norms);
-    let mut sorted = Vec::with_capacity(p * n);
-    for &k in &order {
-        sorted.extend_from_slice(&w[k * n..(k + 1) * n]);
-    }
-    Ok(Some((spec, sorted)))
-}
-
-/// `Σ a_j b_j` with eight partial sums (which the compiler keeps in vector registers).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 8];
-    let (ac, ar) = a.as_chunks::<8>();
-    let (bc, br) = b.as_chunks::<8>();
-    let tail: f64 = ar.iter().zip(br).map(|(x, y)| x * y).sum();
-    for (x, y) in ac.iter().zip(bc) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    acc.iter().sum::<f64>() + tail
+    Spectrum { u, sigma, tails }
 }
 
 /// The indices of `norms` from the largest to the smallest (the order of the singular values
-/// both Gram routes read off the norms of `W`).
+/// the Gram route reads off the norms of `W`).
 fn descending(norms: &[f64]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..norms.len()).collect();
     order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
@@ -361,50 +287,6 @@ fn svd_via_qr(x: MatRef<'_, f64>) -> Result<(Mat<f64>, faer::Col<f64>), Compress
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    include!("../tests/common/hard_blocks.rs");
-
-    /// The Gram route on rows in place gives the Gram route's spectrum on the hard small blocks
-    /// (integer patterns, rows spanning 10¹⁰, a diagonal, rank one, a single row, a tall and an
-    /// all-zero block, and all of them scaled by 10^±30): the same singular values and tails to 10⁻¹²
-    /// of the largest, orthonormal vectors, and `W = Uᵀ X` in the spectrum's order; a scale
-    /// outside its range is left to `factor`.
-    #[test]
-    fn factor_rows_matches_the_gram_route() -> Result<(), CompressError> {
-        let mut cases = hard_small_blocks();
-        cases.push(Mat::from_fn(4, 25, |i, j| {
-            ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.3
-        }));
-        for base in &cases {
-            for f in [1.0, 1e-30, 1e30] {
-                let x = Mat::from_fn(base.nrows(), base.ncols(), |i, j| base[(i, j)] * f);
-                let (p, n) = (x.nrows(), x.ncols());
-                let rows: Vec<Vec<f64>> = (0..p)
-                    .map(|i| (0..n).map(|j| x[(i, j)]).collect())
-                    .collect();
-                let slices: Vec<&[f64]> = rows.iter().map(Vec::as_slice).collect();
-                let (a, w) = factor_rows(&slices, x.norm_max())?.expect("in range");
-                let b = factor(x.as_ref(), FactorPath::Gram)?;
-                let top = b.sigma.first().copied().unwrap_or(0.0).max(1e-300);
-                assert_eq!(a.sigma.len(), b.sigma.len());
-                for k in 0..a.sigma.len() {
-                    assert!(
-                        (a.sigma[k] - b.sigma[k]).abs() <= 1e-12 * top,
-                        "σ{k} at {f:e}"
-                    );
-                    assert!((a.tails[k] - b.tails[k]).abs() <= 1e-12 * top * top);
-                }
-                let g = a.u.transpose() * &a.u;
-                assert!((&g - Mat::<f64>::identity(p, p)).norm_max() < 1e-12);
-                let want = a.coefficients(x.as_ref(), p);
-                let w = Mat::from_fn(p, n, |r, j| w[r * n + j]);
-                assert!((&w - &want).norm_max() <= 1e-12 * x.norm_max().max(1e-300));
-            }
-        }
-        let row = [1e150, 2e150];
-        assert!(factor_rows(&[&row], 2e150)?.is_none());
-        Ok(())
-    }
 
     /// A tall `p × n` block with singular values `decay^k`.
     fn decaying(p: usize, n: usize, decay: f64) -> Mat<f64> {

@@ -126,10 +126,8 @@ pub(crate) struct SupportRows {
 pub(crate) struct PixelRows<'a> {
     /// `p · N`, row-major.
     data: Cow<'a, [f64]>,
-    /// `N`.
-    pub n: usize,
-    /// Each row's largest magnitude.
-    pub max: Cow<'a, [f64]>,
+    n: usize,
+    max: Cow<'a, [f64]>,
     norm2: Cow<'a, [f64]>,
 }
 
@@ -177,7 +175,7 @@ impl<'a> PixelRows<'a> {
         }
     }
 
-    pub(crate) fn row(&self, i: usize) -> &[f64] {
+    fn row(&self, i: usize) -> &[f64] {
         &self.data[i * self.n..(i + 1) * self.n]
     }
 

@@ -9,9 +9,7 @@
 use faer::{Mat, MatRef};
 
 use crate::CompressError;
-use crate::factor::{
-    FactorPath, Spectrum, energies, energy_tails, factor, factor_leading, factor_rows,
-};
+use crate::factor::{FactorPath, Spectrum, energies, energy_tails, factor, factor_leading};
 use crate::leaf::{BlockCtx, Leaf};
 use crate::metric::{SplitStats, cost};
 use crate::tile::{PixelRows, ProjectedTile, Rect, rows_in};
@@ -26,11 +24,6 @@ pub(crate) const MERGE_MIN: usize = 64;
 /// the merges' eigen problems, which grow with the cube of the rows the children stack,
 /// against a few more multiply-adds per pixel (`stages` bench, `blocks`).
 pub(crate) const MERGE_DELTA: f64 = 0.125;
-
-/// Blocks of at most this many pixels (and no more than `N`) that the quadtree factors from
-/// their own rows take [`factor_rows`]: the Gram route on the rows in place, whose dot products
-/// beat faer's dispatch at these sizes (`stages` bench, `blocks`).
-const ROWS_ROUTE_MAX: usize = 8;
 
 /// A factored block of the tree.
 struct Node {
@@ -176,7 +169,7 @@ impl Tree<'_> {
                 rect,
                 rows,
                 spec,
-                x,
+                x: Some(x),
                 w,
             }
         };
@@ -226,27 +219,16 @@ fn merge_count(spec: &Spectrum, p: usize, ctx: &BlockCtx<'_>) -> usize {
 }
 
 /// A block below [`MERGE_MIN`] factored from its own rows, with the coefficients its parent
-/// merges and its gathered rows where the route needed them.
-#[expect(clippy::type_complexity, reason = "a private helper's three results")]
+/// merges and the gathered rows.
 fn factor_small(
     px: &PixelRows<'_>,
     rows: &[usize],
     ctx: &BlockCtx<'_>,
-) -> Result<(Spectrum, Mat<f64>, Option<Mat<f64>>), CompressError> {
-    let (p, n) = (rows.len(), px.n);
-    if p <= ROWS_ROUTE_MAX && p <= n {
-        let slices: Vec<&[f64]> = rows.iter().map(|&r| px.row(r)).collect();
-        let scale = rows.iter().fold(0.0f64, |m, &r| m.max(px.max[r]));
-        if let Some((spec, w)) = factor_rows(&slices, scale)? {
-            let k = merge_count(&spec, p, ctx);
-            let w = Mat::from_fn(k, n, |r, j| w[r * n + j]);
-            return Ok((spec, w, None));
-        }
-    }
+) -> Result<(Spectrum, Mat<f64>, Mat<f64>), CompressError> {
     let x = px.gather(rows);
     let spec = factor(x.as_ref(), FactorPath::Auto)?;
-    let w = spec.coefficients(x.as_ref(), merge_count(&spec, p, ctx));
-    Ok((spec, w, Some(x)))
+    let w = spec.coefficients(x.as_ref(), merge_count(&spec, rows.len(), ctx));
+    Ok((spec, w, x))
 }
 
 /// A node factored from its children: with `X_j ≈ U_j W_j` (each child's first `k_j`
