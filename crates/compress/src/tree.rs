@@ -3,13 +3,12 @@
 //! subdivision.
 //!
 //! Blocks above [`MERGE_MIN`] pixels are factored from their children's leading components
-//! ([`merged`]) rather than from their rows, and a tile's root is split or kept on its
-//! spectrum's values alone, its vectors computed only when it is kept ([`root`]).
+//! ([`merged`]) rather than from their rows.
 
 use faer::{Mat, MatRef};
 
 use crate::CompressError;
-use crate::factor::{FactorPath, Spectrum, energies, energy_tails, factor, factor_leading};
+use crate::factor::{FactorPath, Spectrum, factor, factor_leading};
 use crate::leaf::{BlockCtx, Leaf};
 use crate::metric::{SplitStats, cost};
 use crate::tile::{PixelRows, ProjectedTile, Rect, rows_in};
@@ -42,7 +41,7 @@ struct Node {
 /// the blocks the root finally keeps (a leaf's exact tails cost `k N²`).
 struct Subdivision {
     /// The node itself when it is split (else it is `chosen[0]`); a split tile root has none
-    /// (nothing merges it, see [`root`]).
+    /// (nothing merges it).
     own: Option<Node>,
     cost: f64,
     chosen: Vec<Node>,
@@ -154,15 +153,12 @@ impl Tree<'_> {
             }
         }
         let p = rows.len();
-        let merges = p > self.merge_min && !children.is_empty();
-        if rect == tile.rect && merges {
-            let e = self.px.energy(&rows);
-            return root(rect, rows, e, children, ctx, stats).map(Some);
-        }
-        let nd = if merges {
+        // A tile's root has no parent to merge it, so a split root keeps no node.
+        let root = rect == tile.rect;
+        let nd = if p > self.merge_min && !children.is_empty() {
             let refs: Vec<&Node> = children.iter().map(Subdivision::node).collect();
             let e = self.px.energy(&rows);
-            merged(rect, rows, e, &refs, ctx, false)?
+            merged(rect, rows, e, &refs, ctx, root)?
         } else {
             let (spec, w, x) = factor_small(self.px, &rows, ctx)?;
             Node {
@@ -179,7 +175,7 @@ impl Tree<'_> {
             return Ok(Some(Subdivision::whole(nd, c)));
         }
         Ok(Some(match split_cost(n, c, &children, ctx, stats) {
-            Some(c_split) => Subdivision::split(Some(nd), c_split, children),
+            Some(c_split) => Subdivision::split((!root).then_some(nd), c_split, children),
             None => Subdivision::whole(nd, c),
         }))
     }
@@ -347,32 +343,6 @@ fn stacked(children: &[&Node], big_n: usize) -> Mat<f64> {
         off += c.w.nrows();
     }
     z
-}
-
-/// A tile's root, merged from its children. It has no parent, so its vectors serve only if
-/// it stays whole: the split is decided on its spectrum's values alone ([`energies`] of `Z`,
-/// with the tails [`merged`] would give: `Σ_{k ≥ n} σ_k² + (‖X‖² − ‖Z‖²)`), and it is
-/// factored with vectors only when it is kept.
-fn root(
-    rect: Rect,
-    rows: Vec<usize>,
-    e: f64,
-    children: Vec<Subdivision>,
-    ctx: &BlockCtx<'_>,
-    stats: &mut SplitStats,
-) -> Result<Subdivision, CompressError> {
-    let p = rows.len();
-    let refs: Vec<&Node> = children.iter().map(Subdivision::node).collect();
-    let z = stacked(&refs, ctx.n_global);
-    let resid = (e - z.squared_norm_l2()).max(0.0);
-    let tails = energy_tails(&energies(z.as_ref())?, resid);
-    let n = ctx.split.vectors(&tails, p);
-    let c = cost(n, p, ctx.n_global);
-    if let Some(c_split) = split_cost(n, c, &children, ctx, stats) {
-        return Ok(Subdivision::split(None, c_split, children));
-    }
-    let nd = merged(rect, rows, e, &refs, ctx, true)?;
-    Ok(Subdivision::whole(nd, c))
 }
 
 #[cfg(test)]
