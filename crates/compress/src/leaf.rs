@@ -226,6 +226,11 @@ impl Leaf {
     }
 }
 
+/// Each leaf's tails and pixel count, as the final truncation reads them.
+pub(crate) fn tails_of(leaves: &[Leaf]) -> Vec<(&[f64], usize)> {
+    leaves.iter().map(|l| (l.tails.as_slice(), l.p())).collect()
+}
+
 /// The model's block arrays, built from leaves truncated at one budget.
 pub(crate) struct Assembled {
     pub blocks: Vec<Block>,

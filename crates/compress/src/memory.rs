@@ -9,7 +9,8 @@ use crate::{CompressSettings, Method};
 /// Rows per source call while sampling and per projection chunk.
 const SAMPLE_BATCH: f64 = BATCH as f64;
 const PROJECT_CHUNK: f64 = CHUNK as f64;
-/// Matrix-product packing buffers and factorisation workspaces a worker touches (measured).
+/// Matrix-product packing buffers and factorisation workspaces a worker touches, as
+/// `tests/memory.rs` measures them against the resident peak.
 const WORKSPACE: f64 = 3e6;
 
 /// Peak heap bytes of [`crate::compress`] for an image of `width × height` pixels (all of

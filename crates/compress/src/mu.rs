@@ -164,7 +164,7 @@ pub(crate) fn estimate_mu(
         }
     };
     // The centres in parallel: each one's projection is parallel already, but its patches'
-    // eigenvalue problems (a 733² one for the default scene's 32 × 32 patch) barely are.
+    // eigenvalue problems barely are.
     // Results in centre order, so neither the estimate nor which error is reported (the first
     // centre's that failed) depends on the schedule.
     let patches: Vec<Vec<u32>> = centres

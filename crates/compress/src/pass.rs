@@ -1,6 +1,7 @@
-//! The pass over the tiles: every tile's rows fetched and projected in parallel, then factored
-//! into blocks tile by tile (adaptive quadtree, fixed blocks) or gathered for the clustering
-//! methods, each finished tile saved in the checkpoint.
+//! The pass over the tiles (stage 3 of [`crate::compress`]): every tile's rows fetched and
+//! projected in parallel, then factored into blocks tile by tile (adaptive quadtree, fixed
+//! blocks) or gathered for global PCA and the clustering methods, each finished tile saved in
+//! the checkpoint.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -9,13 +10,14 @@ use faer::Mat;
 use rayon::prelude::*;
 
 use crate::basis::GlobalBasis;
-use crate::budget::Sums;
-use crate::checkpoint::{TileResult, Tiles};
-use crate::fixed::fixed_blocks;
-use crate::leaf::{BlockCtx, Leaf};
+use crate::budget::{self, Sums};
+use crate::checkpoint::{Attempt, TileResult, Tiles};
+use crate::cpca;
+use crate::fixed::{fixed_blocks, single_leaf};
+use crate::leaf::{BlockCtx, Leaf, tails_of};
 use crate::metric::SplitStats;
 use crate::project::{BasisF32, F32_PROJECTION_MIN_TOLERANCE, project_tile};
-use crate::report::StageTimers;
+use crate::report::{CompressReport, StageTimers};
 use crate::row_cache::CachedRows;
 use crate::tile::{ProjectedTile, Rect, tiles};
 use crate::tree::quadtree;
@@ -156,4 +158,120 @@ pub(crate) fn project_all(
         });
     }
     Ok(Projected { pixels, x, sums })
+}
+
+/// Stage 3 of the adaptive and fixed-block methods: the streamed pass with the estimated
+/// budget, repeated once with the exact budget where the leaves' spare vectors cannot meet it.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the stage's inputs and its report"
+)]
+pub(crate) fn streamed_stage(
+    rows: &CachedRows<'_>,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    ctx: &BlockCtx<'_>,
+    timers: &StageTimers,
+    progress: &(dyn Fn(Progress) + Sync),
+    saved: Option<&Attempt<'_>>,
+    report: &mut CompressReport,
+) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
+    let eps2 = settings.tolerance * settings.tolerance;
+    let active = report.active_pixels;
+    let pass = |ctx: &BlockCtx<'_>| {
+        let store = saved.map(|a| a.leaves(ctx.split.tau(), ctx.keep.tau()));
+        streamed(rows, settings, basis, ctx, timers, progress, store)
+    };
+    let t0 = Instant::now();
+    let (leaves, sums, stats) = pass(ctx)?;
+    report.seconds.tiles = t0.elapsed().as_secs_f64();
+    let exact = budget::exact(&sums, eps2, settings.tolerance)?;
+    if budget::final_threshold(&tails_of(&leaves), exact).is_some() {
+        return Ok((leaves, sums, stats));
+    }
+    // The sample overestimated the budget: repeat with the exact one, which the final
+    // truncation then meets by construction.
+    report.second_pass = true;
+    let per_pixel = budget::exact_per_pixel(exact, active);
+    let exact_ctx = BlockCtx {
+        split: per_pixel,
+        keep: per_pixel,
+        ..*ctx
+    };
+    let t0 = Instant::now();
+    let out = pass(&exact_ctx)?;
+    report.seconds.tiles += t0.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// Stage 3 of global PCA and the clustering methods: every row projected, then one block or
+/// the clusters, factored with the exact budget.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the stage's inputs and its report"
+)]
+pub(crate) fn clustered_stage(
+    rows: &CachedRows<'_>,
+    settings: &CompressSettings,
+    basis: &GlobalBasis,
+    ctx: &BlockCtx<'_>,
+    timers: &StageTimers,
+    progress: &(dyn Fn(Progress) + Sync),
+    saved: Option<&Attempt<'_>>,
+    report: &mut CompressReport,
+) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
+    let eps2 = settings.tolerance * settings.tolerance;
+    let active = report.active_pixels;
+    let t0 = Instant::now();
+    let store = saved.map(|a| a.projected());
+    let all = project_all(rows, settings.tile, basis, timers, progress, store)?;
+    report.seconds.tiles = t0.elapsed().as_secs_f64();
+    let exact = budget::exact(&all.sums, eps2, settings.tolerance)?;
+    let per_pixel = budget::exact_per_pixel(exact, active);
+    let exact_ctx = BlockCtx {
+        split: per_pixel,
+        keep: per_pixel,
+        ..*ctx
+    };
+    let t0 = Instant::now();
+    progress(Progress {
+        stage: "clustering",
+        done: 0,
+        total: 1,
+    });
+    let width = rows.width() as u32;
+    let (x, pixels) = (all.x.as_ref(), &all.pixels);
+    let (leaves, stats) = match settings.method {
+        Method::Global => {
+            let full = Rect {
+                x0: 0,
+                y0: 0,
+                w: width,
+                h: rows.height() as u32,
+            };
+            let leaf = single_leaf(full, pixels.clone(), x, &exact_ctx)?;
+            (vec![leaf], SplitStats::default())
+        }
+        Method::Cpca(k) => {
+            let (iters, seed) = (settings.cpca_iterations, settings.seed);
+            let leaves = cpca::cpca(x, pixels, width, k, iters, &exact_ctx, seed)?;
+            (leaves, SplitStats::default())
+        }
+        _ => cpca::cpca_adaptive(
+            x,
+            pixels,
+            width,
+            settings.cpca_initial,
+            settings.cpca_iterations,
+            &exact_ctx,
+            settings.seed,
+        )?,
+    };
+    progress(Progress {
+        stage: "clustering",
+        done: 1,
+        total: 1,
+    });
+    report.seconds.clustering = t0.elapsed().as_secs_f64();
+    Ok((leaves, all.sums, stats))
 }

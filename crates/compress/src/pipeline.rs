@@ -7,17 +7,14 @@ use std::time::Instant;
 use crate::basis::{self, BasisCache, GlobalBasis};
 use crate::budget::{self, Budget, KEEP, Sums};
 use crate::checkpoint::{Attempt, Checkpoint};
-use crate::cpca;
-use crate::fixed::single_leaf;
-use crate::leaf::{BlockCtx, Leaf, assemble};
+use crate::leaf::{BlockCtx, Leaf, assemble, tails_of};
 use crate::metric::SplitStats;
 use crate::mu::estimate_mu;
-use crate::pass::{project_all, streamed};
+use crate::pass::{clustered_stage, streamed_stage};
 use crate::project::F32_PROJECTION_MIN_TOLERANCE;
 use crate::report::{CompressReport, MuEstimate, StageTimers};
 use crate::row_cache::CachedRows;
 use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
-use crate::tile::Rect;
 use crate::{
     CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource,
 };
@@ -207,7 +204,6 @@ fn compress_once(
             settings,
             &basis,
             &ctx,
-            &image,
             &timers,
             progress,
             saved.as_ref(),
@@ -218,7 +214,6 @@ fn compress_once(
             settings,
             &basis,
             &ctx,
-            &image,
             &timers,
             progress,
             saved.as_ref(),
@@ -416,127 +411,6 @@ fn mu_stage(
         total: 1,
     });
     Ok(Some(m))
-}
-
-/// Stage 3 of the adaptive and fixed-block methods: the streamed pass with the estimated
-/// budget, repeated once with the exact budget where the leaves' spare vectors cannot meet it.
-#[expect(
-    clippy::too_many_arguments,
-    reason = "the stage's inputs and its report"
-)]
-fn streamed_stage(
-    rows: &CachedRows<'_>,
-    settings: &CompressSettings,
-    basis: &GlobalBasis,
-    ctx: &BlockCtx<'_>,
-    image: &Image,
-    timers: &StageTimers,
-    progress: &(dyn Fn(Progress) + Sync),
-    saved: Option<&Attempt<'_>>,
-    report: &mut CompressReport,
-) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
-    let eps2 = settings.tolerance * settings.tolerance;
-    let pass = |ctx: &BlockCtx<'_>| {
-        let store = saved.map(|a| a.leaves(ctx.split.tau(), ctx.keep.tau()));
-        streamed(rows, settings, basis, ctx, timers, progress, store)
-    };
-    let t0 = Instant::now();
-    let (leaves, sums, stats) = pass(ctx)?;
-    report.seconds.tiles = t0.elapsed().as_secs_f64();
-    let exact = budget::exact(&sums, eps2, settings.tolerance)?;
-    if budget::final_threshold(&tails_of(&leaves), exact).is_some() {
-        return Ok((leaves, sums, stats));
-    }
-    // The sample overestimated the budget: repeat with the exact one, which the final
-    // truncation then meets by construction.
-    report.second_pass = true;
-    let per_pixel = budget::exact_per_pixel(exact, image.active.len());
-    let exact_ctx = BlockCtx {
-        split: per_pixel,
-        keep: per_pixel,
-        ..*ctx
-    };
-    let t0 = Instant::now();
-    let out = pass(&exact_ctx)?;
-    report.seconds.tiles += t0.elapsed().as_secs_f64();
-    Ok(out)
-}
-
-/// Stage 3 of global PCA and the clustering methods: every row projected, then one block or
-/// the clusters, factored with the exact budget.
-#[expect(
-    clippy::too_many_arguments,
-    reason = "the stage's inputs and its report"
-)]
-fn clustered_stage(
-    rows: &CachedRows<'_>,
-    settings: &CompressSettings,
-    basis: &GlobalBasis,
-    ctx: &BlockCtx<'_>,
-    image: &Image,
-    timers: &StageTimers,
-    progress: &(dyn Fn(Progress) + Sync),
-    saved: Option<&Attempt<'_>>,
-    report: &mut CompressReport,
-) -> Result<(Vec<Leaf>, Sums, SplitStats), CompressError> {
-    let eps2 = settings.tolerance * settings.tolerance;
-    let t0 = Instant::now();
-    let store = saved.map(|a| a.projected());
-    let all = project_all(rows, settings.tile, basis, timers, progress, store)?;
-    report.seconds.tiles = t0.elapsed().as_secs_f64();
-    let exact = budget::exact(&all.sums, eps2, settings.tolerance)?;
-    let per_pixel = budget::exact_per_pixel(exact, image.active.len());
-    let exact_ctx = BlockCtx {
-        split: per_pixel,
-        keep: per_pixel,
-        ..*ctx
-    };
-    let t0 = Instant::now();
-    progress(Progress {
-        stage: "clustering",
-        done: 0,
-        total: 1,
-    });
-    let width = image.width as u32;
-    let (x, pixels) = (all.x.as_ref(), &all.pixels);
-    let (leaves, stats) = match settings.method {
-        Method::Global => {
-            let full = Rect {
-                x0: 0,
-                y0: 0,
-                w: width,
-                h: image.height as u32,
-            };
-            let leaf = single_leaf(full, pixels.clone(), x, &exact_ctx)?;
-            (vec![leaf], SplitStats::default())
-        }
-        Method::Cpca(k) => {
-            let (iters, seed) = (settings.cpca_iterations, settings.seed);
-            let leaves = cpca::cpca(x, pixels, width, k, iters, &exact_ctx, seed)?;
-            (leaves, SplitStats::default())
-        }
-        _ => cpca::cpca_adaptive(
-            x,
-            pixels,
-            width,
-            settings.cpca_initial,
-            settings.cpca_iterations,
-            &exact_ctx,
-            settings.seed,
-        )?,
-    };
-    progress(Progress {
-        stage: "clustering",
-        done: 1,
-        total: 1,
-    });
-    report.seconds.clustering = t0.elapsed().as_secs_f64();
-    Ok((leaves, all.sums, stats))
-}
-
-/// Each leaf's tails and pixel count, as the final truncation reads them.
-fn tails_of(leaves: &[Leaf]) -> Vec<(&[f64], usize)> {
-    leaves.iter().map(|l| (l.tails.as_slice(), l.p())).collect()
 }
 
 /// Stage 4: the exact truncation of every leaf to the budget, and the model.

@@ -106,7 +106,7 @@ const WARM_GROWTH_MIN: f64 = 1.1;
 
 /// The subspace iteration runs on the f32 image of the light Gram ([`GramF32`]) where the
 /// energy the basis leaves to the tail, `1 − energy`, is at least this, and in f64 below it.
-/// f32 products run at twice the f64 rate (`stages` bench, `basis_eigen`: 2.1×), but their
+/// f32 products run at twice the f64 rate (`stages` bench, `basis_eigen`), but their
 /// rounding loses the directions whose eigenvalues are below ~10⁻⁶ of the largest, up to 10⁻⁷
 /// of the total energy (`ritz::tests`): at this floor that is 10⁻³ of the tail, and the
 /// default tolerance 0.05 leaves 1.25·10⁻³. The Ritz values only choose N: every loss the
