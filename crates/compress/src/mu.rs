@@ -7,10 +7,10 @@ use crate::basis::GlobalBasis;
 use crate::budget::Budget;
 use crate::dense::gather_rows;
 use crate::factor::value_tails;
-use crate::project::{BasisF32, project, project_f32};
+use crate::project::project;
 use crate::report::{MuEstimate, StageTimers};
 use crate::row_cache::CachedRows;
-use crate::tile::{ProjectedRows, Rect, active_in};
+use crate::tile::{Rect, active_in};
 use crate::{CompressError, TransportSource};
 
 /// Least-squares slope of `ln y` against `ln x` over the points with `x, y > 0`; `None` with
@@ -129,13 +129,7 @@ pub fn p_star_scale_local(n_global: usize, areas: &[f64], mu4: &[f64], r: f64) -
 }
 
 /// Estimates μ from square patches of sides 4, 8, … up to `max_side` around `centres`, each
-/// truncated to `budget`. With `f32_projection` the patches are projected by f32 products as
-/// the tile pass's (`X̃`, [`project_f32`]): the estimate only counts dimensions against a
-/// budget, which the products' rounding (~10⁻⁷ of an entry) does not move.
-#[expect(
-    clippy::too_many_arguments,
-    reason = "the estimate's inputs and its route"
-)]
+/// truncated to `budget`.
 pub(crate) fn estimate_mu(
     source: &CachedRows<'_>,
     basis: &GlobalBasis,
@@ -144,9 +138,7 @@ pub(crate) fn estimate_mu(
     budget: Budget,
     active_count: usize,
     timers: &StageTimers,
-    f32_projection: bool,
 ) -> Result<MuEstimate, CompressError> {
-    let b32 = f32_projection.then(|| BasisF32::new(basis));
     let (w, h) = (source.width() as u32, source.height() as u32);
     let mut est = MuEstimate {
         centres: centres.to_vec(),
@@ -179,11 +171,8 @@ pub(crate) fn estimate_mu(
         .zip(&patches)
         .map(|(&c, pixels)| -> Result<_, CompressError> {
             let (cx, cy) = (c % w, c / w);
-            let x = match &b32 {
-                Some(b32) => project_f32(source, pixels, basis, b32, timers)?.0,
-                None => ProjectedRows::ColumnMajor(project(source, pixels, basis, timers)?.0),
-            };
-            let x = x.view();
+            let (x, _) = project(source, pixels, basis, timers)?;
+            let x = x.as_ref();
             let mut pts = Vec::new();
             // From 4 × 4 up: at 2 × 2, n sits on its floor (ω_H of eq. 12) and flattens the slope.
             let mut side = 4u32.min(max_side as u32);

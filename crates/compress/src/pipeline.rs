@@ -11,7 +11,6 @@ use crate::leaf::{BlockCtx, Leaf, assemble, tails_of};
 use crate::metric::SplitStats;
 use crate::mu::estimate_mu;
 use crate::pass::{clustered_stage, streamed_stage};
-use crate::project::F32_PROJECTION_MIN_TOLERANCE;
 use crate::report::{CompressReport, MuEstimate, StageTimers};
 use crate::row_cache::CachedRows;
 use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
@@ -386,7 +385,6 @@ fn mu_stage(
         None => {
             // The patches' unsampled rows are kept for the pass over the tiles.
             rows.stash.keep(true);
-            let f32_projection = settings.tolerance >= F32_PROJECTION_MIN_TOLERANCE;
             let m = estimate_mu(
                 rows,
                 basis,
@@ -395,7 +393,6 @@ fn mu_stage(
                 estimate,
                 image.active.len(),
                 timers,
-                f32_projection,
             );
             rows.stash.keep(false);
             let m = m?;

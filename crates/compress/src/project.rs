@@ -166,7 +166,7 @@ pub(crate) fn project_tile(
 
 /// The f32 route of [`project`]: `X̃ = T V_g` by f32 products on each chunk's rows scaled by a
 /// power of two, the rows kept on the basis support ([`SupportRows`]).
-pub(crate) fn project_f32(
+fn project_f32(
     source: &CachedRows<'_>,
     pixels: &[u32],
     basis: &GlobalBasis,
