@@ -10,13 +10,11 @@ use crate::checkpoint::{Attempt, Checkpoint};
 use crate::leaf::{BlockCtx, Leaf, assemble, tails_of};
 use crate::metric::SplitStats;
 use crate::mu::estimate_mu;
-use crate::pass::{clustered_stage, streamed_stage};
+use crate::pass::Pass;
 use crate::report::{CompressReport, MuEstimate, StageTimers};
 use crate::row_cache::CachedRows;
 use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
-use crate::{
-    CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource,
-};
+use crate::{CompressError, CompressSettings, ErrorStats, Model, Progress, TransportSource};
 
 /// Compresses the transport matrix of `source` (DESIGN §5).
 ///
@@ -197,28 +195,15 @@ fn compress_once(
         keep: estimate.scaled(KEEP),
         min_block: settings.min_block,
     };
-    let (leaves, sums, stats) = match settings.method {
-        Method::Adaptive | Method::Blocks(_) => streamed_stage(
-            rows,
-            settings,
-            &basis,
-            &ctx,
-            &timers,
-            progress,
-            saved.as_ref(),
-            &mut report,
-        )?,
-        Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => clustered_stage(
-            rows,
-            settings,
-            &basis,
-            &ctx,
-            &timers,
-            progress,
-            saved.as_ref(),
-            &mut report,
-        )?,
+    let pass = Pass {
+        rows,
+        settings,
+        basis: &basis,
+        timers: &timers,
+        progress,
+        saved: saved.as_ref(),
     };
+    let (leaves, sums, stats) = pass.run(&ctx, &mut report)?;
 
     let t0 = Instant::now();
     let model = finalize(&leaves, sums, settings, &basis, image, progress)?;

@@ -35,7 +35,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 mod codec;
 mod stages;
 
-pub(crate) use stages::{Attempt, TileResult, Tiles};
+pub(crate) use stages::{Attempt, TileResult};
 
 use crate::{CompressSettings, TransportSource};
 use codec::{Dec, Enc, open_payload, seal};
