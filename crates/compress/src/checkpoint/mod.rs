@@ -27,18 +27,17 @@
 //! with the inputs of a resumed run is an error ([`CheckpointError::Mismatch`]).
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 mod codec;
 mod stages;
+mod store;
 
 pub(crate) use stages::{Attempt, TileResult};
+pub use store::CheckpointStats;
 
 use crate::{CompressSettings, TransportSource};
-use codec::{Dec, Enc, open_payload, seal};
+use store::{Store, write_atomic};
 
 /// Version of the checkpoint files; a resume refuses other versions through the manifest.
 const FORMAT: u32 = 3;
@@ -140,24 +139,6 @@ fn fnv1a(data: &[u8]) -> u64 {
     })
 }
 
-/// What a checkpoint saved and reused during a run.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct CheckpointStats {
-    /// Attempts (one per sample size tried) whose global basis, or for an attempt whose
-    /// sample grew its verdict, was loaded instead of fitted.
-    pub basis_reused: usize,
-    /// μ estimates loaded instead of measured.
-    pub mu_reused: usize,
-    /// Tiles loaded instead of traced and factored.
-    pub tiles_reused: usize,
-    /// Results written (bases, μ estimates, tiles).
-    pub written: usize,
-    /// Damaged files found and recomputed (their results were recomputed and rewritten).
-    pub damaged: Vec<PathBuf>,
-    /// The first write that failed; after it nothing more is saved and the run goes on.
-    pub write_error: Option<String>,
-}
-
 /// A checkpoint directory for one compression (see the module documentation).
 #[derive(Debug)]
 pub struct Checkpoint {
@@ -168,10 +149,8 @@ pub struct Checkpoint {
     source: String,
     resumed: bool,
     discarded: bool,
-    stats: Mutex<CheckpointStats>,
-    disabled: AtomicBool,
-    /// Sample sizes whose basis was loaded, so the run's basis cache has not seen them yet.
-    replay: Mutex<Vec<usize>>,
+    /// Where the results are read and written.
+    store: Store,
 }
 
 impl Checkpoint {
@@ -225,9 +204,7 @@ impl Checkpoint {
             source: source_key,
             resumed,
             discarded,
-            stats: Mutex::new(CheckpointStats::default()),
-            disabled: AtomicBool::new(false),
-            replay: Mutex::new(Vec::new()),
+            store: Store::default(),
         })
     }
 
@@ -248,7 +225,7 @@ impl Checkpoint {
 
     /// What was saved and reused so far.
     pub fn stats(&self) -> CheckpointStats {
-        self.lock().clone()
+        self.store.stats()
     }
 
     /// Deletes the directory (after the model it was for has been written).
@@ -268,7 +245,7 @@ impl Checkpoint {
     /// The store of one attempt, whose global basis is fitted to `sample_rows` rows.
     pub(crate) fn attempt(&self, sample_rows: usize) -> Attempt<'_> {
         Attempt {
-            ck: self,
+            store: &self.store,
             dir: self.dir.join(format!("s{sample_rows}")),
             sample_rows,
         }
@@ -278,56 +255,7 @@ impl Checkpoint {
     /// must first replay them on its basis cache, to start from the state an uninterrupted run
     /// would have.
     pub(crate) fn take_replays(&self) -> Vec<usize> {
-        std::mem::take(&mut *self.replay.lock().unwrap_or_else(|e| e.into_inner()))
-    }
-
-    fn lock(&self) -> std::sync::MutexGuard<'_, CheckpointStats> {
-        self.stats.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// Reads and checks one file; `None` when it is missing or damaged (then recorded).
-    fn load<T>(
-        &self,
-        path: &Path,
-        kind: u32,
-        decode: impl FnOnce(&mut Dec<'_>) -> Result<T, String>,
-    ) -> Option<T> {
-        let bytes = std::fs::read(path).ok()?;
-        match open_payload(&bytes, kind).and_then(|p| {
-            let mut d = Dec { buf: p, pos: 0 };
-            let v = decode(&mut d)?;
-            if d.pos != p.len() {
-                return Err(format!("{} bytes left over", p.len() - d.pos));
-            }
-            Ok(v)
-        }) {
-            Ok(v) => Some(v),
-            Err(_) => {
-                self.lock().damaged.push(path.to_path_buf());
-                None
-            }
-        }
-    }
-
-    /// Writes one file atomically; the first failure turns saving off.
-    fn save(&self, path: &Path, kind: u32, payload: Enc) {
-        if self.disabled.load(Ordering::Relaxed) {
-            return;
-        }
-        let bytes = seal(kind, payload.0);
-        let result = path
-            .parent()
-            .map_or(Ok(()), std::fs::create_dir_all)
-            .and_then(|()| write_atomic(path, &bytes));
-        let mut s = self.lock();
-        match result {
-            Ok(()) => s.written += 1,
-            Err(e) => {
-                self.disabled.store(true, Ordering::Relaxed);
-                s.write_error
-                    .get_or_insert_with(|| format!("{}: {e}", path.display()));
-            }
-        }
+        self.store.take_replays()
     }
 }
 
@@ -383,25 +311,6 @@ fn check_manifest(dir: &Path, manifest: &Path, fp: &Fingerprint) -> Result<(), C
         }
     }
     Ok(())
-}
-
-/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`.
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 #[cfg(test)]

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use crate::basis::GlobalBasis;
 use crate::budget::Sums;
-use crate::checkpoint::Checkpoint;
 use crate::checkpoint::codec::{Enc, ensure};
+use crate::checkpoint::store::Store;
 use crate::global_loss::BasisGram;
 use crate::leaf::Leaf;
 use crate::metric::SplitStats;
@@ -22,7 +22,7 @@ const KIND_STOP: u32 = 5;
 
 /// The saved results of one attempt (one sample size).
 pub(crate) struct Attempt<'a> {
-    pub(super) ck: &'a Checkpoint,
+    pub(super) store: &'a Store,
     pub(super) dir: PathBuf,
     pub(super) sample_rows: usize,
 }
@@ -31,7 +31,7 @@ impl<'a> Attempt<'a> {
     /// The saved basis, or `None` (fit it again) where there is none or it is damaged.
     pub(crate) fn load_basis(&self, lights: usize) -> Option<GlobalBasis> {
         let path = self.dir.join("basis.bin");
-        let b = self.ck.load(&path, KIND_BASIS, |d| {
+        let b = self.store.load(&path, KIND_BASIS, |d| {
             let v = d.mat32()?;
             let gram = BasisGram::new(d.mat()?);
             let sample = d.u32s()?;
@@ -82,13 +82,13 @@ impl<'a> Attempt<'a> {
         e.f64(*loss2_est);
         e.history(n_by_sample);
         e.u32(u32::from(*held_out));
-        self.ck.save(&self.dir.join("basis.bin"), KIND_BASIS, e);
+        self.store.save(&self.dir.join("basis.bin"), KIND_BASIS, e);
     }
 
     /// The saved verdict of an attempt that stopped before the pass, or `None`.
     pub(crate) fn load_stop(&self) -> Option<Stop> {
         let path = self.dir.join("stop.bin");
-        let stop = self.ck.load(&path, KIND_STOP, |d| match d.u32()? {
+        let stop = self.store.load(&path, KIND_STOP, |d| match d.u32()? {
             0 => Ok(Stop::Grow),
             1 => {
                 let loss2 = d.f64()?;
@@ -113,22 +113,18 @@ impl<'a> Attempt<'a> {
                 e.f64(norm2);
             }
         }
-        self.ck.save(&self.dir.join("stop.bin"), KIND_STOP, e);
+        self.store.save(&self.dir.join("stop.bin"), KIND_STOP, e);
     }
 
     /// Counts a loaded attempt, whose sample the run's basis cache has then not seen.
     fn reused(&self) {
-        self.ck.lock().basis_reused += 1;
-        self.ck
-            .replay
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(self.sample_rows);
+        self.store.lock().basis_reused += 1;
+        self.store.push_replay(self.sample_rows);
     }
 
     pub(crate) fn load_mu(&self) -> Option<MuEstimate> {
         let path = self.dir.join("mu.bin");
-        let m = self.ck.load(&path, KIND_MU, |d| {
+        let m = self.store.load(&path, KIND_MU, |d| {
             let centres = d.u32s()?;
             let k = d.len(8)?;
             let points = (0..k)
@@ -159,7 +155,7 @@ impl<'a> Attempt<'a> {
                 p_opt,
             })
         })?;
-        self.ck.lock().mu_reused += 1;
+        self.store.lock().mu_reused += 1;
         Some(m)
     }
 
@@ -191,13 +187,13 @@ impl<'a> Attempt<'a> {
         e.u32(u32::from(predicted_clusters.is_some()));
         e.usize(predicted_clusters.unwrap_or(0));
         e.opt_f64(*p_opt);
-        self.ck.save(&self.dir.join("mu.bin"), KIND_MU, e);
+        self.store.save(&self.dir.join("mu.bin"), KIND_MU, e);
     }
 
     /// Tiles of a streamed pass at per-pixel budgets `tau` / `tau_keep`.
     pub(crate) fn leaves(&self, tau: f64, tau_keep: f64) -> Tiles<'a> {
         Tiles {
-            ck: self.ck,
+            store: self.store,
             dir: self.dir.join(format!(
                 "leaves-{:016x}-{:016x}",
                 tau.to_bits(),
@@ -209,7 +205,7 @@ impl<'a> Attempt<'a> {
     /// Projected tiles (clustering methods).
     pub(crate) fn projected(&self) -> Tiles<'a> {
         Tiles {
-            ck: self.ck,
+            store: self.store,
             dir: self.dir.join("projected"),
         }
     }
@@ -221,7 +217,7 @@ pub(crate) type TileResult = (Vec<Leaf>, Sums, SplitStats);
 /// The per-tile files of one pass.
 #[derive(Clone)]
 pub(crate) struct Tiles<'a> {
-    ck: &'a Checkpoint,
+    store: &'a Store,
     dir: PathBuf,
 }
 
@@ -231,7 +227,7 @@ impl Tiles<'_> {
     }
 
     fn reused(&self) {
-        self.ck.lock().tiles_reused += 1;
+        self.store.lock().tiles_reused += 1;
     }
 
     /// Tile `index` (covering `rect`) of a pass with `n_global` basis vectors and `width`
@@ -243,7 +239,7 @@ impl Tiles<'_> {
         width: u32,
         n_global: usize,
     ) -> Option<TileResult> {
-        let t = self.ck.load(&self.path(index), KIND_LEAVES, |d| {
+        let t = self.store.load(&self.path(index), KIND_LEAVES, |d| {
             ensure(d.rect()? == rect, "tile rectangle")?;
             let sums = Sums {
                 norm2: d.f64()?,
@@ -294,7 +290,7 @@ impl Tiles<'_> {
             e.f64s(&l.sigma);
             e.f64s(&l.tails);
         }
-        self.ck.save(&self.path(index), KIND_LEAVES, e);
+        self.store.save(&self.path(index), KIND_LEAVES, e);
     }
 
     pub(crate) fn load_projected(
@@ -304,7 +300,7 @@ impl Tiles<'_> {
         width: u32,
         n_global: usize,
     ) -> Option<ProjectedTile> {
-        let t = self.ck.load(&self.path(index), KIND_PROJECTED, |d| {
+        let t = self.store.load(&self.path(index), KIND_PROJECTED, |d| {
             ensure(d.rect()? == rect, "tile rectangle")?;
             let pixels = d.u32s()?;
             let x = d.mat()?;
@@ -341,7 +337,7 @@ impl Tiles<'_> {
         e.f64(t.norm2);
         e.f64(t.loss2);
         e.f64s(&t.quad);
-        self.ck.save(&self.path(index), KIND_PROJECTED, e);
+        self.store.save(&self.path(index), KIND_PROJECTED, e);
     }
 }
 
