@@ -1,4 +1,4 @@
-//! Analysis data for `relight analyze` (DESIGN §5.6): dimensionality versus patch area
+//! Analysis data for `relight analyze` (docs/design.md §5.6): dimensionality versus patch area
 //! (paper Figs. 5, 7), cost versus block size and cluster count (Fig. 9a, b), and the flatland
 //! model of §2.1 (Toeplitz eigenvalues versus the truncated DFT of eq. 8, Fig. 4).
 //!

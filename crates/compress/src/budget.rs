@@ -1,4 +1,5 @@
-//! The error budget (DESIGN §5.4) and the truncation rule: how many vectors each block keeps.
+//! The error budget (docs/design.md §5.4) and the truncation rule: how many vectors each block
+//! keeps.
 //!
 //! The guarantee is `‖T − T̃‖_F ≤ ε ‖T‖_F`. The global basis loses `‖T (I − V_g V_gᵀ)‖²`; the
 //! rest, `B = ε² ‖T‖² − ‖T (I − V_g V_gᵀ)‖²`, goes to the blocks. A block of `p` pixels whose

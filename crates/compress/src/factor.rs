@@ -46,7 +46,7 @@ pub struct Spectrum {
 
 impl Spectrum {
     /// Smallest `n` whose squared truncation error `tails[n]` is at most `budget` (eq. 2 with
-    /// the DESIGN §5.4 budget); 0 for an all-zero block.
+    /// the docs/design.md §5.4 budget); 0 for an all-zero block.
     pub fn smallest_n(&self, budget: f64) -> usize {
         smallest_n(&self.tails, budget)
     }

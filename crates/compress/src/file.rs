@@ -1,6 +1,6 @@
-//! The `.relight` model file (DESIGN §6): one little-endian, versioned file with a checksummed
-//! header and checksummed sections at 64-byte aligned offsets, so that arrays can be mapped and
-//! uploaded without copies.
+//! The `.relight` model file (docs/design.md §6): one little-endian, versioned file with a
+//! checksummed header and checksummed sections at 64-byte aligned offsets, so that arrays can be
+//! mapped and uploaded without copies.
 //!
 //! Layout (version 1):
 //!

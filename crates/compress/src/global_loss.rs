@@ -1,6 +1,6 @@
 //! The exact global loss `‖T − X V_gᵀ‖²_F = ‖T‖² − 2‖X‖² + Σ x G xᵀ` of rows projected on
-//! the stored global basis, through its Gram matrix `G = V_gᵀ V_g` (DESIGN §5.4): the f32
-//! rounding of `V_g` leaves `G` a few 10⁻⁸ from the identity, and the budget accounts for it.
+//! the stored global basis, through its Gram matrix `G = V_gᵀ V_g` (docs/design.md §5.4): the
+//! f32 rounding of `V_g` leaves `G` a few 10⁻⁸ from the identity, and the budget accounts for it.
 
 use faer::{Mat, MatRef};
 

@@ -1,5 +1,6 @@
-//! Compression of light transport (DESIGN §5): a global light basis from sampled rows, then
-//! blockwise adaptive PCA driven by the paper's d-metric, and the baselines it is compared with.
+//! Compression of light transport (docs/design.md §5): a global light basis from sampled rows,
+//! then blockwise adaptive PCA driven by the paper's d-metric, and the baselines it is compared
+//! with.
 //!
 //! Implements Mahajan, Kemelmacher-Shlizerman, Ramamoorthi and Belhumeur, "A Theory of Locally
 //! Low Dimensional Light Transport" (SIGGRAPH 2007), §4–5: the cost model `c = n (p + N)`

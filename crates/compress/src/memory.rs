@@ -36,7 +36,7 @@ const WORKSPACE: f64 = 3e6;
 ///   workspace; and the leaves of
 ///   every tile, at most `2 P N` f32;
 /// - global PCA and CPCA: every projected row twice while they are gathered, then the
-///   clustering's or the factorisation's copies and factors, `12 P N` in all (measured);
+///   clustering's or the factorisation's copies and factors, `12 P N` in all (as `tests/memory.rs` measures it);
 /// - the μ estimate's patch rows that the sample did not hold (`l` f32 each, at most
 ///   `mu_centres` patches of `min(tile, 32)²` pixels), kept until the pass reads them;
 /// - the model (`l N + 2 P N` f32 at most), written once the leaves are freed.

@@ -1,7 +1,7 @@
-//! The compressed model that `render` evaluates (DESIGN §6): a global light basis and a set of
-//! blocks (clusters of pixels), each with a local basis `U_i` and `W_i = S_i V_iᵀ`.
+//! The compressed model that `render` evaluates (docs/design.md §6): a global light basis and a
+//! set of blocks (clusters of pixels), each with a local basis `U_i` and `W_i = S_i V_iᵀ`.
 //!
-//! Rendering (DESIGN §7): `L_g = V_gᵀ L` (N × 3), `c_i = W_i L_g` (n_i × 3),
+//! Rendering (docs/design.md §7): `L_g = V_gᵀ L` (N × 3), `c_i = W_i L_g` (n_i × 3),
 //! `B_x = a_x ⊙ (U_i c_i)_x` for the pixels x of block i. Pixels with `mask == 0` see the
 //! environment directly along `normal` (which then holds the view direction) and belong to no
 //! block.

@@ -1,5 +1,5 @@
-//! `compress`: the stages of one compression (DESIGN §5), each its own function: the global
-//! basis, the μ estimate, the pass over the tiles and the exact final truncation; and the
+//! `compress`: the stages of one compression (docs/design.md §5), each its own function: the
+//! global basis, the μ estimate, the pass over the tiles and the exact final truncation; and the
 //! retries with a larger sample around them.
 
 use std::time::Instant;
@@ -16,7 +16,7 @@ use crate::row_cache::CachedRows;
 use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
 use crate::{CompressError, CompressSettings, ErrorStats, Model, Progress, TransportSource};
 
-/// Compresses the transport matrix of `source` (DESIGN §5).
+/// Compresses the transport matrix of `source` (docs/design.md §5).
 ///
 /// The error guarantee `‖T − T̃‖_F ≤ ε ‖T‖_F` is exact in f64 for the stored basis; the f32
 /// rounding of `U_i` and `W_i` adds about 1e-7 relative. Errors: invalid settings, a source

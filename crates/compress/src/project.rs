@@ -1,4 +1,4 @@
-//! Projection of transport rows onto the global basis, `X = T V_g` (DESIGN §5.2), with the
+//! Projection of transport rows onto the global basis, `X = T V_g` (docs/design.md §5.2), with the
 //! exact norms the error budget needs.
 
 use std::sync::atomic::Ordering;

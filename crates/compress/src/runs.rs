@@ -46,8 +46,9 @@ pub(crate) fn scatter_runs(vals: &[f32], runs: &[IndexRun], row: &mut [f32]) {
     row[end..].fill(0.0);
 }
 
-/// Zero columns shorter than this between lit ones are multiplied rather than skipped (a
-/// product per run has its own overhead).
+/// Zero columns shorter than this between lit ones are multiplied rather than skipped: it
+/// trades a few multiply-adds by zero against the fixed overhead of one more product per run
+/// (`stages` bench, `basis_gram` and `projection`).
 const RUN_GAP: usize = 16;
 
 /// The runs `[a, b)` of positions in `support` where some of the `count` rows (`l` entries

@@ -5,7 +5,8 @@ use std::str::FromStr;
 
 use crate::CompressError;
 
-/// Compression method (DESIGN §5.5); `relight bake --method` spells them as in [`fmt::Display`].
+/// Compression method (docs/design.md §5.5); `relight bake --method` spells them as in
+/// [`fmt::Display`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Method {
     /// Adaptive quadtree split by the d-metric (paper eqs. 19–23, r = 4): `adaptive`.
@@ -66,7 +67,8 @@ impl FromStr for Method {
 /// Settings of [`crate::compress`]. `Default` gives the paper's setting (ε = 0.05, adaptive).
 #[derive(Clone, Debug, PartialEq)]
 pub struct CompressSettings {
-    /// Tolerance ε on the relative Frobenius error `‖T − T̃‖_F / ‖T‖_F` (DESIGN §5.4).
+    /// Tolerance ε on the relative Frobenius error `‖T − T̃‖_F / ‖T‖_F`
+    /// (docs/design.md §5.4).
     pub tolerance: f64,
     /// Energy fraction kept by the global basis; `None` = `1 − ε²/2` (half the error budget).
     pub energy: Option<f64>,

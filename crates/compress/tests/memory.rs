@@ -102,11 +102,9 @@ fn estimate_bounds_the_peak_and_is_within_2_5x_for_the_real_n() -> anyhow::Resul
         assert!(est as usize >= peak, "estimate {est} below the peak {peak}");
         assert!(est >= est_n);
         // ... and with the N the compression found, the model is within 2.5× of it, plus
-        // 2 MiB. (The resident peak moves between runs with the threads' allocation timing:
-        // 1.01–1.51× in one run, 1.16–2.02× in another, the most on fixed blocks, which the
-        // model charges the quadtree's copies. The smallest case's peak is only 3 MB, and
-        // the release profile, which keeps fewer temporaries, put it at 2.42–2.56× of the
-        // estimate against 2.18–2.33× in the dev profile: the slack covers that.)
+        // 2 MiB: the resident peak moves with the threads' allocation timing and the build
+        // profile's temporaries, most on fixed blocks (charged the quadtree's copies) and on
+        // the smallest case, whose peak is only a few MB.
         assert!(
             est_n as usize >= peak && est_n as f64 <= 2.5 * peak as f64 + 2.0 * 1048576.0,
             "estimate {est_n} for N = {n} vs the peak {peak}"

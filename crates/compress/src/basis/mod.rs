@@ -1,5 +1,5 @@
-//! The global light basis `V_g` (DESIGN §5.1, paper §4.1 and §5.1): the leading eigenvectors
-//! of the light Gram `FᵀF` of a stratified random sample `F` of transport rows.
+//! The global light basis `V_g` (docs/design.md §5.1, paper §4.1 and §5.1): the leading
+//! eigenvectors of the light Gram `FᵀF` of a stratified random sample `F` of transport rows.
 //!
 //! A [`BasisCache`] lives for one [`crate::compress`] call and keeps what a larger sample
 //! builds on: the nested sample ([`sample`]), every sampled row as f32 (served to the pass over
@@ -92,7 +92,8 @@ pub const LIGHT_GRAM_MAX: usize = 8192;
 pub(crate) const BATCH: usize = 2048;
 
 /// Power steps of a subspace iteration: two with `b ≈ 1.25 N` columns find as good a basis as
-/// one step with twice the columns, for two thirds of the products.
+/// one step with twice the columns, for two thirds of the products (`stages` bench,
+/// `basis_eigen`).
 const POWER_STEPS: usize = 2;
 
 /// The largest sample a subspace iteration starts cold on (see [`fit`]).
