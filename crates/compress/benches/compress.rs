@@ -13,7 +13,7 @@ use compress::factor::{FactorPath, factor};
 #[path = "common/plane.rs"]
 mod plane;
 
-use compress::{CompressSettings, Method, TransportSource, compress};
+use compress::{CompressReport, CompressSettings, Method, TransportSource, compress};
 use faer::Mat;
 use plane::Plane;
 
@@ -61,8 +61,24 @@ fn main() -> anyhow::Result<()> {
         src.lights(),
         rayon::current_num_threads()
     );
+    row_generation(&src, res)?;
+    let roof = matmul_roofline();
+    println!(
+        "f64 roofline: a 2048³ faer matmul on every thread runs at {roof:.1} GFLOP/s (best of 3)"
+    );
+    print_header();
+    for m in methods.split(',') {
+        method_row(&src, m, tol, roof)?;
+    }
+    if env("FACTOR_PATHS", "1") != "0" {
+        factor_paths()?;
+    }
+    Ok(())
+}
 
-    // Row generation alone (the "bake" of this procedural source).
+/// Times generating every active row of the `res × res` image, the "bake" of this procedural
+/// source.
+fn row_generation(src: &Plane, res: usize) -> anyhow::Result<()> {
     let all: Vec<u32> = (0..(res * res) as u32)
         .filter(|&p| src.active(p as usize))
         .collect();
@@ -77,11 +93,11 @@ fn main() -> anyhow::Result<()> {
         all.len(),
         t0.elapsed().as_secs_f64()
     );
-    let roof = matmul_roofline();
-    println!(
-        "f64 roofline: a 2048³ faer matmul on every thread runs at {roof:.1} GFLOP/s (best of 3)"
-    );
+    Ok(())
+}
 
+/// The column heads of [`method_row`]'s lines.
+fn print_header() {
     println!(
         "{:<14} {:>4} {:>6} {:>8} {:>8} {:>8} {:>9} | {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} s",
         "method",
@@ -99,78 +115,86 @@ fn main() -> anyhow::Result<()> {
         "blocks",
         "total"
     );
-    for m in methods.split(',') {
-        let method: Method = m.parse()?;
-        let s = CompressSettings {
-            method,
-            tolerance: tol,
-            ..Default::default()
-        };
-        let (_, r) = compress(&src, &s, &|_| {})?;
-        let p = r.active_pixels as f64;
-        println!(
-            "{:<14} {:>4} {:>6} {:>8.2} {:>8.2} {:>8.2} {:>9.6} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2}{}",
-            m,
-            r.n_global,
-            r.blocks,
-            r.cost_per_pixel,
-            r.cost_global_term as f64 / p,
-            r.cost_pixel_term as f64 / p,
-            r.rel_error,
-            r.seconds.global_basis,
-            r.seconds.mu_estimate,
-            r.seconds.tiles,
-            r.seconds.rows,
-            r.seconds.projection,
-            r.seconds.blocks + r.seconds.clustering,
-            r.seconds.total,
-            if r.second_pass { "  (second pass)" } else { "" }
-        );
-        if method == Method::Adaptive {
-            let b = &r.seconds.global_basis_split;
-            println!(
-                "  global basis: rows {:.2} s, Gram {:.2} s, Ritz {:.2} s, choosing N {:.2} s; sample {} rows",
-                b.rows, b.gram, b.eigen, b.choose, r.sample_rows
-            );
-            let f = &r.flops;
-            let rate = |flops: f64, secs: f64| flops / secs.max(1e-9) * 1e-9;
-            let (g, e, pr) = (
-                rate(f.global_basis.gram, b.gram),
-                rate(f.global_basis.eigen, b.eigen),
-                // Thread-summed seconds: the rate per thread, times the threads.
-                rate(f.projection, r.seconds.projection) * rayon::current_num_threads() as f64,
-            );
-            println!(
-                "  achieved f64 rate against the {roof:.1} GFLOP/s of one large faer matmul: \
-                 Gram {:.0} GFLOP in {:.2} s = {g:.1} GFLOP/s ({:.0} %), Ritz {:.0} GFLOP = \
-                 {e:.1} GFLOP/s ({:.0} %), projection {:.0} GFLOP = {pr:.1} GFLOP/s ({:.0} %, \
-                 if every thread projected all the time)",
-                f.global_basis.gram * 1e-9,
-                b.gram,
-                100.0 * g / roof,
-                f.global_basis.eigen * 1e-9,
-                100.0 * e / roof,
-                f.projection * 1e-9,
-                100.0 * pr / roof,
-            );
-            println!(
-                "  estimate: slope {:?} μ {:?} p_opt {:?}, p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
-                r.estimate.slope,
-                r.estimate.mu,
-                r.estimate.p_opt,
-                r.estimate.p_star,
-                r.estimate.p_star_binary,
-                r.estimate.predicted_clusters,
-                r.mu_measured,
-                r.n_by_sample
-            );
-        }
-    }
+}
 
-    if env("FACTOR_PATHS", "1") == "0" {
-        return Ok(());
+/// Compresses `src` with method `m` at tolerance `tol` and prints its line; for the adaptive
+/// method also the global basis's split and the achieved rates against `roof` GFLOP/s.
+fn method_row(src: &Plane, m: &str, tol: f64, roof: f64) -> anyhow::Result<()> {
+    let method: Method = m.parse()?;
+    let s = CompressSettings {
+        method,
+        tolerance: tol,
+        ..Default::default()
+    };
+    let (_, r) = compress(src, &s, &|_| {})?;
+    let p = r.active_pixels as f64;
+    println!(
+        "{:<14} {:>4} {:>6} {:>8.2} {:>8.2} {:>8.2} {:>9.6} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2}{}",
+        m,
+        r.n_global,
+        r.blocks,
+        r.cost_per_pixel,
+        r.cost_global_term as f64 / p,
+        r.cost_pixel_term as f64 / p,
+        r.rel_error,
+        r.seconds.global_basis,
+        r.seconds.mu_estimate,
+        r.seconds.tiles,
+        r.seconds.rows,
+        r.seconds.projection,
+        r.seconds.blocks + r.seconds.clustering,
+        r.seconds.total,
+        if r.second_pass { "  (second pass)" } else { "" }
+    );
+    if method == Method::Adaptive {
+        adaptive_details(&r, roof);
     }
-    // Gram/eigen versus thin SVD per block shape (p × N), both in f64.
+    Ok(())
+}
+
+/// The adaptive method's global basis split, achieved rates and μ estimate.
+fn adaptive_details(r: &CompressReport, roof: f64) {
+    let b = &r.seconds.global_basis_split;
+    println!(
+        "  global basis: rows {:.2} s, Gram {:.2} s, Ritz {:.2} s, choosing N {:.2} s; sample {} rows",
+        b.rows, b.gram, b.eigen, b.choose, r.sample_rows
+    );
+    let f = &r.flops;
+    let rate = |flops: f64, secs: f64| flops / secs.max(1e-9) * 1e-9;
+    let (g, e, pr) = (
+        rate(f.global_basis.gram, b.gram),
+        rate(f.global_basis.eigen, b.eigen),
+        // Thread-summed seconds: the rate per thread, times the threads.
+        rate(f.projection, r.seconds.projection) * rayon::current_num_threads() as f64,
+    );
+    println!(
+        "  achieved f64 rate against the {roof:.1} GFLOP/s of one large faer matmul: \
+         Gram {:.0} GFLOP in {:.2} s = {g:.1} GFLOP/s ({:.0} %), Ritz {:.0} GFLOP = \
+         {e:.1} GFLOP/s ({:.0} %), projection {:.0} GFLOP = {pr:.1} GFLOP/s ({:.0} %, \
+         if every thread projected all the time)",
+        f.global_basis.gram * 1e-9,
+        b.gram,
+        100.0 * g / roof,
+        f.global_basis.eigen * 1e-9,
+        100.0 * e / roof,
+        f.projection * 1e-9,
+        100.0 * pr / roof,
+    );
+    println!(
+        "  estimate: slope {:?} μ {:?} p_opt {:?}, p* {:?} (r=4), p* {:?} and {:?} clusters (r=2); measured μ {:?}; N by sample {:?}",
+        r.estimate.slope,
+        r.estimate.mu,
+        r.estimate.p_opt,
+        r.estimate.p_star,
+        r.estimate.p_star_binary,
+        r.estimate.predicted_clusters,
+        r.mu_measured,
+        r.n_by_sample
+    );
+}
+
+/// Gram/eigen versus thin SVD per block shape (p × N), both in f64.
+fn factor_paths() -> anyhow::Result<()> {
     println!("\nfactor path per block shape (ms per block, max |σ_gram − σ_svd| / σ_max):");
     let n = 200;
     for p in [4usize, 16, 64, 200, 256, 1024, 4096] {

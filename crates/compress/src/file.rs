@@ -96,6 +96,146 @@ fn align(x: usize) -> usize {
     x.div_ceil(ALIGN) * ALIGN
 }
 
+/// The little-endian `u32` at byte `o` of `b`.
+fn u32_at(b: &[u8], o: usize) -> u32 {
+    u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+/// The little-endian `u64` at byte `o` of `b`.
+fn u64_at(b: &[u8], o: usize) -> u64 {
+    let mut a = [0u8; 8];
+    a.copy_from_slice(&b[o..o + 8]);
+    u64::from_le_bytes(a)
+}
+
+/// The little-endian `f64` at byte `o` of `b`.
+fn f64_at(b: &[u8], o: usize) -> f64 {
+    f64::from_bits(u64_at(b, o))
+}
+
+/// Little-endian `f32`s.
+fn read_f32s(d: &[u8]) -> Vec<f32> {
+    d.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+/// Little-endian `f32` triples.
+fn read_f32x3(d: &[u8]) -> Vec<[f32; 3]> {
+    read_f32s(d)
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
+}
+
+/// The file ends before `section`'s `needed` bytes.
+fn truncated(section: &'static str, needed: usize, len: usize) -> ModelError {
+    ModelError::Truncated {
+        section,
+        needed: needed as u64,
+        len: len as u64,
+    }
+}
+
+/// Checks the magic, version, size and checksum of the header; returns its size in bytes.
+fn check_header(b: &[u8]) -> Result<usize, ModelError> {
+    if b.len() < 8 {
+        return Err(truncated("header", FIXED, b.len()));
+    }
+    if b[0..8] != MAGIC {
+        return Err(ModelError::BadMagic);
+    }
+    if b.len() < FIXED {
+        return Err(truncated("header", FIXED, b.len()));
+    }
+    let version = u32_at(b, 8);
+    if version != VERSION {
+        return Err(ModelError::UnsupportedVersion {
+            found: version,
+            supported: VERSION,
+        });
+    }
+    let header_size = u32_at(b, 12) as usize;
+    let count = u32_at(b, 72) as usize;
+    if header_size != FIXED + ENTRY * count {
+        return Err(bad(format!(
+            "header size {header_size} does not match {count} sections"
+        )));
+    }
+    if b.len() < header_size {
+        return Err(truncated("header", header_size, b.len()));
+    }
+    let mut head = b[..header_size].to_vec();
+    head[76..80].fill(0);
+    if crc32fast::hash(&head) != u32_at(b, 76) {
+        return Err(ModelError::Checksum { section: "header" });
+    }
+    Ok(header_size)
+}
+
+/// The sections of the table, by slot of [`SECTIONS`], each checked against its element size,
+/// alignment, the file's length and its checksum.
+fn sections(b: &[u8], header_size: usize) -> Result<[Option<&[u8]>; 11], ModelError> {
+    let len = b.len() as u64;
+    let count = (header_size - FIXED) / ENTRY;
+    let mut found: [Option<&[u8]>; 11] = [None; 11];
+    for k in 0..count {
+        let o = FIXED + ENTRY * k;
+        let (id, elem) = (u32_at(b, o), u32_at(b, o + 4));
+        let (off, size, crc) = (u64_at(b, o + 8), u64_at(b, o + 16), u32_at(b, o + 24));
+        let Some(slot) = SECTIONS.iter().position(|s| s.0 == id) else {
+            return Err(bad(format!("unknown section id {id}")));
+        };
+        let (_, name, want_elem) = SECTIONS[slot];
+        if elem != want_elem || size % want_elem as u64 != 0 {
+            return Err(bad(format!(
+                "section {name}: {size} bytes of {elem}-byte elements"
+            )));
+        }
+        if off % ALIGN as u64 != 0 || (off as usize) < header_size {
+            return Err(bad(format!(
+                "section {name} at misaligned or overlapping offset {off}"
+            )));
+        }
+        let end = off
+            .checked_add(size)
+            .ok_or_else(|| bad(format!("section {name} size overflows")))?;
+        if end > len {
+            return Err(ModelError::Truncated {
+                section: name,
+                needed: end,
+                len,
+            });
+        }
+        let data = &b[off as usize..end as usize];
+        if crc32fast::hash(data) != crc {
+            return Err(ModelError::Checksum { section: name });
+        }
+        if found[slot].replace(data).is_some() {
+            return Err(bad(format!("section {name} appears twice")));
+        }
+    }
+    Ok(found)
+}
+
+/// One 64-byte block record: `x0 y0 w h p n` as u32, 8 zero bytes, four offsets as u64.
+fn block_record(r: &[u8]) -> Block {
+    let u = |k: usize| u32_at(r, 4 * k);
+    let q = |k: usize| u64_at(r, 32 + 8 * k);
+    Block {
+        x0: u(0),
+        y0: u(1),
+        w: u(2),
+        h: u(3),
+        p: u(4),
+        n: u(5),
+        pixel_offset: q(0),
+        u_offset: q(1),
+        w_offset: q(2),
+        sigma_offset: q(3),
+    }
+}
+
 impl Model {
     /// Checks that every length and offset agrees with the header (what the reader enforces).
     pub fn validate(&self) -> Result<(), ModelError> {
@@ -238,87 +378,8 @@ impl Model {
 
     /// Parses and validates a serialised model.
     pub fn from_bytes(b: &[u8]) -> Result<Model, ModelError> {
-        let len = b.len() as u64;
-        let trunc = |section, needed: usize| ModelError::Truncated {
-            section,
-            needed: needed as u64,
-            len,
-        };
-        if b.len() < 8 {
-            return Err(trunc("header", FIXED));
-        }
-        if b[0..8] != MAGIC {
-            return Err(ModelError::BadMagic);
-        }
-        if b.len() < FIXED {
-            return Err(trunc("header", FIXED));
-        }
-        let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
-        let u64_at = |o: usize| {
-            let mut a = [0u8; 8];
-            a.copy_from_slice(&b[o..o + 8]);
-            u64::from_le_bytes(a)
-        };
-        let f64_at = |o: usize| f64::from_bits(u64_at(o));
-        let version = u32_at(8);
-        if version != VERSION {
-            return Err(ModelError::UnsupportedVersion {
-                found: version,
-                supported: VERSION,
-            });
-        }
-        let header_size = u32_at(12) as usize;
-        let count = u32_at(72) as usize;
-        if header_size != FIXED + ENTRY * count {
-            return Err(bad(format!(
-                "header size {header_size} does not match {count} sections"
-            )));
-        }
-        if b.len() < header_size {
-            return Err(trunc("header", header_size));
-        }
-        let mut head = b[..header_size].to_vec();
-        head[76..80].fill(0);
-        if crc32fast::hash(&head) != u32_at(76) {
-            return Err(ModelError::Checksum { section: "header" });
-        }
-        let mut found: [Option<&[u8]>; 11] = [None; 11];
-        for k in 0..count {
-            let o = FIXED + ENTRY * k;
-            let (id, elem) = (u32_at(o), u32_at(o + 4));
-            let (off, size, crc) = (u64_at(o + 8), u64_at(o + 16), u32_at(o + 24));
-            let Some(slot) = SECTIONS.iter().position(|s| s.0 == id) else {
-                return Err(bad(format!("unknown section id {id}")));
-            };
-            let (_, name, want_elem) = SECTIONS[slot];
-            if elem != want_elem || size % want_elem as u64 != 0 {
-                return Err(bad(format!(
-                    "section {name}: {size} bytes of {elem}-byte elements"
-                )));
-            }
-            if off % ALIGN as u64 != 0 || (off as usize) < header_size {
-                return Err(bad(format!(
-                    "section {name} at misaligned or overlapping offset {off}"
-                )));
-            }
-            let end = off
-                .checked_add(size)
-                .ok_or_else(|| bad(format!("section {name} size overflows")))?;
-            if end > len {
-                return Err(ModelError::Truncated {
-                    section: name,
-                    needed: end,
-                    len,
-                });
-            }
-            let data = &b[off as usize..end as usize];
-            if crc32fast::hash(data) != crc {
-                return Err(ModelError::Checksum { section: name });
-            }
-            if found[slot].replace(data).is_some() {
-                return Err(bad(format!("section {name} appears twice")));
-            }
-        }
+        let header_size = check_header(b)?;
+        let found = sections(b, header_size)?;
         let get = |slot: usize| {
             found[slot].ok_or_else(|| bad(format!("section {} missing", SECTIONS[slot].1)))
         };
@@ -326,68 +387,32 @@ impl Model {
             String::from_utf8(get(slot)?.to_vec())
                 .map_err(|_| bad(format!("section {} is not UTF-8", SECTIONS[slot].1)))
         };
-        let f32s = |d: &[u8]| -> Vec<f32> {
-            d.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()
-        };
-        let f32x3 = |d: &[u8]| -> Vec<[f32; 3]> {
-            f32s(d)
-                .chunks_exact(3)
-                .map(|c| [c[0], c[1], c[2]])
-                .collect()
-        };
-        let blocks = get(3)?
-            .chunks_exact(BLOCK_RECORD)
-            .map(|r| {
-                let u = |k: usize| {
-                    u32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]])
-                };
-                let q = |k: usize| {
-                    let mut a = [0u8; 8];
-                    a.copy_from_slice(&r[32 + 8 * k..40 + 8 * k]);
-                    u64::from_le_bytes(a)
-                };
-                Block {
-                    x0: u(0),
-                    y0: u(1),
-                    w: u(2),
-                    h: u(3),
-                    p: u(4),
-                    n: u(5),
-                    pixel_offset: q(0),
-                    u_offset: q(1),
-                    w_offset: q(2),
-                    sigma_offset: q(3),
-                }
-            })
-            .collect();
         let model = Model {
-            width: u32_at(16),
-            height: u32_at(20),
-            cube: u32_at(24),
-            n_global: u32_at(28),
-            tolerance: f64_at(32),
+            width: u32_at(b, 16),
+            height: u32_at(b, 20),
+            cube: u32_at(b, 24),
+            n_global: u32_at(b, 28),
+            tolerance: f64_at(b, 32),
             error: ErrorStats {
-                norm_t: f64_at(40),
-                global_loss: f64_at(48),
-                block_loss: f64_at(56),
-                rel_error: f64_at(64),
+                norm_t: f64_at(b, 40),
+                global_loss: f64_at(b, 48),
+                block_loss: f64_at(b, 56),
+                rel_error: f64_at(b, 64),
             },
             method: text(0)?,
             meta_json: text(1)?,
-            basis: f32s(get(2)?),
-            blocks,
-            pixels: get(4)?
-                .chunks_exact(4)
-                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            basis: read_f32s(get(2)?),
+            blocks: get(3)?
+                .chunks_exact(BLOCK_RECORD)
+                .map(block_record)
                 .collect(),
-            u: f32s(get(5)?),
-            w: f32s(get(6)?),
-            sigma: f32s(get(7)?),
-            albedo: f32x3(get(8)?),
+            pixels: get(4)?.chunks_exact(4).map(|c| u32_at(c, 0)).collect(),
+            u: read_f32s(get(5)?),
+            w: read_f32s(get(6)?),
+            sigma: read_f32s(get(7)?),
+            albedo: read_f32x3(get(8)?),
             mask: get(9)?.to_vec(),
-            normal: f32x3(get(10)?),
+            normal: read_f32x3(get(10)?),
         };
         model.validate()?;
         Ok(model)

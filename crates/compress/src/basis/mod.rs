@@ -10,6 +10,7 @@
 //! energy every [`sample::HOLD`]-th sampled row is held out of the fit, and the global loss of
 //! the basis is estimated on those rows ([`holdout`]).
 
+mod batch;
 pub(crate) mod gram;
 mod holdout;
 mod operator;
@@ -21,14 +22,14 @@ use std::time::Instant;
 use faer::{Mat, MatRef};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use rayon::prelude::*;
 
-use crate::dense::{F32_FLOOR, gather_rows, scatter_rows, to_f32_rows};
-use crate::fetch::{fetch_rows, sum_squares};
+use crate::dense::{gather_rows, scatter_rows, to_f32_rows};
+use crate::fetch::fetch_rows;
 use crate::global_loss::BasisGram;
 use crate::report::{BasisFlops, BasisSeconds};
-use crate::runs::{gather_runs, index_runs};
+use crate::runs::index_runs;
 use crate::{CompressError, TransportSource};
+use batch::{column_maxima, split_batch};
 use gram::{LightGram, positions};
 use operator::GramF32;
 use ritz::{RitzBlock, Warm, count_for_energy, ritz};
@@ -430,85 +431,6 @@ impl BasisCache {
     }
 }
 
-/// The largest magnitude of each of the `l` lights over the rows (row-major).
-fn column_maxima(rows: &[f32], l: usize) -> Vec<f32> {
-    rows.par_chunks(l * 64)
-        .map(|chunk| {
-            let mut m = vec![0.0f32; l];
-            for row in chunk.chunks_exact(l) {
-                for (m, &x) in m.iter_mut().zip(row) {
-                    *m = m.max(x.abs());
-                }
-            }
-            m
-        })
-        .reduce(
-            || vec![0.0f32; l],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(b) {
-                    *x = x.max(y);
-                }
-                a
-            },
-        )
-}
-
-/// One parallel pass over a batch's rows (`l` lights each): each row on the `a` lights of
-/// `runs`, its squared norm over all lights, and with `scale` the fitted rows `fit_idx`
-/// (ascending) on those lights scaled, entries below [`F32_FLOOR`] zero. Returns `(rows on the lights, scaled fitted
-/// rows, squared norms)`.
-fn split_batch(
-    rows: &[f32],
-    l: usize,
-    runs: &[crate::runs::IndexRun],
-    a: usize,
-    fit_idx: &[usize],
-    scale: Option<f32>,
-) -> (Vec<f32>, Vec<f32>, Vec<f64>) {
-    let count = rows.len() / l.max(1);
-    let mut data = vec![0.0f32; count * a];
-    let mut fa = vec![
-        0.0f32;
-        if scale.is_some() {
-            fit_idx.len() * a
-        } else {
-            0
-        }
-    ];
-    let mut row_norm2 = vec![0.0f64; count];
-    if a == 0 {
-        return (data, fa, row_norm2);
-    }
-    let floor = F32_FLOOR as f32;
-    let scale = scale.unwrap_or(1.0);
-    let mut fa_rows = fa.chunks_mut(a);
-    let mut next_fit = fit_idx.iter().peekable();
-    let fa_of: Vec<Option<&mut [f32]>> = (0..count)
-        .map(|i| {
-            next_fit
-                .next_if(|&&f| f == i)
-                .is_some()
-                .then(|| fa_rows.next())
-                .flatten()
-        })
-        .collect();
-    data.par_chunks_mut(a)
-        .zip(rows.par_chunks(l))
-        .zip(fa_of.into_par_iter())
-        .zip(row_norm2.par_iter_mut())
-        .for_each(|(((d, row), f), n2)| {
-            gather_runs(row, runs, d);
-            *n2 = sum_squares(row);
-            if let Some(f) = f {
-                for (y, &x) in f.iter_mut().zip(d.iter()) {
-                    let v = x * scale;
-                    *y = if v.abs() < floor { 0.0 } else { v };
-                }
-            }
-        });
-    (data, fa, row_norm2)
-}
-
 /// Fits the global basis to the cached sample grown to `sample_rows` active pixels.
 /// `held_out`: rows may be held out to estimate the loss (the default energy).
 /// `progress(rows, of)` is told the sample rows fetched so far and those of the sample being
@@ -546,15 +468,15 @@ pub(crate) fn fit(
     let first = || Mat::from_fn(l, 1, |i, _| if i == 0 { 1.0 } else { 0.0 });
     // The basis, or (for the subspace iteration's, formed only if used) how many of the last
     // fit's Ritz vectors it takes.
-    let (v, fitted, cv) = if energy >= 1.0 - 1e-8 {
+    let (v, fitted, held_out) = if energy >= 1.0 - 1e-8 {
         (Some(exact_basis(cache, source, energy)?), None, false)
     } else if cache.rows.max_abs == 0.0 {
         (Some(first()), None, false)
     } else {
-        let cv = exclude(cache.sample.len());
-        let chosen = cache.fit_and_record(energy, cv)?;
+        let held_out = exclude(cache.sample.len());
+        let chosen = cache.fit_and_record(energy, held_out)?;
         // No N met the target: every vector of the last fit.
-        (None, Some(chosen.unwrap_or(usize::MAX)), cv)
+        (None, Some(chosen.unwrap_or(usize::MAX)), held_out)
     };
     let s = cache.sample.len();
     let norm2_all = cache.rows.norm2_fit + cache.rows.norm2_hold;
@@ -565,7 +487,7 @@ pub(crate) fn fit(
         norm2_est: norm2_all * p as f64 / s as f64,
         loss2_est: f64::NAN,
         n_by_sample: cache.history.clone(),
-        held_out: cv,
+        held_out,
         support: Vec::new(),
         v_support: Mat::zeros(0, 0),
     };
@@ -580,7 +502,7 @@ pub(crate) fn fit(
         basis.gram = BasisGram::of(basis.v.as_ref());
         (basis.support, basis.v_support) = GlobalBasis::support_of(basis.v.as_ref());
         let t0 = Instant::now();
-        basis.loss2_est = loss2_estimate(cache, &basis, cv, p);
+        basis.loss2_est = loss2_estimate(cache, &basis, held_out, p);
         cache.seconds.choose += t0.elapsed().as_secs_f64();
     }
     Ok(basis)
