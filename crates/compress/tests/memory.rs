@@ -44,12 +44,12 @@ fn settings(method: Method) -> CompressSettings {
 /// Child process: one compression of case `MEMORY_CASE` after a tiny warm-up (thread pool,
 /// product workspaces), printing the growth of the resident high-water mark beyond what the
 /// process and the source held (`/proc/self/clear_refs` with 5 resets the mark). A fresh
-/// process per case, so no case reuses memory another freed.
+/// process per case, so no case reuses memory another freed. Ignored: only [`peak_of`] runs it.
 #[test]
+#[ignore = "the child process of the memory tests, run by peak_of with MEMORY_CASE set"]
 fn child_peak() -> anyhow::Result<()> {
-    let Ok(case) = std::env::var("MEMORY_CASE") else {
-        return Ok(());
-    };
+    let case = std::env::var("MEMORY_CASE")
+        .map_err(|_| anyhow::anyhow!("child_peak runs only as peak_of's child (MEMORY_CASE)"))?;
     let (w, r, method) = CASES[case.parse::<usize>()?];
     let warm = common::structured(8, 8, 2, 40.0);
     compress(&warm, &CompressSettings::default(), &|_| {})?;
@@ -67,6 +67,7 @@ fn peak_of(case: usize) -> anyhow::Result<(usize, usize)> {
         .args([
             "--exact",
             "child_peak",
+            "--ignored",
             "--nocapture",
             "--test-threads",
             "1",

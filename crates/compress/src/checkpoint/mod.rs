@@ -36,8 +36,9 @@ mod store;
 pub(crate) use stages::{Attempt, TileResult};
 pub use store::CheckpointStats;
 
+use crate::file::write_atomic;
 use crate::{CompressSettings, TransportSource};
-use store::{Store, write_atomic};
+use store::Store;
 
 /// Version of the checkpoint files; a resume refuses other versions through the manifest.
 const FORMAT: u32 = 3;

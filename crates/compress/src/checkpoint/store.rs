@@ -1,12 +1,12 @@
 //! Where a checkpoint's results are read and written: sealed files, each written whole or not
 //! at all, and the counts of what was reused.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
 use crate::checkpoint::codec::{Dec, Enc, open_payload, seal};
+use crate::file::write_atomic;
 
 /// What a checkpoint saved and reused during a run.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -103,23 +103,4 @@ impl Store {
             }
         }
     }
-}
-
-/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`.
-pub(super) fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
