@@ -24,11 +24,52 @@ pub(crate) fn environment(args: &RenderArgs) -> anyhow::Result<render::Environme
     }
 }
 
+/// The output format, told by the extension of `-o`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Format {
+    Png,
+    Exr,
+}
+
+/// Checks the flags and the output path before anything is read: the format, the frame
+/// parameters, and that `-o` is none of the inputs and can be written.
+fn check_args(args: &RenderArgs) -> anyhow::Result<(Format, render::FrameParams)> {
+    let ext = args
+        .output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let format = match ext.as_deref() {
+        Some("exr") => Format::Exr,
+        Some("png") => Format::Png,
+        _ => bail!("-o {} must end in .png or .exr", args.output.display()),
+    };
+    let params = args.light.frame_params()?;
+    if format == Format::Exr
+        && (args.light.exposure != 0.0 || params.tonemap != render::Tonemap::default())
+    {
+        eprintln!(
+            "warning: --exposure and --tonemap shape PNG output only; {} holds the linear image",
+            args.output.display()
+        );
+    }
+    let env = Path::new(&args.light.env);
+    let mut inputs = vec![("model", args.model.as_path())];
+    if args.light.env != "sky" {
+        inputs.push(("environment", env));
+    }
+    if let Some(r) = &args.reference {
+        inputs.push(("reference", r.as_path()));
+    }
+    crate::output_check::check_output("-o", &args.output, &inputs)?;
+    Ok((format, params))
+}
+
 pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
+    let (format, params) = check_args(args)?;
     let model = compress::Model::read(&args.model)
         .with_context(|| format!("reading {}", args.model.display()))?;
     let env = environment(args)?;
-    let params = args.light.frame_params()?;
 
     let (linear, adapter, backend, frame_ms, cost_per_pixel) = if args.cpu {
         let t = Instant::now();
@@ -70,8 +111,18 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
             cost,
         )
     };
-    if linear.iter().flatten().any(|v| !v.is_finite()) {
-        bail!("the rendered image has non-finite pixels: the model or environment is damaged");
+    // The model and the environment were checked finite when read: a non-finite pixel is an
+    // f32 overflow of their product.
+    if let Some(i) = linear.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+        let w = model.width as usize;
+        bail!(
+            "pixel (row {}, column {}) of the rendered image is not finite: the light times \
+             the model overflows f32 (largest {:e}); the environment is too bright, scale it \
+             down",
+            i / w,
+            i % w,
+            f32::MAX
+        );
     }
 
     let rel_error = match &args.reference {
@@ -79,13 +130,8 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
         None => None,
     };
 
-    let ext = args
-        .output
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("exr") => render::save_exr(
+    match format {
+        Format::Exr => render::save_exr(
             &args.output,
             &render::Image {
                 width: model.width,
@@ -93,11 +139,10 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
                 rgb: linear.clone(),
             },
         )?,
-        Some("png") => {
+        Format::Png => {
             let rgba = render::tonemap_to_srgb8(&linear, params.exposure_ev, params.tonemap);
             render::save_png(&args.output, model.width, model.height, &rgba)?
         }
-        _ => bail!("output {} must end in .png or .exr", args.output.display()),
     }
 
     if args.json {
@@ -110,47 +155,90 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
             "cost_per_pixel": cost_per_pixel,
             "output": args.output.display().to_string(),
         });
-        if let Some(e) = rel_error {
-            s["rel_error"] = json!(e);
+        if let Some(r) = &rel_error {
+            s["rel_error"] = json!(r.plain);
+            s["image_error"] = json!(r.image);
+            s["probe_error"] = json!({
+                "worst": r.probes.worst,
+                "worst_probe": r.probe_names[r.probes.worst_probe],
+                "median": r.probes.median,
+                "worst_p95": r.probes.worst_p95,
+                "probes": r.probe_names.len(),
+            });
         }
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        crate::stdout::print(&serde_json::to_string_pretty(&s)?)?;
     } else {
         eprintln!(
             "{}×{} on {adapter} ({backend}): {frame_ms:.3} ms per frame, {cost_per_pixel:.1} multiply-adds per pixel",
             model.width, model.height
         );
-        if let Some(e) = rel_error {
-            eprintln!("relative error against the uncompressed T·L: {e:.5}");
+        if let Some(r) = &rel_error {
+            eprintln!(
+                "against the uncompressed a ⊙ (T·L): image error {:.4} (RMS of per-pixel relative \
+                 luminance error), 95th percentile {:.4}, plain relative error {:.5}",
+                r.image.rms, r.image.p95, r.plain
+            );
+            eprintln!(
+                "under the {} probe lights: worst {:.4} ({}), median {:.4}, worst 95th percentile {:.4}",
+                r.probe_names.len(),
+                r.probes.worst,
+                r.probe_names[r.probes.worst_probe],
+                r.probes.median,
+                r.probes.worst_p95
+            );
         }
         eprintln!("wrote {}", args.output.display());
     }
     Ok(())
 }
 
-/// Relative RMS error of the rendered surface pixels against `a ⊙ (T L)` computed in f64 from
-/// the uncompressed T of `bake --raw`.
+/// The rendered image against the uncompressed T of `bake --raw`.
+struct Reference {
+    /// Relative RMS error of the RGB surface pixels against `a ⊙ (T L)`.
+    plain: f64,
+    /// The image error (per-pixel relative luminance error with its floor) of this frame.
+    image: compress::accuracy::ImageError,
+    /// The model's image error under every probe light.
+    probes: compress::accuracy::ProbeErrors,
+    probe_names: Vec<String>,
+}
+
+/// Compares the rendered surface pixels with `a ⊙ (T L)` computed in f64 from the uncompressed
+/// T of `bake --raw`, and the model with T under the probe lights.
 fn reference_error(
     model: &compress::Model,
     env: &render::Environment,
     params: &render::FrameParams,
     t_path: &Path,
     linear: &[[f32; 3]],
-) -> anyhow::Result<f64> {
-    let (rows, cols, t) = crate::npy::read_f32_matrix(t_path)?;
+) -> anyhow::Result<Reference> {
     let pixels = model.width as usize * model.height as usize;
+    let (rows, cols, t) = crate::npy::read_f32_matrix(t_path, pixels * model.lights())
+        .with_context(|| format!("--reference {}", t_path.display()))?;
     ensure!(
         rows == pixels && cols == model.lights(),
         "{} is {rows} × {cols}, but the model needs {pixels} pixels × {} lights",
         t_path.display(),
         model.lights()
     );
+    if let Some(i) = t.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "--reference {}: T at pixel {}, light {} is {}: the uncompressed T must be finite",
+            t_path.display(),
+            i / cols,
+            i % cols,
+            t[i]
+        );
+    }
     let cube = bake::Cubemap::new(model.cube as usize);
     let light = env.project(&cube, params.rotation());
     let (mut num, mut den) = (0.0f64, 0.0f64);
+    let (mut lum_ref, mut lum) = (Vec::new(), Vec::new());
     for (x, row) in t.chunks_exact(cols).enumerate() {
         if model.mask[x] == 0 {
             continue;
         }
+        let mut rgb_ref = [0.0f64; 3];
         let mut b = [0.0f64; 3];
         for (tj, lj) in row.iter().zip(&light) {
             for c in 0..3 {
@@ -159,9 +247,27 @@ fn reference_error(
         }
         for c in 0..3 {
             let r = model.albedo[x][c] as f64 * b[c];
+            rgb_ref[c] = r;
             num += (linear[x][c] as f64 - r).powi(2);
             den += r * r;
         }
+        lum_ref.push(render::probes::luminance(rgb_ref));
+        lum.push(render::probes::luminance(linear[x].map(f64::from)));
     }
-    Ok((num / den.max(f64::MIN_POSITIVE)).sqrt())
+    let image = compress::accuracy::image_error(&lum_ref, &lum, compress::accuracy::FLOOR);
+    let set = crate::pipeline::default_probes(&cube)?;
+    let source = compress::DenseSource {
+        width: model.width as usize,
+        height: model.height as usize,
+        lights: cols,
+        t,
+        mask: model.mask.iter().map(|&m| m != 0).collect(),
+    };
+    let probes = compress::accuracy::probe_errors(model, &source, &set)?;
+    Ok(Reference {
+        plain: (num / den.max(f64::MIN_POSITIVE)).sqrt(),
+        image,
+        probes,
+        probe_names: set.names,
+    })
 }

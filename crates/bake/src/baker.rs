@@ -1,7 +1,7 @@
 //! The baker: BVH, camera, G-buffer and effect plan, made once; transport rows `T(x, ·)`
 //! traced on demand for any set of pixels, in parallel, counting rays and time per effect.
 //!
-//! # Transport (DESIGN §4)
+//! # Transport (docs/design.md §4)
 //!
 //! For a camera sample hitting `x` with shading normal `n`:
 //!
@@ -27,11 +27,11 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
+use cubemap::Cubemap;
 use glam::Vec3A;
 use rayon::prelude::*;
 
 use crate::camera::{AUTO_FOV_DEG, Camera, CameraSpec};
-use crate::cubemap::Cubemap;
 use crate::error::BakeError;
 use crate::gbuffer::{self, CameraSample, GBuffer, strata};
 use crate::material::{Shading, max_exponent};
@@ -45,7 +45,7 @@ use interreflection::pilot_indirect;
 
 const INV_PI: f32 = 1.0 / std::f32::consts::PI;
 
-/// What one effect cost, for `--json` (DESIGN §9).
+/// What one effect cost, for `--json` (docs/design.md §9).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct EffectReport {
     /// `"shadows"`, `"glossy"` or `"interreflection"`.
@@ -161,6 +161,9 @@ pub struct Baker {
     pilot_seconds: f64,
 }
 
+/// Largest cubemap resolution R accepted (6·R² lights, about 6.4·10⁹).
+pub const MAX_CUBE: usize = 1 << 15;
+
 /// Largest texel or camera sample count accepted.
 pub const MAX_SAMPLES: u32 = 256;
 
@@ -217,7 +220,7 @@ impl Baker {
         let needed = memory_estimate(settings, scene.triangle_count());
         let available = available_memory();
         let pixels = settings.width as u128 * settings.height as u128;
-        if needed > available || pixels > u32::MAX as u128 || settings.cube > 1 << 15 {
+        if needed > available || pixels > u32::MAX as u128 || settings.cube > MAX_CUBE {
             return Err(BakeError::TooLarge {
                 width: settings.width,
                 height: settings.height,
@@ -228,10 +231,10 @@ impl Baker {
         }
         let Some((lo, hi)) = scene.bounds() else {
             return Err(BakeError::NoTriangles {
-                detail: format!(
-                    "{} degenerate triangles skipped",
-                    scene.skipped_degenerate()
-                ),
+                detail: match scene.skipped_summary() {
+                    s if s.is_empty() => "none was added".to_string(),
+                    s => s,
+                },
             });
         };
         let spec = scene

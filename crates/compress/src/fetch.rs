@@ -12,13 +12,23 @@ pub(crate) fn fetch_rows(
     source: &dyn TransportSource,
     pixels: &[u32],
 ) -> Result<Vec<f32>, CompressError> {
-    let l = source.lights();
-    let mut out = vec![0.0f32; pixels.len() * l];
+    let mut out = vec![0.0f32; pixels.len() * source.lights()];
+    fetch_into(source, pixels, &mut out)?;
+    Ok(out)
+}
+
+/// [`fetch_rows`] into `out` (`pixels.len() × l`, row-major), which the caller reuses.
+pub(crate) fn fetch_into(
+    source: &dyn TransportSource,
+    pixels: &[u32],
+    out: &mut [f32],
+) -> Result<(), CompressError> {
     if pixels.is_empty() {
-        return Ok(out);
+        return Ok(());
     }
+    let l = source.lights();
     source
-        .rows(pixels, out.as_mut_slice())
+        .rows(pixels, out)
         .map_err(|e| CompressError::Source {
             pixel: pixels[0],
             source: e,
@@ -35,7 +45,7 @@ pub(crate) fn fetch_rows(
             value: out[pos],
         });
     }
-    Ok(out)
+    Ok(())
 }
 
 /// [`fetch_rows`], its time added to `counter` (thread-summed, as [`StageTimers`]).

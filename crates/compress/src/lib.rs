@@ -19,7 +19,9 @@
 //! S_i V_iᵀ` (`n_i × N`) and exactly `n_i` singular values (descending), so the renderer can
 //! truncate a block to its first `k ≤ n_i` vectors at run time.
 
+pub mod accuracy;
 pub mod analysis;
+pub mod atomic;
 mod basis;
 mod budget;
 pub mod checkpoint;
@@ -30,6 +32,7 @@ mod fetch;
 pub mod file;
 mod fixed;
 mod global_loss;
+mod image;
 mod leaf;
 mod memory;
 pub mod metric;
@@ -50,10 +53,12 @@ mod test_matrices;
 mod tile;
 mod tree;
 
+pub use atomic::AtomicWriteError;
 pub use basis::{LIGHT_GRAM_MAX, ROW_CACHE_MAX_BYTES};
 pub use checkpoint::{Checkpoint, CheckpointError, CheckpointStats, Fingerprint};
 pub use dense::FAER_TASKS;
 pub use file::ModelError;
+pub use image::{ROOT, compress_image};
 pub use memory::{memory_estimate, memory_estimate_for};
 pub use model::{Block, ErrorStats, Model};
 pub use pipeline::{compress, compress_with_checkpoint};

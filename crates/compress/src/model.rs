@@ -72,8 +72,14 @@ pub struct Model {
     pub error: ErrorStats,
     /// Opaque JSON written by the application: effect plan, bake settings, timings.
     pub meta_json: String,
-    /// Global light basis `V_g`, `l × N` row-major (`basis[j·N + k]`), orthonormal columns.
+    /// Global light basis `V_g`, `l × N` row-major (`basis[j·N + k]`), orthonormal columns;
+    /// empty when `lit` is the basis.
     pub basis: Vec<f32>,
+    /// When not empty, `V_g` is the selection of these `N` cube texels (increasing): `L_g` is
+    /// `L` at the lights some pixel sees (the `image-adaptive` method).
+    pub lit: Vec<u32>,
+    /// The image error measured when the model was built, when its method measures it.
+    pub accuracy: Option<ImageAccuracy>,
     /// Blocks (clusters).
     pub blocks: Vec<Block>,
     /// Pixel indices (`y · width + x`) of all blocks, concatenated.
@@ -115,4 +121,19 @@ impl Model {
     pub fn cost_per_pixel(&self) -> f64 {
         self.cost_total() as f64 / self.active_pixels().max(1) as f64
     }
+}
+
+/// The image error a model was built to, as stored in the model and reported by `bake`.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ImageAccuracy {
+    /// The largest RMS image error over the probes.
+    pub worst: f64,
+    /// The median RMS image error over the probes.
+    pub median: f64,
+    /// The probe with the largest error.
+    pub worst_probe: String,
+    /// Probes in the set.
+    pub probes: u32,
+    /// [`crate::accuracy::ProbeSet::fingerprint`] of the set.
+    pub fingerprint: u64,
 }

@@ -48,7 +48,7 @@ impl Pass<'_> {
     ) -> Result<PassResult, CompressError> {
         match self.settings.method {
             Method::Adaptive | Method::Blocks(_) => self.streamed_stage(ctx, report),
-            Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
+            Method::Global | Method::Cpca(_) | Method::CpcaAdaptive | Method::ImageAdaptive => {
                 self.clustered_stage(ctx, report)
             }
         }

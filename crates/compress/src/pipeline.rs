@@ -14,7 +14,9 @@ use crate::pass::Pass;
 use crate::report::{CompressReport, MuEstimate, StageTimers};
 use crate::row_cache::CachedRows;
 use crate::stability::{STABLE_SAMPLE_MAX, SampleVerdict, Stop, grown, n_is_stable, stop_of};
-use crate::{CompressError, CompressSettings, ErrorStats, Model, Progress, TransportSource};
+use crate::{
+    CompressError, CompressSettings, ErrorStats, Method, Model, Progress, TransportSource,
+};
 
 /// Compresses the transport matrix of `source` (docs/design.md §5).
 ///
@@ -57,6 +59,11 @@ pub fn compress_with_checkpoint(
     if checkpoint.is_some_and(|c| !c.matches(source, settings)) {
         return Err(CompressError::Settings(
             "the checkpoint was opened for other settings or another source".into(),
+        ));
+    }
+    if settings.method == Method::ImageAdaptive {
+        return Err(CompressError::Settings(
+            "image-adaptive compression needs probe lights: call compress_image".into(),
         ));
     }
     let t_start = Instant::now();
@@ -443,6 +450,8 @@ fn finalize(
         error,
         meta_json: String::new(),
         basis: basis.to_f32(),
+        lit: Vec::new(),
+        accuracy: None,
         blocks: a.blocks,
         pixels: a.pixels,
         u: a.u,

@@ -111,6 +111,8 @@ pub struct CompressReport {
     pub norm_t_estimate: f64,
     /// The sample's estimate of the global loss.
     pub global_loss_estimate: f64,
+    /// The image error under the probe lights (`image-adaptive` only).
+    pub image_error: Option<crate::model::ImageAccuracy>,
     /// Whether the streamed pass had to be repeated with the exact budget.
     pub second_pass: bool,
     /// Times the compression was repeated with a 2× larger sample because the global basis

@@ -59,7 +59,7 @@ fn section_table(b: &[u8]) -> Vec<(u32, u64, u64)> {
 fn sections_are_aligned() -> anyhow::Result<()> {
     let b = model()?.to_bytes();
     let table = section_table(&b);
-    assert_eq!(table.len(), 11);
+    assert_eq!(table.len(), 13);
     for (id, off, len) in table {
         assert_eq!(off % ALIGN as u64, 0, "section {id}");
         assert!(off + len <= b.len() as u64);

@@ -1,4 +1,4 @@
-//! GPU relighting of a compressed transport model (DESIGN §7), after Mahajan et al. 2007,
+//! GPU relighting of a compressed transport model (docs/design.md §7), after Mahajan et al. 2007,
 //! "A Theory of Locally Low Dimensional Light Transport".
 //!
 //! Per frame, three WGSL compute passes (`shaders/`) evaluate `B = a ⊙ U W V_gᵀ L`:
@@ -19,6 +19,7 @@ pub mod env;
 pub mod error;
 pub mod gpu;
 pub mod output;
+pub mod probes;
 pub mod relighter;
 pub mod shaders;
 pub mod tonemap;
@@ -67,6 +68,25 @@ impl Default for FrameParams {
 }
 
 impl FrameParams {
+    /// Refuses non-finite angles, exposure or accuracy, naming the parameter: the GPU and the
+    /// CPU twin both check with this, so they accept the same frames.
+    pub fn check(&self) -> Result<(), RenderError> {
+        for (name, v) in [
+            ("yaw", self.yaw_deg),
+            ("pitch", self.pitch_deg),
+            ("roll", self.roll_deg),
+            ("exposure", self.exposure_ev),
+            ("accuracy", self.accuracy.unwrap_or(0.0)),
+        ] {
+            if !v.is_finite() {
+                return Err(RenderError::BadParameter(format!(
+                    "{name} = {v} is not finite"
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// The environment's rotation, [`rotation`]`(yaw, pitch, roll)`.
     pub fn rotation(&self) -> glam::DMat3 {
         rotation(

@@ -1,10 +1,18 @@
 //! `relight analyze`: what accuracy costs in time (the sweep of tolerances × methods against the
-//! uncompressed product), and the paper's analysis figures (Mahajan et al. 2007, Figs. 4, 5, 7,
-//! 9) reproduced on the model's own scene. Every plot is a PNG with a CSV beside it, listed in
-//! `index.html`; `summary.json` holds the headline numbers.
+//! uncompressed product), and the paper's analysis figures (Mahajan et al. 2007, Figs. 4–7, 9)
+//! reproduced on the model's own scene or, for the theory of §2, on its model lobes. Every plot
+//! is a PNG with a CSV beside it, listed in `index.html`; `summary.json` holds the headline
+//! numbers.
 
+mod accuracy;
+mod compression;
+mod dimensionality;
+mod figure;
+mod flatland;
+mod patch_cost;
 mod plot;
-mod sweep;
+mod resolution;
+mod sphere;
 
 use std::path::{Path, PathBuf};
 
@@ -29,8 +37,8 @@ pub(crate) struct AnalyzeArgs {
     /// A smaller sweep (2 tolerances, 4 methods, one environment, 2 resolutions) for tests.
     #[arg(long)]
     pub(crate) quick: bool,
-    /// Environment maps to average the image error over (default: up to three from
-    /// /work/shared/data/envmaps, or the built-in sky when none is found).
+    /// Environment maps to average the image error over (default: up to three of the maps
+    /// `crate::envmaps` finds, or the built-in sky when none is found).
     #[arg(long, value_delimiter = ',')]
     pub(crate) envs: Vec<PathBuf>,
     /// Image sides of the cost-versus-resolution study (Fig. 9c), comma-separated, e.g.
@@ -119,18 +127,20 @@ pub(crate) fn trace(
 }
 
 fn default_envs(quick: bool) -> Vec<PathBuf> {
-    let dir = Path::new("/work/shared/data/envmaps");
-    let names = [
+    let preferred = [
         "potsdamer_platz_1k.hdr",
         "studio_small_03_1k.hdr",
         "spiaggia_di_mondello_1k.hdr",
     ];
-    names
-        .iter()
-        .map(|n| dir.join(n))
-        .filter(|p| p.is_file())
-        .take(if quick { 1 } else { 3 })
-        .collect()
+    let mut maps = crate::envmaps::or_sky();
+    maps.sort_by_key(|p| {
+        preferred
+            .iter()
+            .position(|n| p.ends_with(n))
+            .unwrap_or(preferred.len())
+    });
+    maps.truncate(if quick { 1 } else { 3 });
+    maps
 }
 
 /// One lighting condition the image error is averaged over.
@@ -164,24 +174,27 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             settings.cube
         );
     }
-    let study = sweep::study_resolutions(&args.resolutions, args.quick);
-    if let Some(&r) = study
-        .iter()
-        .find(|&&r| r < sweep::MIN_STUDY_SIDE || (!args.force && r > sweep::MAX_STUDY_SIDE))
-    {
+    let study = resolution::study_resolutions(&args.resolutions, args.quick);
+    if let Some(&r) = study.iter().find(|&&r| {
+        r < resolution::MIN_STUDY_SIDE || (!args.force && r > resolution::MAX_STUDY_SIDE)
+    }) {
         bail!(
             "--resolutions {r}: the cost-versus-resolution study re-bakes each side, which is \
              meant for sides from {} to {} (pass --force for larger ones)",
-            sweep::MIN_STUDY_SIDE,
-            sweep::MAX_STUDY_SIDE
+            resolution::MIN_STUDY_SIDE,
+            resolution::MAX_STUDY_SIDE
         );
     }
-    let study_cube = sweep::study_cube(args.scaling_cube, settings.cube);
+    let study_cube = resolution::study_cube(args.scaling_cube, settings.cube);
     if study_cube == 0 || (!args.force && study_cube > MAX_CUBE) {
         bail!("--scaling-cube {study_cube}: expected 1 to {MAX_CUBE} (--force for more)");
     }
-    std::fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
+    if args.output.exists() && !args.output.is_dir() {
+        bail!(
+            "output {} exists and is not a folder",
+            args.output.display()
+        );
+    }
     let say = |m: String| {
         if !args.quiet {
             eprintln!("[{:6.1} s] {m}", t0.elapsed().as_secs_f64());
@@ -255,6 +268,9 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
         }
     }
 
+    // Created once every input has loaded, so that a bad one leaves no empty folder.
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
     let out = &args.output;
     let mut summary = json!({
         "scene": scene_name,
@@ -266,9 +282,9 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     let mut figures: Vec<(String, String)> = Vec::new();
 
     say("accuracy versus time sweep".into());
-    sweep::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
+    accuracy::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
     say("cost versus patch size".into());
-    sweep::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
+    patch_cost::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
     say(format!(
         "cost versus resolution at {} (R = {study_cube})",
         study
@@ -277,16 +293,18 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     ));
-    sweep::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
+    resolution::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
     say("dimensionality versus patch area".into());
-    sweep::dimensionality(&sc, out, &mut summary, &mut figures)?;
+    dimensionality::dimensionality(&sc, out, &mut summary, &mut figures)?;
     say("flatland".into());
-    sweep::flatland(out, &mut summary, &mut figures)?;
+    flatland::flatland(out, &mut summary, &mut figures)?;
+    say("sphere".into());
+    sphere::sphere(out, &mut summary, &mut figures)?;
 
     summary["seconds"] = json!(t0.elapsed().as_secs_f64());
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
+    compress::atomic::write_bytes(
+        &out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     write_index(out, scene_name, &sc, &figures)?;
     say(format!("wrote {}", out.join("index.html").display()));
@@ -327,6 +345,6 @@ fn write_index(
         ));
     }
     h.push_str("</body></html>\n");
-    std::fs::write(out.join("index.html"), h)?;
+    compress::atomic::write_bytes(&out.join("index.html"), h.as_bytes())?;
     Ok(())
 }

@@ -36,7 +36,6 @@ mod store;
 pub(crate) use stages::{Attempt, TileResult};
 pub use store::CheckpointStats;
 
-use crate::file::write_atomic;
 use crate::{CompressSettings, TransportSource};
 use store::Store;
 
@@ -197,7 +196,8 @@ impl Checkpoint {
         if !resumed {
             let json = serde_json::json!({ "entries": fp.entries });
             let text = serde_json::to_string_pretty(&json).unwrap_or_default();
-            write_atomic(&manifest, text.as_bytes()).map_err(io_err(&manifest))?;
+            crate::atomic::write_bytes(&manifest, text.as_bytes())
+                .map_err(|e| io_err(&manifest)(e.into()))?;
         }
         Ok(Checkpoint {
             dir: dir.to_path_buf(),
@@ -270,7 +270,7 @@ fn source_key(source: &dyn TransportSource) -> String {
     )
 }
 
-/// Whether `dir` holds nothing but temporary files of [`write_atomic`] (a run killed before
+/// Whether `dir` holds nothing but temporary files of [`crate::atomic::write_with`] (a run killed before
 /// its manifest was renamed into place).
 fn is_empty_dir(dir: &Path) -> bool {
     std::fs::read_dir(dir).is_ok_and(|d| {

@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
 use crate::checkpoint::codec::{Dec, Enc, open_payload, seal};
-use crate::file::write_atomic;
 
 /// What a checkpoint saved and reused during a run.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -92,7 +91,7 @@ impl Store {
         let result = path
             .parent()
             .map_or(Ok(()), std::fs::create_dir_all)
-            .and_then(|()| write_atomic(path, &bytes));
+            .and_then(|()| Ok(crate::atomic::write_bytes(path, &bytes)?));
         let mut s = self.lock();
         match result {
             Ok(()) => s.written += 1,
