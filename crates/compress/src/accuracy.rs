@@ -9,6 +9,8 @@
 //! pixels; the tolerance bounds it under every probe. The albedo multiplies `b` and `b̃` alike,
 //! so it cancels from every pixel's relative error and is left out.
 
+pub use crate::model::ImageAccuracy;
+
 /// `φ`: pixels darker than this fraction of the image's mean are weighted as if they had this
 /// brightness, so that the error of a near-black pixel stays finite.
 pub const FLOOR: f64 = 0.1;
@@ -224,21 +226,6 @@ impl ProbeErrors {
     }
 }
 
-/// The image error a model was built to, as stored in the model and reported by `bake`.
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
-pub struct ImageAccuracy {
-    /// The largest RMS image error over the probes.
-    pub worst: f64,
-    /// The median RMS image error over the probes.
-    pub median: f64,
-    /// The probe with the largest error.
-    pub worst_probe: String,
-    /// Probes in the set.
-    pub probes: u32,
-    /// [`ProbeSet::fingerprint`] of the set.
-    pub fingerprint: u64,
-}
-
 impl ImageAccuracy {
     /// From each probe's summed squared relative error over `pixels` surface pixels.
     pub fn from_sums(sums: &[f64], pixels: usize, probes: &ProbeSet) -> Self {
@@ -322,7 +309,7 @@ pub fn probe_errors(
     let mut rows = vec![0.0f32; CHECK_BATCH * l];
     for chunk in active.chunks(CHECK_BATCH) {
         let rows = &mut rows[..chunk.len() * l];
-        crate::image::fetch(t, chunk, rows)?;
+        crate::fetch::fetch_into(t, chunk, rows)?;
         for row in rows.chunks_exact(l) {
             for (k, r) in reference.iter_mut().enumerate() {
                 r.push(dot(row, probes.probe(k)));

@@ -1,4 +1,4 @@
-//! Analysis data for `relight analyze` (DESIGN §5.6): dimensionality versus patch area
+//! Analysis data for `relight analyze` (docs/design.md §5.6): dimensionality versus patch area
 //! (paper Figs. 5, 7), cost versus block size and cluster count (Fig. 9a, b), and the flatland
 //! model of §2.1 (Toeplitz eigenvalues versus the truncated DFT of eq. 8, Fig. 4), and in
 //! [`sphere`] its 3D step of §2.2 (cap eigenvalues versus Legendre coefficients, Fig. 6).
@@ -12,9 +12,10 @@ use std::f64::consts::PI;
 use faer::Mat;
 use serde::Serialize;
 
-use crate::linalg::{descending_eigenvalues, matmul};
-use crate::params::loglog_slope;
-use crate::rows::{Rect, active_in, fetch_rows};
+use crate::dense::{descending_eigenvalues, matmul};
+use crate::fetch::fetch_rows;
+use crate::mu::loglog_slope;
+use crate::tile::{Rect, active_in};
 use crate::{CompressError, CompressSettings, Method, TransportSource, compress};
 
 /// One point of a dimensionality curve.

@@ -1,7 +1,7 @@
-//! The compressed model that `render` evaluates (DESIGN §6): a global light basis and a set of
-//! blocks (clusters of pixels), each with a local basis `U_i` and `W_i = S_i V_iᵀ`.
+//! The compressed model that `render` evaluates (docs/design.md §6): a global light basis and a
+//! set of blocks (clusters of pixels), each with a local basis `U_i` and `W_i = S_i V_iᵀ`.
 //!
-//! Rendering (DESIGN §7): `L_g = V_gᵀ L` (N × 3), `c_i = W_i L_g` (n_i × 3),
+//! Rendering (docs/design.md §7): `L_g = V_gᵀ L` (N × 3), `c_i = W_i L_g` (n_i × 3),
 //! `B_x = a_x ⊙ (U_i c_i)_x` for the pixels x of block i. Pixels with `mask == 0` see the
 //! environment directly along `normal` (which then holds the view direction) and belong to no
 //! block.
@@ -79,7 +79,7 @@ pub struct Model {
     /// `L` at the lights some pixel sees (the `image-adaptive` method).
     pub lit: Vec<u32>,
     /// The image error measured when the model was built, when its method measures it.
-    pub accuracy: Option<crate::accuracy::ImageAccuracy>,
+    pub accuracy: Option<ImageAccuracy>,
     /// Blocks (clusters).
     pub blocks: Vec<Block>,
     /// Pixel indices (`y · width + x`) of all blocks, concatenated.
@@ -121,4 +121,19 @@ impl Model {
     pub fn cost_per_pixel(&self) -> f64 {
         self.cost_total() as f64 / self.active_pixels().max(1) as f64
     }
+}
+
+/// The image error a model was built to, as stored in the model and reported by `bake`.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ImageAccuracy {
+    /// The largest RMS image error over the probes.
+    pub worst: f64,
+    /// The median RMS image error over the probes.
+    pub median: f64,
+    /// The probe with the largest error.
+    pub worst_probe: String,
+    /// Probes in the set.
+    pub probes: u32,
+    /// [`crate::accuracy::ProbeSet::fingerprint`] of the set.
+    pub fingerprint: u64,
 }

@@ -44,12 +44,12 @@ fn settings(method: Method) -> CompressSettings {
 /// Child process: one compression of case `MEMORY_CASE` after a tiny warm-up (thread pool,
 /// product workspaces), printing the growth of the resident high-water mark beyond what the
 /// process and the source held (`/proc/self/clear_refs` with 5 resets the mark). A fresh
-/// process per case, so no case reuses memory another freed.
+/// process per case, so no case reuses memory another freed. Ignored: only [`peak_of`] runs it.
 #[test]
+#[ignore = "the child process of the memory tests, run by peak_of with MEMORY_CASE set"]
 fn child_peak() -> anyhow::Result<()> {
-    let Ok(case) = std::env::var("MEMORY_CASE") else {
-        return Ok(());
-    };
+    let case = std::env::var("MEMORY_CASE")
+        .map_err(|_| anyhow::anyhow!("child_peak runs only as peak_of's child (MEMORY_CASE)"))?;
     let (w, r, method) = CASES[case.parse::<usize>()?];
     let warm = common::structured(8, 8, 2, 40.0);
     compress(&warm, &CompressSettings::default(), &|_| {})?;
@@ -67,6 +67,7 @@ fn peak_of(case: usize) -> anyhow::Result<(usize, usize)> {
         .args([
             "--exact",
             "child_peak",
+            "--ignored",
             "--nocapture",
             "--test-threads",
             "1",
@@ -102,11 +103,9 @@ fn estimate_bounds_the_peak_and_is_within_2_5x_for_the_real_n() -> anyhow::Resul
         assert!(est as usize >= peak, "estimate {est} below the peak {peak}");
         assert!(est >= est_n);
         // ... and with the N the compression found, the model is within 2.5× of it, plus
-        // 2 MiB. (The resident peak moves between runs with the threads' allocation timing:
-        // 1.01–1.51× in one run, 1.16–2.02× in another, the most on fixed blocks, which the
-        // model charges the quadtree's copies. The smallest case's peak is only 3 MB, and
-        // the release profile, which keeps fewer temporaries, put it at 2.42–2.56× of the
-        // estimate against 2.18–2.33× in the dev profile: the slack covers that.)
+        // 2 MiB: the resident peak moves with the threads' allocation timing and the build
+        // profile's temporaries, most on fixed blocks (charged the quadtree's copies) and on
+        // the smallest case, whose peak is only a few MB.
         assert!(
             est_n as usize >= peak && est_n as f64 <= 2.5 * peak as f64 + 2.0 * 1048576.0,
             "estimate {est_n} for N = {n} vs the peak {peak}"

@@ -28,7 +28,7 @@ pub(super) fn sample(
     let pixels: Vec<u32> = active.iter().step_by(stride).copied().collect();
     let l = source.lights();
     let mut rows = vec![0.0f32; pixels.len() * l];
-    super::fetch(source, &pixels, &mut rows)?;
+    crate::fetch::fetch_into(source, &pixels, &mut rows)?;
     let k = probes.len();
     let mut sums = vec![0.0f64; k];
     let mut seen = vec![false; l];

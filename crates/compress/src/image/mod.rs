@@ -22,6 +22,7 @@ use faer::Mat;
 use rayon::prelude::*;
 
 use crate::accuracy::{ImageAccuracy, ProbeSet};
+use crate::fetch::fetch_into;
 use crate::model::{Block, ErrorStats, Model};
 use crate::{CompressError, CompressReport, CompressSettings, Progress, TransportSource};
 use node::{Tile, TileInput};
@@ -120,29 +121,6 @@ fn validate(
     Ok(())
 }
 
-/// Rows of `pixels` from the source, checked finite.
-pub(crate) fn fetch(
-    source: &dyn TransportSource,
-    pixels: &[u32],
-    out: &mut [f32],
-) -> Result<(), CompressError> {
-    source
-        .rows(pixels, out)
-        .map_err(|e| CompressError::Source {
-            pixel: pixels.first().copied().unwrap_or(0),
-            source: e,
-        })?;
-    let l = source.lights();
-    if let Some(i) = out.iter().position(|v| !v.is_finite()) {
-        return Err(CompressError::NonFinite {
-            pixel: pixels[i / l],
-            light: i % l,
-            value: out[i],
-        });
-    }
-    Ok(())
-}
-
 /// Budget groups of `side × side` pixels (clipped at the image edge), in scanline order.
 fn group_rects(width: usize, height: usize, side: usize) -> Vec<[u32; 4]> {
     let mut out = Vec::new();
@@ -216,7 +194,7 @@ fn compress_group(
         });
     }
     let mut rows = vec![0.0f32; all.len() * l];
-    fetch(source, &all, &mut rows)?;
+    fetch_into(source, &all, &mut rows)?;
     let mut offsets = Vec::with_capacity(tiles_px.len());
     let mut at = 0;
     for (_, px) in &tiles_px {

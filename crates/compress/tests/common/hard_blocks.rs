@@ -1,6 +1,5 @@
-// Hard small blocks for the factorisation routes, shared by the integration test
-// `factor_paths_agree_on_hard_blocks` and the unit test of the Gram route on rows
-// (`linalg::tests::factor_rows_matches_the_gram_route`, which `include!`s this file): integer
+// Hard small blocks for the factorisation routes, used by the integration test
+// `factor_paths_agree_on_hard_blocks` (through `common`, which `include!`s this file): integer
 // patterns, rows spanning 10¹⁰, a diagonal, rank one, a single row, a tall block and an
 // all-zero one.
 
