@@ -109,7 +109,12 @@ mod tests {
                 written: Vec::new(),
             };
             let e = encode_png(&mut disk, w, h, &rgba).unwrap_err();
-            assert_eq!(e.raw_os_error(), Some(28), "room {room}: {e}");
+            // The encoder returns the writer's error itself, or (when it fails while writing
+            // the header) wrapped in its own, whose message keeps the OS error.
+            assert!(
+                e.raw_os_error() == Some(28) || e.to_string().contains("os error 28"),
+                "room {room}: {e}"
+            );
         }
     }
 
