@@ -47,8 +47,12 @@ pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
             .map_err(|e: bake::BakeError| anyhow!("--shadows {}: {e}", args.shadows))?,
         glossy: (args.glossy.parse())
             .map_err(|e: bake::BakeError| anyhow!("--glossy {}: {e}", args.glossy))?,
-        bounces: (args.bounces.parse())
-            .map_err(|e: bake::BakeError| anyhow!("--bounces {}: {e}", args.bounces))?,
+        bounces: follow_tolerance(
+            (args.bounces.parse())
+                .map_err(|e: bake::BakeError| anyhow!("--bounces {}: {e}", args.bounces))?,
+            &args.method,
+            args.tolerance,
+        ),
         camera: bake::CameraOverride {
             eye: v(args.eye),
             target: v(args.target),
@@ -56,6 +60,21 @@ pub(crate) fn settings(args: &BakeArgs) -> anyhow::Result<bake::BakeSettings> {
             fov_deg: args.fov,
         },
     })
+}
+
+/// `--bounces auto` for an image tolerance: interreflection is baked when the pilot puts it
+/// above a third of ε, the share of the image it may then leave out.
+pub(crate) fn follow_tolerance(
+    bounces: bake::Bounces,
+    method: &str,
+    tolerance: f64,
+) -> bake::Bounces {
+    let image = method.parse::<compress::Method>().ok() == Some(compress::Method::ImageAdaptive);
+    if bounces == bake::Bounces::Auto && image && tolerance > 0.0 && tolerance < 1.0 {
+        bake::Bounces::AutoAbove(((tolerance / 3.0) * 1000.0).round().max(1.0) as u32)
+    } else {
+        bounces
+    }
 }
 
 /// The compression settings the flags ask for, checked as `compress` checks them, so that a

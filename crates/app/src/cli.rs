@@ -165,6 +165,10 @@ pub(crate) struct RenderArgs {
     /// this frame and under the probe lights.
     #[arg(long)]
     pub(crate) reference: Option<PathBuf>,
+    /// With --reference: also write the uncompressed image a ⊙ (T·L) here (.png), tone-mapped
+    /// like the output, for side-by-side comparison.
+    #[arg(long, requires = "reference")]
+    pub(crate) reference_out: Option<PathBuf>,
     /// Seed of the probe set's suns for --reference (another seed than the bake's checks
     /// lights the bake never saw).
     #[arg(long, default_value_t = render::probes::DEFAULT_SEED)]

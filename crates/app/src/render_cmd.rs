@@ -62,6 +62,18 @@ fn check_args(args: &RenderArgs) -> anyhow::Result<(Format, render::FrameParams)
         inputs.push(("reference", r.as_path()));
     }
     crate::output_check::check_output("-o", &args.output, &inputs)?;
+    if let Some(out) = &args.reference_out {
+        ensure!(
+            out.extension()
+                .and_then(|e| e.to_str())
+                .map(str::to_ascii_lowercase)
+                == Some("png".into()),
+            "--reference-out {} must end in .png",
+            out.display()
+        );
+        inputs.push(("-o", args.output.as_path()));
+        crate::output_check::check_output("--reference-out", out, &inputs)?;
+    }
     Ok((format, params))
 }
 
@@ -136,6 +148,11 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
         )?),
         None => None,
     };
+    if let (Some(r), Some(out)) = (&rel_error, &args.reference_out) {
+        let rgba = render::tonemap_to_srgb8(&r.reference_rgb, params.exposure_ev, params.tonemap);
+        render::save_png(out, model.width, model.height, &rgba)
+            .with_context(|| format!("--reference-out {}", out.display()))?;
+    }
 
     match format {
         Format::Exr => render::save_exr(
@@ -172,6 +189,10 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
                 "worst_p95": r.probes.worst_p95,
                 "probes": r.probe_names.len(),
             });
+            s["seam_ratio"] = json!({
+                "grid16": { "rendered": r.seams[0][0], "reference": r.seams[0][1] },
+                "grid64": { "rendered": r.seams[1][0], "reference": r.seams[1][1] },
+            });
         }
         crate::stdout::print(&serde_json::to_string_pretty(&s)?)?;
     } else {
@@ -193,6 +214,11 @@ pub(crate) fn run(args: &RenderArgs) -> anyhow::Result<()> {
                 r.probes.median,
                 r.probes.worst_p95
             );
+            eprintln!(
+                "block-grid steps over other steps (1 = no seams): {:.3} on the 16-px grid \
+                 (uncompressed {:.3}), {:.3} on the 64-px grid (uncompressed {:.3})",
+                r.seams[0][0], r.seams[0][1], r.seams[1][0], r.seams[1][1]
+            );
         }
         eprintln!("wrote {}", args.output.display());
     }
@@ -208,6 +234,10 @@ struct Reference {
     /// The model's image error under every probe light.
     probes: compress::accuracy::ProbeErrors,
     probe_names: Vec<String>,
+    /// `[rendered, reference]` seam ratios at the 16-px and 64-px grids.
+    seams: [[f64; 2]; 2],
+    /// The reference image (surface pixels; the rendered background elsewhere).
+    reference_rgb: Vec<[f32; 3]>,
 }
 
 /// Compares the rendered surface pixels with `a ⊙ (T L)` computed in f64 from the uncompressed
@@ -242,6 +272,8 @@ fn reference_error(
     let light = env.project(&cube, params.rotation());
     let (mut num, mut den) = (0.0f64, 0.0f64);
     let (mut lum_ref, mut lum) = (Vec::new(), Vec::new());
+    let mut reference_rgb = linear.to_vec();
+    let (mut full_ref, mut full) = (vec![0.0; pixels], vec![0.0; pixels]);
     for (x, row) in t.chunks_exact(cols).enumerate() {
         if model.mask[x] == 0 {
             continue;
@@ -259,9 +291,20 @@ fn reference_error(
             num += (linear[x][c] as f64 - r).powi(2);
             den += r * r;
         }
-        lum_ref.push(render::probes::luminance(rgb_ref));
-        lum.push(render::probes::luminance(linear[x].map(f64::from)));
+        reference_rgb[x] = rgb_ref.map(|v| v as f32);
+        full_ref[x] = render::probes::luminance(rgb_ref);
+        full[x] = render::probes::luminance(linear[x].map(f64::from));
+        lum_ref.push(full_ref[x]);
+        lum.push(full[x]);
     }
+    let (w, h) = (model.width as usize, model.height as usize);
+    let dark = 0.01 * lum_ref.iter().sum::<f64>() / lum_ref.len().max(1) as f64;
+    let seams = [SEAM_PERIOD, GROUP_PERIOD].map(|period| {
+        [
+            compress::accuracy::seam_ratio(&full, &model.mask, w, h, period, dark),
+            compress::accuracy::seam_ratio(&full_ref, &model.mask, w, h, period, dark),
+        ]
+    });
     let image = compress::accuracy::image_error(&lum_ref, &lum, compress::accuracy::FLOOR);
     let set = render::probes::probe_set(&cube, render::probes::ProbeKinds::ALL, probe_seed)?;
     let source = compress::DenseSource {
@@ -277,5 +320,12 @@ fn reference_error(
         image,
         probes,
         probe_names: set.names,
+        seams,
+        reference_rgb,
     })
 }
+
+/// The quadtree roots' grid and the budget groups' grid of `image-adaptive` models, where a
+/// block seam would show (`seam_ratio`).
+const SEAM_PERIOD: usize = compress::ROOT;
+const GROUP_PERIOD: usize = 64;

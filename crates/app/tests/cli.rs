@@ -101,6 +101,15 @@ fn bake_info_render_round_trip() {
     // The default scene has a blocker over a ground plane and a glossy sphere.
     assert_eq!(bake["effects"]["shadows"]["on"], true);
     assert_eq!(bake["effects"]["glossy"]["on"], true);
+    // Its interreflection (about 14 % of the direct light) is above a third of ε = 0.05.
+    let inter = &bake["effects"]["interreflection"];
+    assert_eq!(inter["on"], true, "{inter}");
+    assert!(
+        inter["reason"]
+            .as_str()
+            .unwrap()
+            .contains("a third of the image tolerance")
+    );
 
     let info = ok_json(&["info", m, "--json"]);
     assert_eq!(info["N"], bake["N"]);

@@ -37,7 +37,7 @@ use crate::gbuffer::{self, CameraSample, GBuffer, strata};
 use crate::material::{Shading, max_exponent};
 use crate::plan::{self, CONVEXITY_BUDGET, EffectPlan, Evidence};
 use crate::scene::Scene;
-use crate::settings::{BakeSettings, Bounces, Toggle};
+use crate::settings::{BakeSettings, Toggle};
 use crate::trace::Bvh;
 
 mod interreflection;
@@ -258,8 +258,8 @@ impl Baker {
         let per_pixel = settings.camera_samples as usize;
 
         let visible: Vec<&CameraSample> = samples.iter().flatten().collect();
-        let convexity = (settings.shadows == Toggle::Auto || settings.bounces == Bounces::Auto)
-            .then(|| {
+        let convexity =
+            (settings.shadows == Toggle::Auto || settings.bounces.is_auto()).then(|| {
                 let mut tris: Vec<u32> = visible.iter().map(|s| s.surface.tri).collect();
                 tris.sort_unstable();
                 tris.dedup();
@@ -288,7 +288,7 @@ impl Baker {
         };
         let t0 = Instant::now();
         let mut pilot_rays = 0;
-        if settings.bounces == Bounces::Auto && !convex {
+        if settings.bounces.is_auto() && !convex {
             let (ratio, rays) = pilot_indirect(scene, &bvh, &visible, s_max);
             evidence.indirect_ratio = Some(ratio);
             pilot_rays = rays;

@@ -227,40 +227,46 @@ pub fn decide(shadows: Toggle, glossy: Toggle, bounces: Bounces, ev: &Evidence) 
     let (interreflection, n) = match bounces {
         Bounces::Fixed(0) => (forced(false, "--bounces 0"), 0),
         Bounces::Fixed(n) => (forced(true, format!("--bounces {n}")), n),
-        Bounces::Auto => match (convex_reason(&ev.convexity), ev.indirect_ratio) {
-            (Some(r), _) => (
-                auto(
-                    false,
-                    format!("{r}, so no visible point sees other geometry"),
-                ),
-                0,
-            ),
-            (None, Some(q)) if q > INTERREFLECTION_THRESHOLD => (
-                auto(
-                    true,
-                    format!(
-                        "pilot estimate: indirect ≈ {:.0}% of direct light at visible points \
-                         (> {:.0}%)",
-                        100.0 * q,
-                        100.0 * INTERREFLECTION_THRESHOLD
+        Bounces::Auto | Bounces::AutoAbove(_) => {
+            let (threshold, why) = match bounces {
+                Bounces::AutoAbove(m) => (m as f64 / 1000.0, ", a third of the image tolerance"),
+                _ => (INTERREFLECTION_THRESHOLD, ""),
+            };
+            match (convex_reason(&ev.convexity), ev.indirect_ratio) {
+                (Some(r), _) => (
+                    auto(
+                        false,
+                        format!("{r}, so no visible point sees other geometry"),
                     ),
+                    0,
                 ),
-                1,
-            ),
-            (None, Some(q)) => (
-                auto(
-                    false,
-                    format!(
-                        "pilot estimate: indirect ≈ {:.1}% of direct light at visible points \
-                         (≤ {:.0}%)",
-                        100.0 * q,
-                        100.0 * INTERREFLECTION_THRESHOLD
+                (None, Some(q)) if q > threshold => (
+                    auto(
+                        true,
+                        format!(
+                            "pilot estimate: indirect ≈ {:.1}% of direct light at visible points \
+                         (> {:.1}%{why})",
+                            100.0 * q,
+                            100.0 * threshold
+                        ),
                     ),
+                    1,
                 ),
-                0,
-            ),
-            (None, None) => (auto(false, "not measured"), 0),
-        },
+                (None, Some(q)) => (
+                    auto(
+                        false,
+                        format!(
+                            "pilot estimate: indirect ≈ {:.1}% of direct light at visible points \
+                         (≤ {:.1}%{why})",
+                            100.0 * q,
+                            100.0 * threshold
+                        ),
+                    ),
+                    0,
+                ),
+                (None, None) => (auto(false, "not measured"), 0),
+            }
+        }
     };
     EffectPlan {
         shadows,

@@ -47,15 +47,26 @@ impl std::fmt::Display for Toggle {
 /// Number of interreflection bounces: decided by the effect plan or fixed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub enum Bounces {
-    /// Let the effect plan decide (0 or 1).
+    /// Let the effect plan decide (0 or 1), baking interreflection above
+    /// [`crate::plan::INTERREFLECTION_THRESHOLD`] of the direct light.
     #[default]
     Auto,
+    /// Let the effect plan decide, baking interreflection when its estimated share of the
+    /// direct light exceeds this many per mille (a third of an image tolerance).
+    AutoAbove(u32),
     /// Exactly this many bounces (0 = direct light only).
     Fixed(u32),
 }
 
 /// Most bounces accepted from text; each bounce multiplies the cost of a row.
 pub const MAX_BOUNCES: u32 = 2;
+
+impl Bounces {
+    /// Whether the effect plan decides.
+    pub fn is_auto(self) -> bool {
+        matches!(self, Self::Auto | Self::AutoAbove(_))
+    }
+}
 
 impl FromStr for Bounces {
     type Err = BakeError;
@@ -78,7 +89,7 @@ impl FromStr for Bounces {
 impl std::fmt::Display for Bounces {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Auto => f.write_str("auto"),
+            Self::Auto | Self::AutoAbove(_) => f.write_str("auto"),
             Self::Fixed(n) => write!(f, "{n}"),
         }
     }

@@ -178,7 +178,11 @@ impl BakeRequest {
             cube: self.cube,
             shadows: self.shadows.parse().map_err(anyhow::Error::msg)?,
             glossy: self.glossy.parse().map_err(anyhow::Error::msg)?,
-            bounces: self.bounces.parse().map_err(anyhow::Error::msg)?,
+            bounces: crate::bake_cmd::follow_tolerance(
+                self.bounces.parse().map_err(anyhow::Error::msg)?,
+                &self.method,
+                self.tolerance,
+            ),
             ..Default::default()
         })
     }
