@@ -34,12 +34,13 @@ use rayon::prelude::*;
 use crate::camera::{AUTO_FOV_DEG, Camera, CameraSpec};
 use crate::error::BakeError;
 use crate::gbuffer::{self, CameraSample, GBuffer, strata};
-use crate::material::{Shading, max_exponent};
+use crate::material::max_exponent;
 use crate::plan::{self, CONVEXITY_BUDGET, EffectPlan, Evidence};
 use crate::scene::Scene;
 use crate::settings::{BakeSettings, Bounces, Toggle};
 use crate::trace::Bvh;
 
+mod direct;
 mod interreflection;
 use interreflection::pilot_indirect;
 
@@ -188,7 +189,7 @@ pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let s = settings.texel_samples.max(1) as u128;
     let threads = rayon::current_num_threads() as u128;
     let gbuffer = px * 25 + px * c * std::mem::size_of::<Option<CameraSample>>() as u128;
-    let lights = l * 32 + l * s * 20 + l * 20 + threads * l * s;
+    let lights = l * 32 + l * s * 20 + l * 20 + threads * l * s * 8;
     gbuffer + lights + triangles as u128 * 320
 }
 
@@ -346,14 +347,15 @@ impl Baker {
     }
 
     /// Writes the row of pixel `pixels[k]` into `out[k·l..(k+1)·l]` (`l` = cube lights), in
-    /// parallel over the pixels. Rows of pixels that miss the scene are zero. Safe to call from
+    /// parallel over packets of neighbouring pixels (whose visibility rays are traced as
+    /// direction bundles). Rows of pixels that miss the scene are zero. Safe to call from
     /// several threads at once.
     pub fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), BakeError> {
-        let l = self.cube.lights();
         self.check(pixels, out.len())?;
-        out.par_chunks_mut(l).zip(pixels.par_iter()).for_each_init(
-            || vec![false; l * self.lights.per_texel],
-            |vis, (row, &px)| self.pixel_row(px as usize, row, vis),
+        let mut rows = self.packets(pixels, out);
+        rows.par_chunks_mut(self.pixels_per_packet()).for_each_init(
+            || direct::Scratch::new(self.lights.dirs.len()),
+            |scratch, packet| self.packet_rows(packet, scratch),
         );
         Ok(())
     }
@@ -423,94 +425,6 @@ impl Baker {
         ]
     }
 
-    fn pixel_row(&self, px: usize, row: &mut [f32], vis: &mut [bool]) {
-        crate::simd_state::clean_upper_state();
-        row.fill(0.0);
-        let mut local = Local::default();
-        let slots = &self.samples[px * self.per_pixel..(px + 1) * self.per_pixel];
-        for (k, s) in slots.iter().enumerate() {
-            let Some(s) = s else { continue };
-            self.direct(s, row, vis, &mut local);
-            if self.plan.bounces > 0 {
-                let t0 = Instant::now();
-                self.indirect(px, k, s, row, &mut local);
-                local.indirect_ns += t0.elapsed().as_nanos() as u64;
-            }
-        }
-        local.flush(&self.counters);
-    }
-
-    fn direct(&self, s: &CameraSample, row: &mut [f32], vis: &mut [bool], local: &mut Local) {
-        let x = &s.surface;
-        let lights = &self.lights;
-        let shadows = self.plan.shadows.on;
-        let per = lights.per_texel;
-        let w = s.weight;
-        let t0 = Instant::now();
-        let mut rays = 0;
-        if !s.lobe {
-            // One fused pass: visibility and the Lambert term (its time counts as shadows).
-            let kd = x.shading.folded().kd * INV_PI * w;
-            for (j, r) in row.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for i in j * per..(j + 1) * per {
-                    let d = lights.dirs[i];
-                    let c = x.n.dot(d);
-                    if c > 0.0 {
-                        if shadows {
-                            rays += 1;
-                            if self.bvh.blocked(x.p, x.ng, d) {
-                                continue;
-                            }
-                        }
-                        acc += c * lights.omegas[i];
-                    }
-                }
-                *r += kd * acc;
-            }
-            if shadows {
-                local.shadow_rays += rays;
-                local.shadow_ns += t0.elapsed().as_nanos() as u64;
-            }
-            return;
-        }
-        // Visibility first, then the lobe, so each effect's time is measured apart.
-        for (v, &d) in vis.iter_mut().zip(&lights.dirs) {
-            *v = x.n.dot(d) > 0.0;
-            if shadows && *v {
-                rays += 1;
-                *v = !self.bvh.blocked(x.p, x.ng, d);
-            }
-        }
-        if shadows {
-            local.shadow_rays += rays;
-            local.shadow_ns += t0.elapsed().as_nanos() as u64;
-        }
-        let t1 = Instant::now();
-        let sh = x.shading;
-        let kd = sh.kd * INV_PI;
-        let cut = Shading::lobe_cutoff(sh.s);
-        for (j, r) in row.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for i in j * per..(j + 1) * per {
-                if vis[i] {
-                    let d = lights.dirs[i];
-                    let cr = x.refl.dot(d);
-                    let lobe = if cr > cut {
-                        local.phong += 1;
-                        sh.ks * Shading::phong(sh.s, cr)
-                    } else {
-                        0.0
-                    };
-                    let f = kd + lobe;
-                    acc += f * x.n.dot(d) * lights.omegas[i];
-                }
-            }
-            *r += w * acc;
-        }
-        local.glossy_ns += t1.elapsed().as_nanos() as u64;
-    }
-
     /// Benchmark reference: traces exactly the visibility rays of the direct term of `pixels`
     /// (same origins, offsets and directions as [`Baker::rows`]) through the bare obvhs
     /// occlusion query, with no shading, in parallel the same way. Returns `(rays, occluded)`.
@@ -540,3 +454,6 @@ impl Baker {
         Ok((rays, hits))
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -13,6 +13,9 @@ use obvhs::{
 
 use crate::scene::Scene;
 
+mod bundle;
+pub(crate) use bundle::{BUNDLE, BundleScratch};
+
 /// A CWBVH over the scene's triangles, with the triangles stored in BVH order so the
 /// occlusion loop needs no index indirection.
 pub(crate) struct Bvh {
@@ -99,6 +102,13 @@ impl Bvh {
         } else {
             p - ng * eps
         }
+    }
+
+    /// The origin of every visibility ray that [`Bvh::blocked`] traces from `p`: the offset to
+    /// the side of `ng` (rays below the geometric plane are blocked without a trace).
+    #[inline]
+    pub(crate) fn lifted(&self, p: Vec3A, ng: Vec3A) -> Vec3A {
+        self.offset(p, ng, ng)
     }
 
     /// Whether light from unit direction `d` is blocked at surface point `p` with geometric
