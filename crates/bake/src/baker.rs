@@ -42,7 +42,9 @@ use crate::trace::Bvh;
 
 mod direct;
 mod interreflection;
+mod ray_set;
 use interreflection::pilot_indirect;
+pub use ray_set::{RayBundle, RaySet};
 
 const INV_PI: f32 = 1.0 / std::f32::consts::PI;
 

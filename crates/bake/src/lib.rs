@@ -36,7 +36,7 @@ mod trace;
 
 /// The light domain, re-exported so that bake's users name one crate.
 pub use ::cubemap::{self, Cubemap};
-pub use baker::{Baker, EffectReport, available_memory, memory_estimate};
+pub use baker::{Baker, EffectReport, RayBundle, RaySet, available_memory, memory_estimate};
 pub use camera::CameraSpec;
 pub use default_scene::default_scene;
 pub use error::BakeError;

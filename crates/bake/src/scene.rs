@@ -166,6 +166,11 @@ impl Scene {
         out
     }
 
+    /// The world-space triangles (the ones the baker traces).
+    pub fn triangles(&self) -> &[[Vec3; 3]] {
+        &self.positions
+    }
+
     /// Number of triangles.
     pub fn triangle_count(&self) -> usize {
         self.positions.len()

@@ -47,18 +47,50 @@ fn morton(x: u32, y: u32) -> u64 {
 }
 
 impl Baker {
-    /// The pixels with their rows of `out`, in Morton order of the image, so that each chunk
-    /// of [`Baker::pixels_per_packet`] is a compact patch.
+    /// The pixels with their rows of `out`, in [`Baker::packet_order`].
     pub(super) fn packets<'a>(&self, pixels: &[u32], out: &'a mut [f32]) -> Vec<PixelRow<'a>> {
-        let l = self.cube.lights();
-        let width = self.gbuffer.width;
-        let mut rows: Vec<(u64, PixelRow<'a>)> = pixels
+        let mut rows: Vec<Option<PixelRow<'a>>> = pixels
             .iter()
-            .zip(out.chunks_mut(l))
-            .map(|(&px, row)| (morton(px % width, px / width), (px, row)))
+            .copied()
+            .zip(out.chunks_mut(self.cube.lights()))
+            .map(Some)
             .collect();
-        rows.sort_by_key(|r| r.0);
-        rows.into_iter().map(|r| r.1).collect()
+        self.packet_order(pixels)
+            .into_iter()
+            .filter_map(|k| rows[k].take())
+            .collect()
+    }
+
+    /// Indices into `pixels` in Morton order of the image, so that each chunk of
+    /// [`Baker::pixels_per_packet`] is a compact patch.
+    pub(super) fn packet_order(&self, pixels: &[u32]) -> Vec<usize> {
+        let width = self.gbuffer.width;
+        let mut order: Vec<(u64, usize)> = pixels
+            .iter()
+            .enumerate()
+            .map(|(k, &px)| (morton(px % width, px / width), k))
+            .collect();
+        order.sort_unstable();
+        order.into_iter().map(|o| o.1).collect()
+    }
+
+    /// The camera samples that hit, of the pixels of a packet, in order, with the index of
+    /// their pixel in the packet and their slot.
+    pub(super) fn packet_samples(
+        &self,
+        pixels: impl Iterator<Item = u32>,
+    ) -> Vec<(usize, usize, &CameraSample)> {
+        let mut samples = Vec::new();
+        for (q, px) in pixels.enumerate() {
+            let px = px as usize;
+            let slots = &self.samples[px * self.per_pixel..(px + 1) * self.per_pixel];
+            for (k, s) in slots.iter().enumerate() {
+                if let Some(s) = s {
+                    samples.push((q, k, s));
+                }
+            }
+        }
+        samples
     }
 
     /// Pixels whose camera samples fill one direction bundle.
@@ -72,17 +104,10 @@ impl Baker {
     pub(super) fn packet_rows(&self, packet: &mut [PixelRow<'_>], scratch: &mut Scratch) {
         crate::simd_state::clean_upper_state();
         let mut local = Local::default();
-        let mut samples: Vec<(usize, usize, &CameraSample)> = Vec::new();
-        for (q, (px, row)) in packet.iter_mut().enumerate() {
+        for (_, row) in packet.iter_mut() {
             row.fill(0.0);
-            let px = *px as usize;
-            let slots = &self.samples[px * self.per_pixel..(px + 1) * self.per_pixel];
-            for (k, s) in slots.iter().enumerate() {
-                if let Some(s) = s {
-                    samples.push((q, k, s));
-                }
-            }
         }
+        let samples = self.packet_samples(packet.iter().map(|p| p.0));
         let shadows = self.plan.shadows.on;
         for bundle in samples.chunks(BUNDLE) {
             if shadows {
@@ -111,19 +136,9 @@ impl Baker {
         bundle: impl Iterator<Item = &'s CameraSample>,
         scratch: &mut Scratch,
     ) {
-        let mut normals = [(Vec3A::ZERO, Vec3A::ZERO); BUNDLE];
-        scratch.origins.clear();
-        for (r, s) in bundle.enumerate() {
-            let x = &s.surface;
-            normals[r] = (x.n, x.ng);
-            scratch.origins.push(self.bvh.lifted(x.p, x.ng));
-        }
-        let normals = &normals[..scratch.origins.len()];
+        let normals = self.bundle_origins(bundle, &mut scratch.origins);
         for (v, &d) in scratch.vis.iter_mut().zip(&self.lights.dirs) {
-            let mut up = 0u64;
-            for (r, &(n, ng)) in normals.iter().enumerate() {
-                up |= ((n.dot(d) > 0.0 && ng.dot(d) > 0.0) as u64) << r;
-            }
+            let up = above_horizons(&normals[..scratch.origins.len()], d);
             *v = if up == 0 {
                 0
             } else {
@@ -132,6 +147,23 @@ impl Baker {
                     .occluded_bundle(&scratch.origins, d, up, &mut scratch.bundle)
             };
         }
+    }
+
+    /// Writes the bundle's ray origins (world space) to `origins` and returns the samples'
+    /// shading and geometric normals.
+    pub(super) fn bundle_origins<'s>(
+        &self,
+        bundle: impl Iterator<Item = &'s CameraSample>,
+        origins: &mut Vec<Vec3A>,
+    ) -> [(Vec3A, Vec3A); BUNDLE] {
+        let mut normals = [(Vec3A::ZERO, Vec3A::ZERO); BUNDLE];
+        origins.clear();
+        for (r, s) in bundle.take(BUNDLE).enumerate() {
+            let x = &s.surface;
+            normals[r] = (x.n, x.ng);
+            origins.push(self.bvh.lifted(x.p, x.ng));
+        }
+        normals
     }
 
     /// Adds camera sample `s`'s direct term to `row`; `visible(i)` says whether light sample
@@ -207,4 +239,15 @@ impl Baker {
         local.shadow_rays += rays;
         local.glossy_ns += t0.elapsed().as_nanos() as u64;
     }
+}
+
+/// Bit `r` set where light direction `d` is above both horizons of sample `r`: the ones
+/// [`crate::trace::Bvh::blocked`] traces.
+#[inline]
+pub(super) fn above_horizons(normals: &[(Vec3A, Vec3A)], d: Vec3A) -> u64 {
+    let mut up = 0u64;
+    for (r, &(n, ng)) in normals.iter().enumerate() {
+        up |= ((n.dot(d) > 0.0 && ng.dot(d) > 0.0) as u64) << r;
+    }
+    up
 }

@@ -15,8 +15,11 @@ use std::hint::black_box;
 use std::path::Path;
 use std::time::Instant;
 
-use bake::{BakeSettings, Baker, load_scene};
+use bake::{BakeSettings, Baker, RayBundle, RaySet, load_scene};
 use criterion::{Criterion, Throughput};
+
+#[cfg(feature = "embree-anchor")]
+mod embree_anchor;
 
 const TILE: u32 = 32;
 
@@ -39,6 +42,207 @@ fn tile(width: u32, ty: u32, tx: u32) -> Vec<u32> {
 /// Rays of the direct term that `rows` traces for `pixels` (measured by the bare loop).
 fn rays_of(baker: &Baker, pixels: &[u32]) -> u64 {
     baker.occlusion_only(pixels).map(|r| r.0).unwrap_or(0)
+}
+
+/// The scenes of the anchor: the issue's four, at 256², R = 32.
+const ANCHOR_SCENES: [&str; 4] = [
+    "TransmissionTest.glb",
+    "MetalRoughSpheresNoTextures.glb",
+    "Suzanne/Suzanne.gltf",
+    "default",
+];
+
+/// The anchor's pixels: four 32² tiles (tile coordinates), one in each quadrant of the image.
+const ANCHOR_TILES: [(u32, u32); 4] = [(2, 2), (2, 5), (5, 2), (5, 5)];
+
+/// Rounds of the anchor; each traces the ray set once through every tracer, in turn.
+const ANCHOR_ROUNDS: usize = 3;
+
+fn scene_named(name: &str) -> anyhow::Result<bake::Scene> {
+    if name == "default" {
+        return Ok(bake::default_scene());
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/scenes")
+        .join(name);
+    load_scene(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+/// Writes a ray set: `RLRAYS01`, the direction and bundle counts (u32), the directions
+/// (3 × f32), then per bundle its origin count (u32), origins (3 × f32) and one u64 mask per
+/// direction; little-endian.
+fn write_ray_set(path: &Path, set: &RaySet) -> anyhow::Result<()> {
+    let mut b = Vec::new();
+    b.extend_from_slice(b"RLRAYS01");
+    b.extend_from_slice(&(set.dirs.len() as u32).to_le_bytes());
+    b.extend_from_slice(&(set.bundles.len() as u32).to_le_bytes());
+    let floats = |b: &mut Vec<u8>, v: &[[f32; 3]]| {
+        for x in v.iter().flatten() {
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+    };
+    floats(&mut b, &set.dirs);
+    for bundle in &set.bundles {
+        b.extend_from_slice(&(bundle.origins.len() as u32).to_le_bytes());
+        floats(&mut b, &bundle.origins);
+        for m in &bundle.masks {
+            b.extend_from_slice(&m.to_le_bytes());
+        }
+    }
+    std::fs::write(path, b)?;
+    Ok(())
+}
+
+/// Reads what [`write_ray_set`] wrote.
+fn read_ray_set(path: &Path) -> anyhow::Result<RaySet> {
+    let bytes = std::fs::read(path)?;
+    let mut r = Reader {
+        bytes: &bytes,
+        at: 0,
+    };
+    if r.take(8)? != b"RLRAYS01" {
+        anyhow::bail!("{}: not a ray set", path.display());
+    }
+    let dirs_n = r.u32()?;
+    let bundles_n = r.u32()?;
+    let dirs = r.vec3s(dirs_n)?;
+    let mut bundles = Vec::with_capacity(bundles_n);
+    for _ in 0..bundles_n {
+        let n = r.u32()?;
+        let origins = r.vec3s(n)?;
+        let masks = (0..dirs_n)
+            .map(|_| Ok(u64::from_le_bytes(r.take(8)?.try_into()?)))
+            .collect::<anyhow::Result<_>>()?;
+        bundles.push(RayBundle { origins, masks });
+    }
+    Ok(RaySet { dirs, bundles })
+}
+
+/// A little-endian cursor over a ray-set file.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> anyhow::Result<&'a [u8]> {
+        let s = self
+            .bytes
+            .get(self.at..self.at + n)
+            .ok_or_else(|| anyhow::anyhow!("ray set truncated at byte {}", self.at))?;
+        self.at += n;
+        Ok(s)
+    }
+
+    fn u32(&mut self) -> anyhow::Result<usize> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into()?) as usize)
+    }
+
+    fn vec3s(&mut self, n: usize) -> anyhow::Result<Vec<[f32; 3]>> {
+        (0..n)
+            .map(|_| {
+                let mut v = [0.0; 3];
+                for x in &mut v {
+                    *x = f32::from_le_bytes(self.take(4)?.try_into()?);
+                }
+                Ok(v)
+            })
+            .collect()
+    }
+}
+
+/// Rays on which two tracers' answers differ.
+fn disagreements(a: &[Vec<u64>], b: &[Vec<u64>]) -> u64 {
+    a.iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x ^ y).count_ones() as u64)
+        .sum()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The anchor: the identical ray set (the direct term's visibility rays of [`ANCHOR_TILES`],
+/// written to a file once and read back) traced on one thread through the baker's direction
+/// bundles, through obvhs's single-ray traversal, and (feature `embree-anchor`) through
+/// Embree 3's `rtcOccluded1` and `rtcOccluded8`. Prints rays/s per core, medians of
+/// [`ANCHOR_ROUNDS`] interleaved rounds, and how many answers differ from the bundles'.
+fn anchor() -> anyhow::Result<()> {
+    for name in ANCHOR_SCENES {
+        let scene = scene_named(name)?;
+        let baker = Baker::new(&scene, &settings())?;
+        let pixels: Vec<u32> = ANCHOR_TILES
+            .iter()
+            .flat_map(|&(ty, tx)| tile(256, ty, tx))
+            .collect();
+        let slug: String = name
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+            .collect();
+        let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("anchor-rays-{slug}.bin"));
+        write_ray_set(&path, &baker.visibility_rays(&pixels)?)?;
+        let set = read_ray_set(&path)?;
+        let rays = set.rays();
+        #[cfg(feature = "embree-anchor")]
+        let embree = embree_anchor::Anchor::new(scene.triangles())?;
+        type Tracer<'a> = (&'a str, Box<dyn Fn(&RaySet) -> Vec<Vec<u64>> + 'a>);
+        let mut tracers: Vec<Tracer> = vec![
+            ("relight bundles", Box::new(|s| baker.trace_ray_set(s))),
+            (
+                "obvhs single-ray",
+                Box::new(|s| baker.trace_ray_set_single(s)),
+            ),
+        ];
+        #[cfg(feature = "embree-anchor")]
+        {
+            tracers.push(("Embree rtcOccluded1", Box::new(|s| embree.trace1(s))));
+            tracers.push(("Embree rtcOccluded8", Box::new(|s| embree.trace8(s))));
+        }
+        let mut secs = vec![Vec::new(); tracers.len()];
+        let mut answers = vec![Vec::new(); tracers.len()];
+        for _ in 0..ANCHOR_ROUNDS {
+            for (k, (_, trace)) in tracers.iter_mut().enumerate() {
+                let t0 = Instant::now();
+                answers[k] = black_box(trace(&set));
+                secs[k].push(t0.elapsed().as_secs_f64());
+            }
+        }
+        let blocked: u64 = answers[0]
+            .iter()
+            .flatten()
+            .map(|m| m.count_ones() as u64)
+            .sum();
+        println!(
+            "anchor: {name}: {} tris, {rays} rays from {} px ({:.1} % blocked), 1 thread, \
+             median of {ANCHOR_ROUNDS} (load average {}):",
+            scene.triangle_count(),
+            pixels.len(),
+            100.0 * blocked as f64 / rays.max(1) as f64,
+            load_average()
+        );
+        let base = median(secs[0].clone());
+        for (k, (label, _)) in tracers.iter().enumerate() {
+            let s = median(secs[k].clone());
+            println!(
+                "anchor:   {label:<20} {:6.2} Mrays/s  ({:.2}x the bundles' time)  {} answers differ from the bundles'",
+                rays as f64 / s * 1e-6,
+                s / base,
+                disagreements(&answers[0], &answers[k])
+            );
+        }
+    }
+    Ok(())
+}
+
+fn load_average() -> String {
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    load.split_whitespace()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn headline() -> anyhow::Result<()> {
@@ -244,6 +448,12 @@ fn bench_largest(c: &mut Criterion) {
 }
 
 fn main() -> anyhow::Result<()> {
+    if std::env::var_os("BAKE_BENCH_QUICK").is_none() {
+        anchor()?;
+    }
+    if std::env::var_os("BAKE_BENCH_ANCHOR_ONLY").is_some() {
+        return Ok(());
+    }
     thread_scaling()?;
     if std::env::var_os("BAKE_BENCH_THREADS_ONLY").is_some() {
         return Ok(());
