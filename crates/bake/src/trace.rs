@@ -30,6 +30,8 @@ pub(crate) struct Bvh {
     /// millimetre-sized scene, and contact shadows in a metre-sized one. Scaled, the cut-off is
     /// about 10⁻¹⁰ of the extent at every scale.
     unit: f32,
+    /// Whether the CPU has AVX2, which the direction bundles trace with.
+    avx2: bool,
 }
 
 /// Relative ray offset: a few hundred f32 ulps of the coordinates' magnitude.
@@ -88,6 +90,10 @@ impl Bvh {
             eps_rel: EPS_REL,
             extent: if extent > 0.0 { extent } else { 1.0 },
             unit,
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            avx2: false,
         }
     }
 

@@ -137,14 +137,16 @@ impl Baker {
         scratch: &mut Scratch,
     ) {
         let normals = self.bundle_origins(bundle, &mut scratch.origins);
+        let normals = &normals[..scratch.origins.len()];
+        let origins = self.bvh.bundle_origins(&scratch.origins);
         for (v, &d) in scratch.vis.iter_mut().zip(&self.lights.dirs) {
-            let up = above_horizons(&normals[..scratch.origins.len()], d);
+            let up = above_horizons(normals, d);
             *v = if up == 0 {
                 0
             } else {
                 up & !self
                     .bvh
-                    .occluded_bundle(&scratch.origins, d, up, &mut scratch.bundle)
+                    .occluded_bundle(&origins, d, up, &mut scratch.bundle)
             };
         }
     }

@@ -80,6 +80,7 @@ impl Baker {
             .map(|b| {
                 let origins: Vec<Vec3A> =
                     b.origins.iter().take(BUNDLE).map(|&o| o.into()).collect();
+                let origins = self.bvh.bundle_origins(&origins);
                 b.masks
                     .iter()
                     .zip(&dirs)
