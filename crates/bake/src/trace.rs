@@ -13,6 +13,9 @@ use obvhs::{
 
 use crate::scene::Scene;
 
+mod bundle;
+pub(crate) use bundle::{BUNDLE, BundleScratch};
+
 /// A CWBVH over the scene's triangles, with the triangles stored in BVH order so the
 /// occlusion loop needs no index indirection.
 pub(crate) struct Bvh {
@@ -27,6 +30,8 @@ pub(crate) struct Bvh {
     /// millimetre-sized scene, and contact shadows in a metre-sized one. Scaled, the cut-off is
     /// about 10⁻¹⁰ of the extent at every scale.
     unit: f32,
+    /// Whether the CPU has AVX2, which the direction bundles trace with.
+    avx2: bool,
 }
 
 /// Relative ray offset: a few hundred f32 ulps of the coordinates' magnitude.
@@ -85,6 +90,10 @@ impl Bvh {
             eps_rel: EPS_REL,
             extent: if extent > 0.0 { extent } else { 1.0 },
             unit,
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(not(target_arch = "x86_64"))]
+            avx2: false,
         }
     }
 
@@ -99,6 +108,13 @@ impl Bvh {
         } else {
             p - ng * eps
         }
+    }
+
+    /// The origin of every visibility ray that [`Bvh::blocked`] traces from `p`: the offset to
+    /// the side of `ng` (rays below the geometric plane are blocked without a trace).
+    #[inline]
+    pub(crate) fn lifted(&self, p: Vec3A, ng: Vec3A) -> Vec3A {
+        self.offset(p, ng, ng)
     }
 
     /// Whether light from unit direction `d` is blocked at surface point `p` with geometric
