@@ -190,7 +190,8 @@ fn a_closed_stdout_is_a_normal_end() {
     }
 }
 
-/// `--tolerance 1` lets the model drop everything; `info` says so instead of a ratio of 10¹².
+/// `--tolerance 1` lets a Frobenius model drop everything; `info` says so instead of a ratio
+/// of 10¹². (The image tolerance must be below 1.)
 #[test]
 fn a_model_with_nothing_left_is_described_plainly() {
     let dir = tempfile::tempdir().unwrap();
@@ -200,6 +201,8 @@ fn a_model_with_nothing_left_is_described_plainly() {
         &run(&[
             "bake",
             "default",
+            "--method",
+            "adaptive",
             "--res",
             "16",
             "--cube",

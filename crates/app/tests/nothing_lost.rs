@@ -420,6 +420,8 @@ fn a_bake_over_its_memory_limit_stops_with_a_message() {
         .args([
             "bake",
             "default",
+            "--method",
+            "adaptive",
             "--res",
             "64",
             "--cube",

@@ -16,14 +16,19 @@ fn write_error(path: &Path, reason: String) -> RenderError {
 }
 
 /// Encodes RGBA8 pixels as a PNG into `w` (an error of the writer is returned, never dropped).
-fn encode_png(w: impl Write, width: u32, height: u32, rgba8: &[u8]) -> std::io::Result<()> {
+fn encode_png(mut w: impl Write, width: u32, height: u32, rgba8: &[u8]) -> std::io::Result<()> {
     use image::ImageEncoder;
-    image::codecs::png::PngEncoder::new(w)
+    // Encoded in memory first: the encoder writes its last chunk when it is dropped, where a
+    // write error (a full disk) would be lost.
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(rgba8, width, height, image::ExtendedColorType::Rgba8)
         .map_err(|e| match e {
             image::ImageError::IoError(e) => e,
             other => std::io::Error::other(other.to_string()),
-        })
+        })?;
+    w.write_all(&bytes)?;
+    w.flush()
 }
 
 /// Encodes a linear RGB image as a 32-bit float OpenEXR file into `w`.
@@ -109,12 +114,7 @@ mod tests {
                 written: Vec::new(),
             };
             let e = encode_png(&mut disk, w, h, &rgba).unwrap_err();
-            // The encoder returns the writer's error itself, or (when it fails while writing
-            // the header) wrapped in its own, whose message keeps the OS error.
-            assert!(
-                e.raw_os_error() == Some(28) || e.to_string().contains("os error 28"),
-                "room {room}: {e}"
-            );
+            assert_eq!(e.raw_os_error(), Some(28), "room {room}: {e}");
         }
     }
 
