@@ -145,8 +145,8 @@ fn bake_info_render_round_trip() {
         measured <= 0.055,
         "measured image error {measured} (bake said {reported})"
     );
-    // ... and suns drawn with another seed, which the bake never saw, stay within 3 ε: the
-    // margin that grazing fresh suns take on the default scene at 256², R = 32.
+    // ... and suns drawn with another seed, which the bake never saw, stay within 3 ε (on the
+    // default scene at 256², R = 32 they stay within 1.4 ε).
     let fresh = ok_json(&[
         "render",
         m,
