@@ -245,3 +245,52 @@ fn bad_input_gets_a_clear_error() {
         "a failed render left an image behind"
     );
 }
+
+/// The image tolerance holds on real scenes too: the bake's reported error under its probes,
+/// measured again against the uncompressed T, and suns of another seed within 3 ε.
+#[test]
+fn the_image_tolerance_holds_on_real_scenes() {
+    for scene in ["scenes/Suzanne/Suzanne.gltf", "scenes/TransmissionTest.glb"] {
+        let name = Path::new(scene).file_stem().unwrap().to_str().unwrap();
+        let model = tmp(&format!("{name}.relight"));
+        let raw = tmp(&format!("{name}.npy"));
+        let png = tmp(&format!("{name}.png"));
+        let (m, r) = (model.to_str().unwrap(), raw.to_str().unwrap());
+        let bake = ok_json(&[
+            "bake",
+            &data(scene),
+            "--res",
+            "32",
+            "--cube",
+            "8",
+            "-o",
+            m,
+            "--raw",
+            r,
+            "--json",
+            "--quiet",
+        ]);
+        let reported = bake["image_error"]["worst"].as_f64().unwrap();
+        assert!(reported <= 0.05, "{name}: bake's image error {reported}");
+        // The bake's own probe seed (render::probes::DEFAULT_SEED), then a fresh one.
+        for (seed, bound) in [("1592598535", 0.055), ("99", 0.15)] {
+            let out = ok_json(&[
+                "render",
+                m,
+                "--cpu",
+                "--reference",
+                r,
+                "--probe-seed",
+                seed,
+                "-o",
+                png.to_str().unwrap(),
+                "--json",
+            ]);
+            let worst = out["probe_error"]["worst"].as_f64().unwrap();
+            assert!(
+                worst <= bound,
+                "{name}, probe seed {seed}: worst {worst} > {bound}"
+            );
+        }
+    }
+}
