@@ -9,6 +9,8 @@
 // `project`: one workgroup per 4 global basis vectors k, L_g[k] = Σ_j V_g[j, k] L_j, each
 // invocation summing a strided share of j, then a tree reduction (blocked summation);
 // `project_serial` (CPU adapters): the same sums without barriers, one invocation per 4 k.
+// `project_gather`: for a model whose V_g selects lit lights (`basis_q` then holds their texel
+// indices as u32 bits, 4 per vec4), L_g[k] = L_{lit[k]}.
 
 @group(0) @binding(2) var<storage, read> env_energy: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> basis_q: array<vec4<f32>>;
@@ -258,4 +260,15 @@ fn project_serial(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
             lg[k] = vec4<f32>(r[q], g[q], b[q], 0.0);
         }
     }
+}
+
+// `project` for a selection basis: one invocation per k copies L at the k-th lit texel.
+@compute @workgroup_size(64)
+fn project_gather(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let k = gid.x + gid.y * nwg.x * 64u;
+    if k >= frame.n_global {
+        return;
+    }
+    let j = bitcast<u32>(basis_q[k / 4u][k % 4u]);
+    lg[k] = vec4<f32>(light[j].xyz, 0.0);
 }

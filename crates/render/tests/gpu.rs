@@ -755,3 +755,63 @@ fn buffers_larger_than_the_device_allows_are_clear_errors() {
     let (e, peak) = max_err(&img.rgb, &want);
     assert!(e <= 1e-4 * peak, "after the refused upload: {e} of {peak}");
 }
+
+/// A model whose `V_g` selects the lit lights (`image-adaptive`) takes `project_gather` in pass
+/// 1 and matches the twin, which gathers in f64.
+#[test]
+fn a_selection_basis_matches_the_cpu_twin() {
+    let Some(gpu) = common::gpu() else { return };
+    let (w, h, cube) = (24usize, 16usize, 4usize);
+    let l = 6 * cube * cube;
+    // Smooth shading with a hard shadow edge per light; the last lights are never seen, so the
+    // lit set is a strict subset.
+    let t: Vec<f32> = (0..w * h * l)
+        .map(|i| {
+            let (p, j) = (i / l, i % l);
+            let x = p % w;
+            if j >= l - 10 || x < j * w / l {
+                0.0
+            } else {
+                (0.02 * (1.0 + (j % 7) as f64) * (1.0 + 0.3 * ((p / w) as f64).sin())) as f32
+            }
+        })
+        .collect();
+    let source = compress::DenseSource {
+        width: w,
+        height: h,
+        lights: l,
+        t,
+        mask: Vec::new(),
+    };
+    let names: Vec<String> = (0..8).map(|k| format!("sun {k}")).collect();
+    let radiance: Vec<f32> = (0..8 * l)
+        .map(|i| if i % l == (i / l) * 11 { 1.0 } else { 0.0 })
+        .collect();
+    let probes = compress::accuracy::ProbeSet::new(l, names, radiance).unwrap();
+    let settings = compress::CompressSettings {
+        method: compress::Method::ImageAdaptive,
+        tile: 16,
+        ..Default::default()
+    };
+    let (mut model, _) = compress::compress_image(&source, &settings, &probes, &|_| {}).unwrap();
+    assert!(!model.lit.is_empty() && model.lit.len() < l);
+    model.albedo = vec![[0.8, 0.6, 0.4]; w * h];
+    model.normal = vec![[0.0, 0.0, 1.0]; w * h];
+    let sky = sky_environment_with_res(&SkyParams::default(), 32);
+    for params in [
+        FrameParams::default(),
+        FrameParams {
+            yaw_deg: 123.0,
+            pitch_deg: 20.0,
+            ..Default::default()
+        },
+    ] {
+        check(
+            &gpu,
+            &model,
+            &sky,
+            &params,
+            &format!("selection basis {params:?}"),
+        );
+    }
+}

@@ -40,12 +40,14 @@ fn lg_in_uniform(device: &wgpu::Device, limits: Limits, n_global: usize) -> bool
 impl Pipelines {
     /// Compiles the shaders: pass 1 with float atomics where the device has them and its
     /// barrier-free projection on a CPU adapter (`project_serial`), pass 2 reading `L_g` from
-    /// a uniform when `lg_uniform`, passes 2 and 3 with `tiles_per_group` tiles a workgroup.
+    /// a uniform when `lg_uniform`, passes 2 and 3 with `tiles_per_group` tiles a workgroup;
+    /// `gather` (a model whose `V_g` selects lit lights) projects by `project_gather`.
     fn new(
         device: &wgpu::Device,
         lg_uniform: bool,
         tiles_per_group: u32,
         project_serial: bool,
+        gather: bool,
     ) -> Self {
         let tiles_constant = [("TILES_PER_GROUP", tiles_per_group as f64)];
         let f32_atomic = device
@@ -60,7 +62,9 @@ impl Pipelines {
         let blocks = module(device, "blocks.wgsl", shaders::BLOCKS);
         let pix = module(device, "pixels.wgsl", shaders::PIXELS);
         let tm = module(device, "tonemap.wgsl", shaders::TONEMAP);
-        let project = if project_serial {
+        let project = if gather {
+            "project_gather"
+        } else if project_serial {
             "project_serial"
         } else {
             "project"
@@ -222,7 +226,14 @@ impl Relighter {
         check_output_size(device, model)?;
         let lg_uniform = lg_in_uniform(device, limits, model.n_global as usize);
         let project_serial = device.adapter_info().device_type == wgpu::DeviceType::Cpu;
-        let pipelines = Pipelines::new(device, lg_uniform, tiles_per_group, project_serial);
+        let project_gather = !model.lit.is_empty();
+        let pipelines = Pipelines::new(
+            device,
+            lg_uniform,
+            tiles_per_group,
+            project_serial,
+            project_gather,
+        );
         let light = LightBuffers::upload(device, model, lg_uniform, limits.bind)?;
         let frame_buf = frame_buffer(device);
         let blocks = BlockTable::upload(device, model, limits.bind)?;
@@ -268,6 +279,7 @@ impl Relighter {
             max_groups: device.limits().max_compute_workgroups_per_dimension,
             tiles_per_group,
             project_serial,
+            project_gather,
             model_blocks: model.blocks.clone(),
             sigma: model.sigma.clone(),
             gpu_blocks: blocks.gpu_blocks,

@@ -287,7 +287,9 @@ impl Relighter {
                 dispatch(pass, self.lights.div_ceil(64), max);
                 pass.set_pipeline(&self.pipelines.project);
                 pass.set_bind_group(0, &self.project_bind, &[]);
-                let groups = if self.project_serial {
+                let groups = if self.project_gather {
+                    self.n_global.div_ceil(64)
+                } else if self.project_serial {
                     self.n_global.div_ceil(4).div_ceil(8)
                 } else {
                     self.n_global.div_ceil(4)

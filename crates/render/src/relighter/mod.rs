@@ -158,6 +158,8 @@ pub struct Relighter {
     tiles_per_group: u32,
     /// Pass 1 projects with `project_serial` (CPU adapters) rather than `project`.
     project_serial: bool,
+    /// Pass 1 projects with `project_gather` (a selection basis, [`Model::lit`]).
+    project_gather: bool,
     /// Block table and singular values kept on the host to recompute `k_i` on a new accuracy.
     model_blocks: Vec<compress::Block>,
     sigma: Vec<f32>,

@@ -36,19 +36,22 @@ impl LightBuffers {
         let n_global = model.n_global as usize;
         let lights = model.lights();
         let quads = n_global.div_ceil(4);
-        let mut basis_t = vec![0.0f32; lights * quads * 4];
-        if model.lit.is_empty() {
+        // A selection basis is uploaded as its texel indices (u32 bits, 4 per vec4) for
+        // `project_gather`; a dense one as `l × ⌈N/4⌉` vec4s.
+        let basis_t: Vec<f32> = if model.lit.is_empty() {
+            let mut t = vec![0.0f32; lights * quads * 4];
             for j in 0..lights {
-                basis_t[j * quads * 4..j * quads * 4 + n_global]
+                t[j * quads * 4..j * quads * 4 + n_global]
                     .copy_from_slice(&model.basis[j * n_global..(j + 1) * n_global]);
             }
+            t
         } else {
-            // A selection of the lit lights: its dense `V_g` has one 1 per column, so the same
-            // pass 1 computes `L_g = L[lit]`.
+            let mut t = vec![f32::from_bits(0); quads * 4];
             for (k, &j) in model.lit.iter().enumerate() {
-                basis_t[j as usize * quads * 4 + k] = 1.0;
+                t[k] = f32::from_bits(j);
             }
-        }
+            t
+        };
         let basis = storage(
             device,
             "basis (V_g)",
