@@ -205,16 +205,26 @@ pub struct ProbeErrors {
     pub worst_p95: f64,
 }
 
+/// The index and value of the largest of per-probe errors, and their median (zeros for none).
+fn worst_and_median(rms: &mut [f64]) -> (usize, f64, f64) {
+    let (worst_probe, worst) = rms
+        .iter()
+        .copied()
+        .enumerate()
+        .fold((0, 0.0), |a, (k, r)| if r > a.1 { (k, r) } else { a });
+    let median = if rms.is_empty() {
+        0.0
+    } else {
+        percentile(rms, 0.5)
+    };
+    (worst_probe, worst, median)
+}
+
 impl ProbeErrors {
     /// Summarises per-probe errors.
     pub fn new(per_probe: Vec<ImageError>) -> Self {
         let mut rms: Vec<f64> = per_probe.iter().map(|e| e.rms).collect();
-        let (worst_probe, worst) = rms
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, 0.0), |a, (k, r)| if r > a.1 { (k, r) } else { a });
-        let median = percentile(&mut rms, 0.5);
+        let (worst_probe, worst, median) = worst_and_median(&mut rms);
         let worst_p95 = per_probe.iter().map(|e| e.p95).fold(0.0, f64::max);
         Self {
             per_probe,
@@ -233,16 +243,7 @@ impl ImageAccuracy {
             .iter()
             .map(|s| (s.max(0.0) / pixels.max(1) as f64).sqrt())
             .collect();
-        let (worst_probe, worst) = rms
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, 0.0), |a, (k, r)| if r > a.1 { (k, r) } else { a });
-        let median = if rms.is_empty() {
-            0.0
-        } else {
-            percentile(&mut rms, 0.5)
-        };
+        let (worst_probe, worst, median) = worst_and_median(&mut rms);
         Self {
             worst,
             median,

@@ -109,8 +109,9 @@ pub fn memory_estimate_for(
                 12.0 * PROJECT_CHUNK * l + 8.0 * copies * tile * n + kept_rows + WORKSPACE;
             workers * per_worker + 4.0 * 2.0 * p * n
         }
-        // A group's rows in f32 and f64, and the blocks' `W_i` over the lit lights, which at
-        // image tolerances of a few per cent hold under half as many floats as the dense `T`.
+        // A group's rows in f32 and f64, and the blocks' `W_i` over the lit lights, budgeted at
+        // half the dense `T` in f32. The default scene's model holds 0.32 of it at ε = 0.05,
+        // Suzanne's 0.71: such a bake can pass this estimate and is then held to the limit.
         Method::ImageAdaptive => 12.0 * tile * l + 2.0 * p * l,
         Method::Global | Method::Cpca(_) | Method::CpcaAdaptive => {
             8.0 * 12.0 * p * n + threads * WORKSPACE

@@ -103,20 +103,39 @@ impl Tile {
         inv_scale: &Mat<f64>,
     ) -> Result<usize, CompressError> {
         let (u, err) = node_tables(&rows, gram, b, inv_scale)?;
+        let quarters = self.quarters(rect, &rows, input);
         let index = self.nodes.len();
         self.nodes.push(Node {
             rect,
-            rows: rows.clone(),
+            rows,
             children: Vec::new(),
             u,
             err,
         });
+        let mut children = Vec::with_capacity(quarters.len());
+        for (r, inside) in quarters {
+            children.push(self.add_node(r, inside, input, gram, b, inv_scale)?);
+        }
+        self.nodes[index].children = children;
+        Ok(index)
+    }
+}
+
+impl Tile {
+    /// The non-empty quarters of `rect` with their rows, or none when `rect` is at the
+    /// smallest block side.
+    fn quarters(
+        &self,
+        rect: [u32; 4],
+        rows: &[usize],
+        input: &TileInput<'_>,
+    ) -> Vec<([u32; 4], Vec<usize>)> {
         let [x0, y0, w, h] = rect;
         if w <= input.min_block && h <= input.min_block {
-            return Ok(index);
+            return Vec::new();
         }
         let (wl, hl) = (w.div_ceil(2).max(1), h.div_ceil(2).max(1));
-        let mut children = Vec::new();
+        let mut out = Vec::new();
         for (cx, cw) in [(x0, wl), (x0 + wl, w - wl)] {
             for (cy, ch) in [(y0, hl), (y0 + hl, h - hl)] {
                 if cw == 0 || ch == 0 {
@@ -132,14 +151,11 @@ impl Tile {
                     })
                     .collect();
                 if !inside.is_empty() {
-                    let child =
-                        self.add_node([cx, cy, cw, ch], inside, input, gram, b, inv_scale)?;
-                    children.push(child);
+                    out.push(([cx, cy, cw, ch], inside));
                 }
             }
         }
-        self.nodes[index].children = children;
-        Ok(index)
+        out
     }
 }
 
