@@ -295,45 +295,14 @@ pub fn model_image(model: &crate::Model, light: &[f32]) -> Vec<f64> {
 }
 
 /// The image error of `model` under every probe against the exact transport `t`, over the
-/// pixels `t` marks active: the independent check of what a bake reports.
+/// pixels `t` marks active: the independent check of what a bake reports. To measure several
+/// models of one transport, build the [`crate::probe_reference::ProbeReference`] once.
 pub fn probe_errors(
     model: &crate::Model,
     t: &dyn crate::TransportSource,
     probes: &ProbeSet,
 ) -> Result<ProbeErrors, crate::CompressError> {
-    let l = t.lights();
-    let active: Vec<u32> = (0..t.width() * t.height())
-        .filter(|&p| t.active(p))
-        .map(|p| p as u32)
-        .collect();
-    let mut reference = vec![Vec::with_capacity(active.len()); probes.len()];
-    let mut rows = vec![0.0f32; CHECK_BATCH * l];
-    for chunk in active.chunks(CHECK_BATCH) {
-        let rows = &mut rows[..chunk.len() * l];
-        crate::fetch::fetch_into(t, chunk, rows)?;
-        for row in rows.chunks_exact(l) {
-            for (k, r) in reference.iter_mut().enumerate() {
-                r.push(dot(row, probes.probe(k)));
-            }
-        }
-    }
-    let per_probe = reference
-        .iter()
-        .enumerate()
-        .map(|(k, b)| {
-            let img = model_image(model, probes.probe(k));
-            let approx: Vec<f64> = active.iter().map(|&p| img[p as usize]).collect();
-            image_error(b, &approx, FLOOR)
-        })
-        .collect();
-    Ok(ProbeErrors::new(per_probe))
-}
-
-/// Rows read at a time by [`probe_errors`].
-const CHECK_BATCH: usize = 1024;
-
-fn dot(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
+    crate::probe_reference::ProbeReference::new(t, probes)?.errors(model, probes)
 }
 
 /// How much larger image steps are across the lines of a block grid than elsewhere: the mean

@@ -40,6 +40,7 @@ pub mod model;
 pub mod mu;
 mod pass;
 mod pipeline;
+pub mod probe_reference;
 mod project;
 mod qr;
 mod report;

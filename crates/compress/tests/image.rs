@@ -3,6 +3,7 @@
 //! keeps its edge.
 
 use compress::accuracy::{ProbeSet, model_image, probe_errors};
+use compress::probe_reference::{ProbeReference, model_images};
 use compress::{CompressSettings, DenseSource, Method, Model, compress_image};
 
 const SIDE: usize = 32;
@@ -187,4 +188,31 @@ fn the_model_file_keeps_the_lit_lights_and_accuracy_and_refuses_version_1() {
     old[8..12].copy_from_slice(&1u32.to_le_bytes());
     let e = Model::from_bytes(&old).unwrap_err().to_string();
     assert!(e.contains("re-bake"), "{e}");
+}
+
+#[test]
+fn all_probe_images_at_once_equal_the_per_probe_twin() {
+    let (source, set, selection) = bake(0.05);
+    let cs = CompressSettings {
+        tolerance: 0.02,
+        method: Method::Adaptive,
+        ..CompressSettings::default()
+    };
+    let (basis, _) = compress::compress(&source, &cs, &|_| {}).expect("compresses");
+    let reference = ProbeReference::new(&source, &set).expect("reference");
+    for model in [&selection, &basis] {
+        let all = model_images(model, &set);
+        for k in [0, set.len() / 2, set.len() - 1] {
+            let one = model_image(model, set.probe(k));
+            for (p, v) in one.iter().enumerate() {
+                assert!(
+                    (all[(p, k)] - v).abs() <= 1e-9 * (1.0 + v.abs()),
+                    "pixel {p}"
+                );
+            }
+        }
+        let once = reference.errors(model, &set).expect("errors");
+        assert_eq!(once, probe_errors(model, &source, &set).expect("errors"));
+        assert!(once.worst > 0.0 && once.worst.is_finite());
+    }
 }
