@@ -165,19 +165,61 @@ fn every_compression_meets_its_tolerance() {
     let (_, rows) = csv("accuracy_time.csv");
     let methods: std::collections::HashSet<&str> =
         rows.iter().map(|r| r["method"].as_str()).collect();
-    assert!(methods.len() >= 4, "methods swept: {methods:?}");
+    assert!(
+        methods.len() >= 5 && methods.contains("image-adaptive"),
+        "methods swept: {methods:?}"
+    );
     for r in &rows {
-        let (e, tol) = (num(r, "rel_error_T"), num(r, "tolerance"));
-        assert!(
-            e <= tol * 1.001,
-            "{} at ε = {tol}: ‖T − T̃‖/‖T‖ = {e}",
-            r["method"]
-        );
-        assert!(num(r, "image_rel_rms") > 0.0);
+        let tol = num(r, "tolerance");
+        let (worst, median) = (num(r, "image_error_worst"), num(r, "image_error_median"));
+        assert!(worst > 0.0 && median > 0.0 && median <= worst, "{r:?}");
+        assert!(num(r, "image_p95_worst") > 0.0, "{r:?}");
         assert!(num(r, "frame_ms") >= num(r, "frame_ms_min") && num(r, "frame_ms_min") > 0.0);
-        // Not a theorem, a sanity bound: the truncated directions carry little of a real
-        // environment's energy, so the relit error sits well below ε (about ε/20 here).
-        assert!(num(r, "image_rel_rms") < tol, "{:?}", r);
+        if r["method"] == "image-adaptive" {
+            // Its tolerance is the image error, measured here against the exact T (every
+            // pixel of a 32² image is in its floor sample, so the floors agree).
+            assert!(
+                worst <= tol * 1.001,
+                "image-adaptive at ε = {tol}: worst {worst}"
+            );
+        } else {
+            let e = num(r, "rel_error_T");
+            assert!(
+                e <= tol * 1.001,
+                "{} at ε = {tol}: ‖T − T̃‖/‖T‖ = {e}",
+                r["method"]
+            );
+            // Not a theorem, a sanity bound: the truncated directions carry little of a real
+            // environment's energy, so the plain relit error sits well below ε.
+            assert!(num(r, "env_rel_rms") < tol, "{r:?}");
+        }
+    }
+}
+
+#[test]
+fn every_method_is_compared_at_the_default_models_error() {
+    let text = std::fs::read_to_string(analysis().join("summary.json")).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let acc = &summary["accuracy"];
+    let worst = acc["default"]["image_error_worst"]
+        .as_f64()
+        .expect("default point");
+    assert_eq!(acc["default"]["method"], "image-adaptive");
+    let at = acc["at_default_error"].as_object().expect("comparison");
+    assert!(at.len() >= 5, "{at:?}");
+    for (method, v) in at {
+        if v["reached"] == false {
+            assert!(v["least_error"].as_f64().unwrap() > worst, "{method}: {v}");
+        } else {
+            assert!(
+                v["image_error_worst"].as_f64().unwrap() <= worst,
+                "{method}: {v}"
+            );
+            assert!(
+                v["cost_over_default"].as_f64().unwrap() > 0.0,
+                "{method}: {v}"
+            );
+        }
     }
 }
 
@@ -185,7 +227,13 @@ fn check_front(x_key: &str, flag: &str) {
     let (_, rows) = csv("accuracy_time.csv");
     let pts: Vec<(f64, f64, bool)> = rows
         .iter()
-        .map(|r| (num(r, x_key), num(r, "image_rel_rms"), r[flag] == "true"))
+        .map(|r| {
+            (
+                num(r, x_key),
+                num(r, "image_error_worst"),
+                r[flag] == "true",
+            )
+        })
         .collect();
     let mut front: Vec<(f64, f64)> = pts.iter().filter(|p| p.2).map(|p| (p.0, p.1)).collect();
     assert!(!front.is_empty());
@@ -431,6 +479,10 @@ fn study_sides_out_of_range_are_refused() {
         ("--resolutions", "64,1024", "--force"),
         ("--resolutions", "4", "from 8 to 512"),
         ("--scaling-cube", "0", "expected 1 to 16"),
+        ("--methods", "global,pca", "unknown method"),
+        ("--tolerances", "0.01,0", "between 0 and 1"),
+        ("--image-tolerances", "1.5", "between 0 and 1"),
+        ("--parts", "everything", "invalid value"),
     ] {
         let o = d.join("refused");
         let out = relight(&["analyze", m, "-o", o.to_str().unwrap(), flag, value]);
@@ -443,4 +495,49 @@ fn study_sides_out_of_range_are_refused() {
         // Refused before any work: nothing written.
         assert!(!o.join("index.html").exists());
     }
+}
+
+#[test]
+fn parts_runs_only_the_analyses_asked_for() {
+    let d = dir();
+    let model = d.join("parts.relight");
+    let m = model.to_str().unwrap();
+    let out = relight(&[
+        "bake", "default", "--res", "16", "--cube", "4", "-q", "-o", m,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let o = d.join("parts");
+    let mut args = vec![
+        "analyze",
+        m,
+        "-o",
+        o.to_str().unwrap(),
+        "--parts",
+        "accuracy",
+        "--methods",
+        "global,image-adaptive",
+        "--tolerances",
+        "0.02",
+        "--image-tolerances",
+        "0.05",
+        "-q",
+    ];
+    if std::env::var("RELIGHT_NO_GPU").is_ok_and(|v| !v.is_empty() && v != "0") {
+        args.push("--cpu");
+    }
+    let out = relight(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(o.join("accuracy_time.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 2, "{csv}");
+    assert!(rows[0].starts_with("global,0.02,") && rows[1].starts_with("image-adaptive,0.05,"));
+    assert!(!o.join("cost_blocks.png").exists() && !o.join("flatland_spectrum.png").exists());
 }

@@ -1,11 +1,14 @@
-//! The headline analysis: relit-image error against frame time and against model cost over a
-//! sweep of tolerances × methods, with the Pareto fronts.
+//! The headline analysis: the relit image's error under the probe lights (the accuracy a model
+//! reports, `compress::accuracy`) against frame time and against model cost, over a sweep of
+//! tolerances × methods, with the Pareto fronts and each method's cost at the default's error.
 
 use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Context;
-use compress::Method;
+use compress::accuracy::ProbeSet;
+use compress::probe_reference::ProbeReference;
+use compress::{CompressSettings, Method};
 use serde_json::{Value, json};
 
 use super::compression::compress_model;
@@ -211,6 +214,12 @@ struct AccPoint {
     method: String,
     tolerance: f64,
     rel_t: f64,
+    /// The worst probe's image error, its median and the worst 95th percentile.
+    worst: f64,
+    median: f64,
+    worst_p95: f64,
+    /// Plain relative RMS and PSNR of the GPU's images against `a ⊙ (T L)` under the
+    /// environments, averaged.
     rel_rms: f64,
     psnr: f64,
     ms: f64,
@@ -220,15 +229,24 @@ struct AccPoint {
     n_global: usize,
 }
 
-fn methods(quick: bool, active: usize) -> Vec<Method> {
+/// The sweep's methods: `--methods`, or every baseline with the defaults.
+fn methods(args: &AnalyzeArgs, active: usize) -> anyhow::Result<Vec<Method>> {
+    if !args.methods.is_empty() {
+        return args
+            .methods
+            .iter()
+            .map(|m| m.parse::<Method>().map_err(anyhow::Error::from))
+            .collect();
+    }
     let k = |p: usize| (active / p).max(2);
-    if quick {
-        return vec![
+    if args.quick {
+        return Ok(vec![
             Method::Global,
             Method::Blocks(8),
             Method::Cpca(k(64)),
             Method::Adaptive,
-        ];
+            Method::ImageAdaptive,
+        ]);
     }
     let mut m = vec![
         Method::Global,
@@ -243,10 +261,51 @@ fn methods(quick: bool, active: usize) -> Vec<Method> {
         }
     }
     m.push(Method::Adaptive);
-    m
+    m.push(Method::ImageAdaptive);
+    Ok(m)
 }
 
-/// Every tolerance × method that compresses, relit under every lighting condition.
+/// The tolerances swept for `method`. `image-adaptive`'s ε bounds the image error itself; the
+/// others bound `‖T − T̃‖/‖T‖`, which must be far tighter for the same image error.
+fn tolerances(args: &AnalyzeArgs, method: Method) -> Vec<f64> {
+    let image = method == Method::ImageAdaptive;
+    match (image, args.quick) {
+        (true, _) if !args.image_tolerances.is_empty() => args.image_tolerances.clone(),
+        (false, _) if !args.tolerances.is_empty() => args.tolerances.clone(),
+        (true, true) => vec![0.1, 0.05],
+        (false, true) => vec![0.05, 0.01],
+        (true, false) => vec![0.2, 0.1, 0.05, 0.02],
+        (false, false) => vec![0.05, 0.02, 0.01, 0.005, 0.002],
+    }
+}
+
+/// The tolerance of the model the default bake makes, and its method.
+const DEFAULT_POINT: (Method, f64) = (Method::ImageAdaptive, 0.05);
+
+/// One compression of the sweep: `image-adaptive` against `probes`, the others by
+/// [`compress_model`].
+fn compress_point(
+    sc: &Scene,
+    probes: &ProbeSet,
+    tolerance: f64,
+    method: Method,
+) -> anyhow::Result<(compress::Model, compress::CompressReport)> {
+    if method != Method::ImageAdaptive {
+        return Ok(compress_model(sc, &sc.dense, tolerance, method, 0)?);
+    }
+    let cs = CompressSettings {
+        tolerance,
+        method,
+        ..Default::default()
+    };
+    let (mut m, r) = compress::compress_image(&sc.dense, &cs, probes, &|_| {})?;
+    m.albedo = sc.albedo.clone();
+    m.normal = sc.normal.clone();
+    Ok((m, r))
+}
+
+/// Every tolerance × method that compresses, measured under the probes and relit and timed
+/// under every lighting condition.
 fn sweep(
     sc: &Scene,
     lighting: &[Lighting],
@@ -255,36 +314,42 @@ fn sweep(
     say: &dyn Fn(String),
 ) -> anyhow::Result<Vec<AccPoint>> {
     let refs: Vec<Reference> = lighting.iter().map(|l| reference(sc, l)).collect();
+    let cube = bake::Cubemap::new(sc.settings.cube);
+    let probes = crate::pipeline::default_probes(&cube)?;
+    let probe_ref = ProbeReference::new(&sc.dense, &probes)?;
     let active = sc.dense.mask.iter().filter(|&&m| m).count();
-    let tolerances: &[f64] = if args.quick {
-        &[0.1, 0.05]
-    } else {
-        &[0.2, 0.1, 0.05, 0.02]
-    };
     let frames = if args.quick { 5 } else { 15 };
     let mut pts = Vec::new();
-    for &tol in tolerances {
-        for m in methods(args.quick, active) {
-            let (model, rep) = match compress_model(sc, &sc.dense, tol, m, 0) {
+    for m in methods(args, active)? {
+        for tol in tolerances(args, m) {
+            let t = Instant::now();
+            let (model, rep) = match compress_point(sc, &probes, tol, m) {
                 Ok(x) => x,
                 Err(e) => {
-                    say(format!("  skipped {m} at ε = {tol}: {e}"));
+                    say(format!("  skipped {m} at ε = {tol}: {e:#}"));
                     continue;
                 }
             };
+            let seconds = t.elapsed().as_secs_f64();
+            let pe = probe_ref.errors(&model, &probes)?;
             let (rel_rms, psnr, ms, ms_min) =
                 evaluate(&model, &sc.dense.mask, lighting, &refs, timer, frames)
                     .with_context(|| format!("relighting the {m} model at ε = {tol}"))?;
             say(format!(
-                "  ε = {tol:<5} {:<14} image error {rel_rms:.4} ({psnr:.1} dB), {ms:.3} ms, \
-                 cost {:.1}/px",
+                "  ε = {tol:<5} {:<14} worst probe {:.4} (median {:.4}), {ms_min:.1} ms, \
+                 cost {:.1}/px, compressed in {seconds:.1} s",
                 m.to_string(),
+                pe.worst,
+                pe.median,
                 rep.cost_per_pixel
             ));
             pts.push(AccPoint {
                 method: m.to_string(),
                 tolerance: tol,
                 rel_t: rep.rel_error,
+                worst: pe.worst,
+                median: pe.median,
+                worst_p95: pe.worst_p95,
                 rel_rms,
                 psnr,
                 ms,
@@ -298,12 +363,15 @@ fn sweep(
     Ok(pts)
 }
 
-const HEADER: [&str; 13] = [
+const HEADER: [&str; 16] = [
     "method",
     "tolerance",
     "rel_error_T",
-    "image_rel_rms",
-    "image_psnr_db",
+    "image_error_worst",
+    "image_error_median",
+    "image_p95_worst",
+    "env_rel_rms",
+    "env_psnr_db",
     "frame_ms",
     "frame_ms_min",
     "timer",
@@ -327,6 +395,9 @@ fn csv_rows(
                 p.method.clone(),
                 p.tolerance.to_string(),
                 f(p.rel_t),
+                f(p.worst),
+                f(p.median),
+                f(p.worst_p95),
                 f(p.rel_rms),
                 format!("{:.3}", p.psnr),
                 f(p.ms),
@@ -354,7 +425,7 @@ fn front_plot(pts: &[AccPoint], xs: &[f64], front: &[bool], x_label: String) -> 
             .iter()
             .zip(xs)
             .filter(|(p, _)| &p.method == name)
-            .map(|(p, &x)| (p.tolerance, x, p.rel_rms))
+            .map(|(p, &x)| (p.tolerance, x, p.worst))
             .collect();
         s.sort_by(|a, b| b.0.total_cmp(&a.0));
         series.push(
@@ -371,14 +442,14 @@ fn front_plot(pts: &[AccPoint], xs: &[f64], front: &[bool], x_label: String) -> 
         .zip(xs)
         .zip(front.iter())
         .filter(|(_, on)| **on)
-        .map(|((p, &x), _)| (x, p.rel_rms))
+        .map(|((p, &x), _)| (x, p.worst))
         .collect();
     fr.sort_by(|a, b| a.0.total_cmp(&b.0));
     series.push(Series::new("Pareto front", fr, Kind::Thin));
     Plot {
         title: format!("relit-image error versus {}", &x_label),
         x_label,
-        y_label: "relative RMS image error".into(),
+        y_label: "image error, worst probe".into(),
         log_x: true,
         log_y: true,
         legend: None,
@@ -386,20 +457,48 @@ fn front_plot(pts: &[AccPoint], xs: &[f64], front: &[bool], x_label: String) -> 
     }
 }
 
-/// `summary.json`'s `accuracy`: adaptive against global at ε = 0.05 and the fronts' points.
+/// `summary.json`'s `accuracy`: the fronts' points, and each method's cheapest model whose
+/// worst probe error is within the default model's ([`DEFAULT_POINT`]), against it.
 fn headline(pts: &[AccPoint], front_t: &[bool], front_c: &[bool], timer_name: &str) -> Value {
-    let at = |method: &str, tol: f64| {
-        pts.iter()
-            .find(|p| p.method == method && (p.tolerance - tol).abs() < 1e-12)
-    };
     let mut headline = json!({ "timer": timer_name, "points": pts.len() });
-    if let (Some(a), Some(g)) = (at("adaptive", 0.05), at("global", 0.05)) {
-        headline["adaptive_vs_global_at_0.05"] = json!({
-            "adaptive": { "ms": a.ms, "ms_min": a.ms_min, "cost": a.cost, "image_rel_rms": a.rel_rms, "psnr": a.psnr },
-            "global": { "ms": g.ms, "ms_min": g.ms_min, "cost": g.cost, "image_rel_rms": g.rel_rms, "psnr": g.psnr },
-            "cost_ratio": g.cost / a.cost,
-            "time_ratio": g.ms_min / a.ms_min,
+    let (dm, dt) = DEFAULT_POINT;
+    let default = pts
+        .iter()
+        .find(|p| p.method == dm.to_string() && (p.tolerance - dt).abs() < 1e-12);
+    if let Some(d) = default {
+        let mut names: Vec<&str> = pts.iter().map(|p| p.method.as_str()).collect();
+        names.sort();
+        names.dedup();
+        let mut at_equal = serde_json::Map::new();
+        for name in names {
+            let mine = pts.iter().filter(|p| p.method == name);
+            let best = mine
+                .clone()
+                .filter(|p| p.worst <= d.worst)
+                .min_by(|a, b| a.cost.total_cmp(&b.cost));
+            let closest = mine.min_by(|a, b| a.worst.total_cmp(&b.worst));
+            at_equal.insert(
+                name.to_string(),
+                match (best, closest) {
+                    (Some(p), _) => json!({
+                        "tolerance": p.tolerance, "cost": p.cost, "image_error_worst": p.worst,
+                        "frame_ms_min": p.ms_min, "cost_over_default": p.cost / d.cost,
+                        "time_over_default": p.ms_min / d.ms_min,
+                    }),
+                    (None, Some(p)) => json!({
+                        "reached": false, "least_error": p.worst, "at_tolerance": p.tolerance,
+                        "cost": p.cost, "cost_over_default": p.cost / d.cost,
+                    }),
+                    (None, None) => Value::Null,
+                },
+            );
+        }
+        headline["default"] = json!({
+            "method": d.method, "tolerance": d.tolerance, "cost": d.cost,
+            "image_error_worst": d.worst, "image_error_median": d.median,
+            "image_p95_worst": d.worst_p95, "frame_ms": d.ms, "frame_ms_min": d.ms_min,
         });
+        headline["at_default_error"] = Value::Object(at_equal);
     }
     let on = |front: &[bool]| {
         pts.iter()
@@ -428,12 +527,8 @@ pub(crate) fn accuracy(
     let pts = sweep(sc, lighting, args, &timer, say)?;
     // Time is the fastest of the timed frames: other jobs on the machine only ever add to a
     // frame, so the minimum is the stable estimate (the median is in the CSV beside it).
-    let front_t = pareto(
-        &pts.iter()
-            .map(|p| (p.ms_min, p.rel_rms))
-            .collect::<Vec<_>>(),
-    );
-    let front_c = pareto(&pts.iter().map(|p| (p.cost, p.rel_rms)).collect::<Vec<_>>());
+    let front_t = pareto(&pts.iter().map(|p| (p.ms_min, p.worst)).collect::<Vec<_>>());
+    let front_c = pareto(&pts.iter().map(|p| (p.cost, p.worst)).collect::<Vec<_>>());
     let rows = csv_rows(&pts, &front_t, &front_c, &timer_name);
     for (stem, xs, front, xl, caption) in [
         (
@@ -441,10 +536,10 @@ pub(crate) fn accuracy(
             pts.iter().map(|p| p.ms_min).collect::<Vec<_>>(),
             &front_t,
             format!("fastest frame, ms ({timer_name})"),
-            "Headline: relit-image error against a⊙(T L), averaged over the environments and \
-             rotations, versus the frame time (the fastest of the timed frames; the median is \
-             in the CSV); one line per method through the tolerances, the black line is the \
-             Pareto front.",
+            "Headline: the relit image's error under the worst of the probe lights (suns, sky, \
+             env maps; the accuracy a bake reports), against a⊙(T L), versus the frame time \
+             (the fastest of the timed frames; the median is in the CSV); one line per method \
+             through the tolerances, the black line is the Pareto front.",
         ),
         (
             "accuracy_cost",

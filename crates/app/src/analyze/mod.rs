@@ -34,9 +34,24 @@ pub(crate) struct AnalyzeArgs {
     /// Output directory for the PNGs, CSVs, index.html and summary.json.
     #[arg(short, long, default_value = "analysis")]
     pub(crate) output: PathBuf,
-    /// A smaller sweep (2 tolerances, 4 methods, one environment, 2 resolutions) for tests.
+    /// A smaller sweep (2 tolerances, 5 methods, one environment, 2 resolutions) for tests.
     #[arg(long)]
     pub(crate) quick: bool,
+    /// Which analyses to run, comma-separated (default: all).
+    #[arg(long, value_delimiter = ',', value_enum)]
+    pub(crate) parts: Vec<Part>,
+    /// Methods of the accuracy sweep, comma-separated, e.g. global,blocks:8,cpca:400,adaptive,
+    /// image-adaptive (default: global, blocks of 4, 8, 16, CPCA at three cluster counts,
+    /// adaptive and image-adaptive).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) methods: Vec<String>,
+    /// Tolerances on ‖T − T̃‖/‖T‖ swept for the methods other than image-adaptive
+    /// (default 0.05,0.02,0.01,0.005,0.002).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) tolerances: Vec<f64>,
+    /// Image-error tolerances swept for image-adaptive (default 0.2,0.1,0.05,0.02).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) image_tolerances: Vec<f64>,
     /// Environment maps to average the image error over (default: up to three of the maps
     /// `crate::envmaps` finds, or the built-in sky when none is found).
     #[arg(long, value_delimiter = ',')]
@@ -60,6 +75,21 @@ pub(crate) struct AnalyzeArgs {
     pub(crate) quiet: bool,
 }
 
+/// One analysis of `relight analyze`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Part {
+    /// Image error versus frame time and model cost, with the Pareto fronts.
+    Accuracy,
+    /// Fig. 9a, b: cost versus patch size.
+    PatchCost,
+    /// Fig. 9c–e: cost versus resolution (re-bakes the scene at each side).
+    Resolution,
+    /// Figs. 5, 7: dimensionality versus patch area.
+    Dimensionality,
+    /// Figs. 4–6: the flatland and sphere theory (no scene).
+    Theory,
+}
+
 /// What the analysis runs on: the re-baked scene and its uncompressed T.
 pub(crate) struct Scene {
     pub(crate) scene: bake::Scene,
@@ -81,7 +111,12 @@ fn meta_settings(meta: &Value, model: &compress::Model) -> anyhow::Result<bake::
         camera_samples: u("camera_samples", 1) as u32,
         shadows: t("shadows").parse()?,
         glossy: t("glossy").parse()?,
-        bounces: t("bounces").parse()?,
+        // The bake resolved `auto` by its method and tolerance; re-bake the same effects.
+        bounces: crate::bake_cmd::follow_tolerance(
+            t("bounces").parse()?,
+            meta["report"]["method"].as_str().unwrap_or(""),
+            meta["report"]["tolerance"].as_f64().unwrap_or(0.0),
+        ),
         camera: bake::CameraOverride::default(),
     })
 }
@@ -173,6 +208,16 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
             settings.height,
             settings.cube
         );
+    }
+    for m in &args.methods {
+        m.parse::<compress::Method>()
+            .with_context(|| format!("--methods {m}"))?;
+    }
+    let run_part = |p: Part| args.parts.is_empty() || args.parts.contains(&p);
+    for t in args.tolerances.iter().chain(&args.image_tolerances) {
+        if !(*t > 0.0 && *t < 1.0) {
+            bail!("tolerance {t}: expected a number between 0 and 1, exclusive");
+        }
     }
     let study = resolution::study_resolutions(&args.resolutions, args.quick);
     if let Some(&r) = study.iter().find(|&&r| {
@@ -281,25 +326,35 @@ pub(crate) fn run(args: &AnalyzeArgs) -> anyhow::Result<()> {
     });
     let mut figures: Vec<(String, String)> = Vec::new();
 
-    say("accuracy versus time sweep".into());
-    accuracy::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
-    say("cost versus patch size".into());
-    patch_cost::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
-    say(format!(
-        "cost versus resolution at {} (R = {study_cube})",
-        study
-            .iter()
-            .map(|r| format!("{r}²"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    ));
-    resolution::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
-    say("dimensionality versus patch area".into());
-    dimensionality::dimensionality(&sc, out, &mut summary, &mut figures)?;
-    say("flatland".into());
-    flatland::flatland(out, &mut summary, &mut figures)?;
-    say("sphere".into());
-    sphere::sphere(out, &mut summary, &mut figures)?;
+    if run_part(Part::Accuracy) {
+        say("accuracy versus time sweep".into());
+        accuracy::accuracy(&sc, &lighting, args, out, &mut summary, &mut figures, &say)?;
+    }
+    if run_part(Part::PatchCost) {
+        say("cost versus patch size".into());
+        patch_cost::cost_vs_patch(&sc, args, out, &mut summary, &mut figures)?;
+    }
+    if run_part(Part::Resolution) {
+        say(format!(
+            "cost versus resolution at {} (R = {study_cube})",
+            study
+                .iter()
+                .map(|r| format!("{r}²"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        resolution::cost_vs_resolution(&sc, args, out, &mut summary, &mut figures, &say)?;
+    }
+    if run_part(Part::Dimensionality) {
+        say("dimensionality versus patch area".into());
+        dimensionality::dimensionality(&sc, out, &mut summary, &mut figures)?;
+    }
+    if run_part(Part::Theory) {
+        say("flatland".into());
+        flatland::flatland(out, &mut summary, &mut figures)?;
+        say("sphere".into());
+        sphere::sphere(out, &mut summary, &mut figures)?;
+    }
 
     summary["seconds"] = json!(t0.elapsed().as_secs_f64());
     compress::atomic::write_bytes(
