@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use glam::Vec3A;
 
+use super::interreflection::Gather;
 use super::{Baker, INV_PI, Local};
 use crate::gbuffer::CameraSample;
 use crate::material::Shading;
@@ -17,6 +18,8 @@ pub(super) struct Scratch {
     vis: Vec<u64>,
     origins: Vec<Vec3A>,
     bundle: BundleScratch,
+    /// The interreflection's paths and their visibility.
+    gather: Gather,
 }
 
 impl Scratch {
@@ -25,6 +28,7 @@ impl Scratch {
             vis: vec![0; light_samples],
             origins: Vec::with_capacity(BUNDLE),
             bundle: BundleScratch::default(),
+            gather: Gather::default(),
         }
     }
 }
@@ -98,9 +102,9 @@ impl Baker {
         (BUNDLE / self.per_pixel).max(1)
     }
 
-    /// The rows of one packet: visibility bundle by bundle of at most [`BUNDLE`] camera
-    /// samples, then each pixel's samples in order (direct, then indirect), as a pixel alone
-    /// would be shaded.
+    /// The rows of one packet: visibility and gather paths bundle by bundle of at most
+    /// [`BUNDLE`] camera samples, then each pixel's samples in order (direct, then indirect),
+    /// as a pixel alone would be shaded.
     pub(super) fn packet_rows(&self, packet: &mut [PixelRow<'_>], scratch: &mut Scratch) {
         crate::simd_state::clean_upper_state();
         let mut local = Local::default();
@@ -115,13 +119,20 @@ impl Baker {
                 self.bundle_visibility(bundle.iter().map(|b| b.2), scratch);
                 local.shadow_ns += t0.elapsed().as_nanos() as u64;
             }
-            for (r, &(q, k, s)) in bundle.iter().enumerate() {
-                let (px, row) = &mut packet[q];
+            let bounces = self.plan.bounces > 0;
+            if bounces {
+                let t0 = Instant::now();
+                let paths = bundle.iter().map(|&(q, k, s)| (packet[q].0 as usize, k, s));
+                self.gather(paths, &mut scratch.gather, &mut local);
+                local.indirect_ns += t0.elapsed().as_nanos() as u64;
+            }
+            for (r, &(q, _, s)) in bundle.iter().enumerate() {
+                let (_, row) = &mut packet[q];
                 let vis = &scratch.vis;
                 self.direct(s, row, |i| vis[i] >> r & 1 != 0, &mut local);
-                if self.plan.bounces > 0 {
+                if bounces {
                     let t0 = Instant::now();
-                    self.indirect(*px as usize, k, s, row, &mut local);
+                    self.indirect(&scratch.gather, r, row, &mut local);
                     local.indirect_ns += t0.elapsed().as_nanos() as u64;
                 }
             }
