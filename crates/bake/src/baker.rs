@@ -185,8 +185,9 @@ pub fn available_memory() -> u128 {
 }
 
 /// Bytes a bake with these settings needs besides the rows the caller asks for: the
-/// G-buffer and camera samples, the light tables, per-thread scratch, and the scene copy with
-/// its BVH.
+/// G-buffer and camera samples, the light tables, per-thread scratch (direct visibility, and
+/// the interreflection's hits with their visibility, `interreflection::Gather`), and the scene
+/// copy with its BVH.
 pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let px = settings.width as u128 * settings.height as u128;
     let c = settings.camera_samples.max(1) as u128;
@@ -195,7 +196,8 @@ pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let threads = rayon::current_num_threads() as u128;
     let gbuffer = px * 25 + px * c * std::mem::size_of::<Option<CameraSample>>() as u128;
     let lights = l * 32 + l * s * 20 + l * 20 + threads * l * s * 8;
-    gbuffer + lights + triangles as u128 * 320
+    let gather = threads * (l * 256 + 2048 * 80);
+    gbuffer + lights + gather + triangles as u128 * 320
 }
 
 impl Baker {
