@@ -196,7 +196,7 @@ pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let threads = rayon::current_num_threads() as u128;
     let gbuffer = px * 25 + px * c * std::mem::size_of::<Option<CameraSample>>() as u128;
     let lights = l * 32 + l * s * 20 + l * 20 + threads * l * s * 8;
-    let gather = threads * (l * 256 + 2048 * 80);
+    let gather = threads * (l * 1024 + 8192 * 80);
     gbuffer + lights + gather + triangles as u128 * 320
 }
 
@@ -360,7 +360,7 @@ impl Baker {
     pub fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), BakeError> {
         self.check(pixels, out.len())?;
         let mut rows = self.packets(pixels, out);
-        rows.par_chunks_mut(self.pixels_per_packet()).for_each_init(
+        rows.par_chunks_mut(self.pixels_per_gather()).for_each_init(
             || direct::Scratch::new(self.lights.dirs.len()),
             |scratch, packet| self.packet_rows(packet, scratch),
         );

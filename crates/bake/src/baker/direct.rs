@@ -33,6 +33,10 @@ impl Scratch {
     }
 }
 
+/// Packets of pixels shaded together: their gather paths' hits share shadow bundles, which are
+/// more compact (fewer BVH nodes per ray) the more hits are sorted into them.
+pub(super) const GATHER_PACKETS: usize = 4;
+
 /// A pixel and its row, in a packet.
 pub(super) type PixelRow<'a> = (u32, &'a mut [f32]);
 
@@ -102,9 +106,16 @@ impl Baker {
         (BUNDLE / self.per_pixel).max(1)
     }
 
-    /// The rows of one packet: visibility and gather paths bundle by bundle of at most
-    /// [`BUNDLE`] camera samples, then each pixel's samples in order (direct, then indirect),
-    /// as a pixel alone would be shaded.
+    /// Pixels that [`Baker::rows`] shades together: [`GATHER_PACKETS`] packets, whose gather
+    /// paths' hits share their shadow bundles.
+    pub(super) fn pixels_per_gather(&self) -> usize {
+        self.pixels_per_packet() * GATHER_PACKETS
+    }
+
+    /// The rows of [`GATHER_PACKETS`] packets: the gather paths of all their camera samples
+    /// (with their visibility) first, then visibility bundle by bundle of at most [`BUNDLE`]
+    /// samples, and each pixel's samples in order (direct, then indirect), as a pixel alone
+    /// would be shaded.
     pub(super) fn packet_rows(&self, packet: &mut [PixelRow<'_>], scratch: &mut Scratch) {
         crate::simd_state::clean_upper_state();
         let mut local = Local::default();
@@ -113,18 +124,20 @@ impl Baker {
         }
         let samples = self.packet_samples(packet.iter().map(|p| p.0));
         let shadows = self.plan.shadows.on;
-        for bundle in samples.chunks(BUNDLE) {
+        let bounces = self.plan.bounces > 0;
+        if bounces {
+            let t0 = Instant::now();
+            let paths = samples
+                .iter()
+                .map(|&(q, k, s)| (packet[q].0 as usize, k, s));
+            self.gather(paths, &mut scratch.gather, &mut local);
+            local.indirect_ns += t0.elapsed().as_nanos() as u64;
+        }
+        for (b, bundle) in samples.chunks(BUNDLE).enumerate() {
             if shadows {
                 let t0 = Instant::now();
                 self.bundle_visibility(bundle.iter().map(|b| b.2), scratch);
                 local.shadow_ns += t0.elapsed().as_nanos() as u64;
-            }
-            let bounces = self.plan.bounces > 0;
-            if bounces {
-                let t0 = Instant::now();
-                let paths = bundle.iter().map(|&(q, k, s)| (packet[q].0 as usize, k, s));
-                self.gather(paths, &mut scratch.gather, &mut local);
-                local.indirect_ns += t0.elapsed().as_nanos() as u64;
             }
             for (r, &(q, _, s)) in bundle.iter().enumerate() {
                 let (_, row) = &mut packet[q];
@@ -132,7 +145,7 @@ impl Baker {
                 self.direct(s, row, |i| vis[i] >> r & 1 != 0, &mut local);
                 if bounces {
                     let t0 = Instant::now();
-                    self.indirect(&scratch.gather, r, row, &mut local);
+                    self.indirect(&scratch.gather, b * BUNDLE + r, row, &mut local);
                     local.indirect_ns += t0.elapsed().as_nanos() as u64;
                 }
             }

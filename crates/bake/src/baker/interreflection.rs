@@ -11,12 +11,12 @@
 //! (T is monochrome) and `x`'s own Phong lobe is not gathered through.
 //!
 //! **Gathering by bundles.** A path's directions do not depend on visibility, so the paths of
-//! all camera samples of a direction bundle (`baker/direct`) are traced first ([`Gather`]
-//! keeps their hits); the hits are sorted along a Morton curve, and for each light direction
-//! every run of [`BUNDLE`] neighbouring hits traces its shadow rays together through
-//! `trace::bundle`, whose answers are [`crate::trace::Bvh::blocked`]'s bit for bit. Each
-//! sample then adds its hits' rows, path by path, bounce by bounce and light by light, as a
-//! ray-by-ray gather would, so the rows are the same bits.
+//! all camera samples of the pixels shaded together (`GATHER_PACKETS` packets, `baker/direct`)
+//! are traced first ([`Gather`] keeps their hits); the hits are sorted along a Morton curve,
+//! and for each light direction every run of [`BUNDLE`] neighbouring hits traces its shadow
+//! rays together through `trace::bundle`, whose answers are [`crate::trace::Bvh::blocked`]'s
+//! bit for bit. Each sample then adds its hits' rows, path by path, bounce by bounce and light
+//! by light, as a ray-by-ray gather would, so the rows are the same bits.
 
 use glam::Vec3A;
 use rayon::prelude::*;
@@ -41,10 +41,12 @@ struct Bounce {
     slot: u32,
 }
 
-/// Per-thread buffers of one direction bundle's gather paths. A bundle's camera samples have
-/// `h ≤ 64 · P · bounces ≤ 2048` hits that gather light; with `l` lights these buffers hold
-/// the `h` hits (64 bytes each, 80 with their sort keys) and `⌈h / 64⌉ · l` visibility words,
-/// at most `256 · l` bytes (1.5 MiB at R = 32).
+/// Per-thread buffers of the gather paths of the pixels shaded together. Their camera
+/// samples have `h ≤ GATHER_PACKETS · 1024 · bounces ≤ 8192` hits that gather light (a packet
+/// holds at most 64 samples of at most 16 paths each, or one pixel of up to 256 samples of one
+/// path each); with `l` lights these buffers hold the hits (80 bytes each with their sort
+/// keys, at most 640 KiB) and `⌈h / 64⌉ · l` visibility words, at most `1024 · l` bytes
+/// (6 MiB at R = 32, the size of 256 rows).
 #[derive(Default)]
 pub(super) struct Gather {
     bounces: Vec<Bounce>,
@@ -71,9 +73,9 @@ fn spread3(v: u32) -> u64 {
 }
 
 impl Baker {
-    /// Traces the gather paths of a direction bundle's camera samples, given as
-    /// `(pixel, slot, sample)`, into `g`; with shadows on, also the visibility of every hit
-    /// that gathers light, as direction bundles of neighbouring hits.
+    /// Traces the gather paths of camera samples given as `(pixel, slot, sample)` into `g`;
+    /// with shadows on, also the visibility of every hit that gathers light, as direction
+    /// bundles of neighbouring hits.
     pub(super) fn gather<'s>(
         &self,
         samples: impl Iterator<Item = (usize, usize, &'s CameraSample)>,
@@ -151,9 +153,13 @@ impl Baker {
             )
         }));
         g.order.sort_unstable();
-        g.vis.clear();
-        g.vis.resize(g.order.len().div_ceil(BUNDLE) * l, 0);
-        for (c, (run, vis)) in g.order.chunks(BUNDLE).zip(g.vis.chunks_mut(l)).enumerate() {
+        // Every word of the first `len` is written below.
+        let len = g.order.len().div_ceil(BUNDLE) * l;
+        if g.vis.len() < len {
+            g.vis.resize(len, 0);
+        }
+        let words = g.vis[..len].chunks_mut(l);
+        for (c, (run, vis)) in g.order.chunks(BUNDLE).zip(words).enumerate() {
             g.origins.clear();
             g.normals.clear();
             for (r, &(_, i)) in run.iter().enumerate() {
@@ -174,8 +180,8 @@ impl Baker {
         }
     }
 
-    /// Adds to `row` the light gathered by camera sample `r` of the bundle whose paths `g`
-    /// holds: its hits' direct Lambert rows, in path and bounce order, light by light.
+    /// Adds to `row` the light gathered by camera sample `r` of those whose paths `g` holds:
+    /// its hits' direct Lambert rows, in path and bounce order, light by light.
     pub(super) fn indirect(&self, g: &Gather, r: usize, row: &mut [f32], local: &mut Local) {
         let start = if r == 0 { 0 } else { g.ends[r - 1] };
         let shadows = self.plan.shadows.on;

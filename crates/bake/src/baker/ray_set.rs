@@ -50,7 +50,7 @@ impl Baker {
             bundles: Vec::new(),
         };
         let mut origins = Vec::with_capacity(BUNDLE);
-        for packet in order.chunks(self.pixels_per_packet()) {
+        for packet in order.chunks(self.pixels_per_gather()) {
             let samples = self.packet_samples(packet.iter().map(|&k| pixels[k]));
             for bundle in samples.chunks(BUNDLE) {
                 let normals = self.bundle_origins(bundle.iter().map(|b| b.2), &mut origins);

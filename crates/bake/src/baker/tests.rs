@@ -109,7 +109,8 @@ fn scene(name: &str) -> Scene {
 }
 
 /// Every row of the image, through `rows` (in one call, so pixels are packed into bundles)
-/// and ray by ray: they must agree to the bit, and count the same shadow and bounce rays.
+/// and ray by ray: they must agree to the bit, and count the same shadow and bounce rays; rows
+/// of a scattered subset must be the same bits too.
 fn assert_rows_match(name: &str, settings: &BakeSettings) {
     let baker = Baker::new(&scene(name), settings).expect("bakeable");
     let l = baker.cubemap().lights();
@@ -130,6 +131,18 @@ fn assert_rows_match(name: &str, settings: &BakeSettings) {
             .count();
     }
     let report = baker.effect_report();
+    // Scattered pixels, out of order: other packets and other shadow bundles, the same rows.
+    let some: Vec<u32> = pixels.iter().rev().step_by(7).copied().collect();
+    let mut scattered = vec![0.0f32; some.len() * l];
+    baker.rows(&some, &mut scattered).expect("valid pixels");
+    for (&px, row) in some.iter().zip(scattered.chunks(l)) {
+        let whole = &bundled[px as usize * l..][..l];
+        differing += row
+            .iter()
+            .zip(whole)
+            .filter(|(a, b)| a.to_bits() != b.to_bits())
+            .count();
+    }
     let plan = baker.plan();
     println!(
         "{name}: {} bundled shadow rays, {} bounce rays, {differing} differing row entries",
