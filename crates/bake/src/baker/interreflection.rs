@@ -50,7 +50,7 @@ struct Bounce {
 #[derive(Default)]
 pub(super) struct Gather {
     bounces: Vec<Bounce>,
-    /// Per camera sample of the bundle, the end of its hits in `bounces`.
+    /// Per camera sample, in the order given, the end of its hits in `bounces`.
     ends: Vec<usize>,
     /// Morton key and index of each hit, sorted: neighbouring hits share a shadow bundle.
     order: Vec<(u64, u32)>,
