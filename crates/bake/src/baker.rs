@@ -185,8 +185,9 @@ pub fn available_memory() -> u128 {
 }
 
 /// Bytes a bake with these settings needs besides the rows the caller asks for: the
-/// G-buffer and camera samples, the light tables, per-thread scratch, and the scene copy with
-/// its BVH.
+/// G-buffer and camera samples, the light tables, per-thread scratch (direct visibility, and
+/// the interreflection's hits with their visibility, `interreflection::Gather`), and the scene
+/// copy with its BVH.
 pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let px = settings.width as u128 * settings.height as u128;
     let c = settings.camera_samples.max(1) as u128;
@@ -195,7 +196,8 @@ pub fn memory_estimate(settings: &BakeSettings, triangles: usize) -> u128 {
     let threads = rayon::current_num_threads() as u128;
     let gbuffer = px * 25 + px * c * std::mem::size_of::<Option<CameraSample>>() as u128;
     let lights = l * 32 + l * s * 20 + l * 20 + threads * l * s * 8;
-    gbuffer + lights + triangles as u128 * 320
+    let gather = threads * (l * 1024 + 8192 * 80);
+    gbuffer + lights + gather + triangles as u128 * 320
 }
 
 impl Baker {
@@ -358,7 +360,7 @@ impl Baker {
     pub fn rows(&self, pixels: &[u32], out: &mut [f32]) -> Result<(), BakeError> {
         self.check(pixels, out.len())?;
         let mut rows = self.packets(pixels, out);
-        rows.par_chunks_mut(self.pixels_per_packet()).for_each_init(
+        rows.par_chunks_mut(self.pixels_per_gather()).for_each_init(
             || direct::Scratch::new(self.lights.dirs.len()),
             |scratch, packet| self.packet_rows(packet, scratch),
         );
