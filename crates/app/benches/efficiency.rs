@@ -28,6 +28,7 @@ const BASELINE_TOLERANCES: [f64; 4] = [0.002, 0.001, 5e-4, 2e-4];
 /// Frames timed per model; the fastest and the median are printed.
 const FRAMES: usize = 9;
 
+/// The uncompressed T, the baker (its cubemap and G-buffer) and the tracing time.
 fn trace(res: u32, cube: usize) -> anyhow::Result<(DenseSource, bake::Baker, f64)> {
     let scene = bake::default_scene();
     let settings = bake::BakeSettings {
@@ -68,9 +69,16 @@ struct Point {
     frame_median_ms: f64,
 }
 
+/// The scene's albedo and normals, which a model carries for the renderer.
+struct Surface {
+    albedo: Vec<[f32; 3]>,
+    normal: Vec<[f32; 3]>,
+}
+
 fn compress(
     dense: &DenseSource,
     probes: &ProbeSet,
+    surface: &Surface,
     method: Method,
     tolerance: f64,
 ) -> anyhow::Result<(Model, f64)> {
@@ -80,12 +88,15 @@ fn compress(
         ..Default::default()
     };
     let t = Instant::now();
-    let model = if method == Method::ImageAdaptive {
+    let mut model = if method == Method::ImageAdaptive {
         compress::compress_image(dense, &cs, probes, &|_| {})?.0
     } else {
         compress::compress(dense, &cs, &|_| {})?.0
     };
-    Ok((model, t.elapsed().as_secs_f64()))
+    let seconds = t.elapsed().as_secs_f64();
+    model.albedo = surface.albedo.clone();
+    model.normal = surface.normal.clone();
+    Ok((model, seconds))
 }
 
 /// Fastest and median of [`FRAMES`] whole frames (the light changes every frame).
@@ -113,12 +124,13 @@ fn frame_times(gpu: &render::Gpu, model: &Model) -> anyhow::Result<(f64, f64)> {
 fn measure(
     dense: &DenseSource,
     probes: &ProbeSet,
+    surface: &Surface,
     reference: &ProbeReference,
     gpu: &render::Gpu,
     method: Method,
     tolerance: f64,
 ) -> anyhow::Result<Point> {
-    let (model, compress_s) = compress(dense, probes, method, tolerance)?;
+    let (model, compress_s) = compress(dense, probes, surface, method, tolerance)?;
     let e = reference.errors(&model, probes)?;
     let (frame_min_ms, frame_median_ms) = frame_times(gpu, &model)?;
     let p = Point {
@@ -149,13 +161,14 @@ fn measure(
 fn global_at_equal_error(
     dense: &DenseSource,
     probes: &ProbeSet,
+    surface: &Surface,
     reference: &ProbeReference,
     gpu: &render::Gpu,
     tolerances: &[f64],
     default: &Point,
 ) -> anyhow::Result<()> {
     for &tol in tolerances {
-        let p = measure(dense, probes, reference, gpu, Method::Global, tol)?;
+        let p = measure(dense, probes, surface, reference, gpu, Method::Global, tol)?;
         if p.worst <= default.worst {
             println!(
                 "  global reaches the default's worst error {:.4} at ε = {}: cost {:.1}/px, \
@@ -184,6 +197,11 @@ fn side(res: u32, cube: usize, gpu: &render::Gpu, tolerances: &[f64]) -> anyhow:
         render::probes::ProbeKinds::ALL,
         render::probes::DEFAULT_SEED,
     )?;
+    let g = baker.gbuffer();
+    let surface = Surface {
+        albedo: g.albedo.clone(),
+        normal: g.normal.clone(),
+    };
     drop(baker);
     let reference = ProbeReference::new(&dense, &probes)?;
     let active = reference.active.len();
@@ -199,13 +217,16 @@ fn side(res: u32, cube: usize, gpu: &render::Gpu, tolerances: &[f64]) -> anyhow:
     let default = measure(
         &dense,
         &probes,
+        &surface,
         &reference,
         gpu,
         Method::ImageAdaptive,
         DEFAULT_TOLERANCE,
     )?;
     if !tolerances.is_empty() {
-        global_at_equal_error(&dense, &probes, &reference, gpu, tolerances, &default)?;
+        global_at_equal_error(
+            &dense, &probes, &surface, &reference, gpu, tolerances, &default,
+        )?;
     }
     println!(
         "  dense T·L: {} multiply-adds per pixel (default / dense = 1/{:.2})",
