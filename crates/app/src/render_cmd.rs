@@ -314,7 +314,7 @@ fn reference_error(
         t,
         mask: model.mask.iter().map(|&m| m != 0).collect(),
     };
-    let probes = compress::accuracy::probe_errors(model, &source, &set)?;
+    let probes = compress::probe_reference::probe_errors(model, &source, &set)?;
     Ok(Reference {
         plain: (num / den.max(f64::MIN_POSITIVE)).sqrt(),
         image,

@@ -294,17 +294,6 @@ pub fn model_image(model: &crate::Model, light: &[f32]) -> Vec<f64> {
     out
 }
 
-/// The image error of `model` under every probe against the exact transport `t`, over the
-/// pixels `t` marks active: the independent check of what a bake reports. To measure several
-/// models of one transport, build the [`crate::probe_reference::ProbeReference`] once.
-pub fn probe_errors(
-    model: &crate::Model,
-    t: &dyn crate::TransportSource,
-    probes: &ProbeSet,
-) -> Result<ProbeErrors, crate::CompressError> {
-    crate::probe_reference::ProbeReference::new(t, probes)?.errors(model, probes)
-}
-
 /// How much larger image steps are across the lines of a block grid than elsewhere: the mean
 /// `|Δ log b|` between horizontally or vertically neighbouring surface pixels that straddle a
 /// multiple of `period` pixels, over the mean of that between all other neighbours. About 1

@@ -110,6 +110,17 @@ impl ProbeReference {
     }
 }
 
+/// The image error of `model` under every probe against the exact transport `t`, over the
+/// pixels `t` marks active: the independent check of what a bake reports. To measure several
+/// models of one transport, build the [`ProbeReference`] once.
+pub fn probe_errors(
+    model: &Model,
+    t: &dyn TransportSource,
+    probes: &ProbeSet,
+) -> Result<ProbeErrors, CompressError> {
+    ProbeReference::new(t, probes)?.errors(model, probes)
+}
+
 /// The model's images under every probe, `pixels × K` (0 where no block covers a pixel): per
 /// block `U_i (W_i L_g)` with `L_g` for all probes at once, in f64. The same product as
 /// [`crate::accuracy::model_image`], one probe per column.

@@ -2,8 +2,8 @@
 //! error of the relit image, under its probes and under lights it never saw, and a hard shadow
 //! keeps its edge.
 
-use compress::accuracy::{ProbeSet, model_image, probe_errors};
-use compress::probe_reference::{ProbeReference, model_images};
+use compress::accuracy::{ProbeSet, model_image};
+use compress::probe_reference::{ProbeReference, model_images, probe_errors};
 use compress::{CompressSettings, DenseSource, Method, Model, compress_image};
 
 const SIDE: usize = 32;
