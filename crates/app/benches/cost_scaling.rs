@@ -9,34 +9,9 @@
 
 use std::time::Instant;
 
-use compress::{CompressSettings, Method};
+mod common;
 
-fn trace(res: u32) -> anyhow::Result<(compress::DenseSource, f64)> {
-    let scene = bake::default_scene();
-    let settings = bake::BakeSettings {
-        width: res,
-        height: res,
-        cube: 8,
-        ..Default::default()
-    };
-    let t = Instant::now();
-    let baker = bake::Baker::new(&scene, &settings)?;
-    let g = baker.gbuffer();
-    let (pixels, lights) = ((res * res) as usize, baker.cubemap().lights());
-    let mut rows = vec![0f32; pixels * lights];
-    let all: Vec<u32> = (0..pixels as u32).collect();
-    for (chunk, out) in all.chunks(1024).zip(rows.chunks_mut(1024 * lights)) {
-        baker.rows(chunk, out)?;
-    }
-    let dense = compress::DenseSource {
-        width: res as usize,
-        height: res as usize,
-        lights,
-        t: rows,
-        mask: g.mask.iter().map(|&m| m != 0).collect(),
-    };
-    Ok((dense, t.elapsed().as_secs_f64()))
-}
+use compress::{CompressSettings, Method};
 
 /// Compresses, retrying once with another seed when a factorisation does not converge (it
 /// depends on the random sample).
@@ -60,16 +35,8 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     // `cargo test --benches` runs this with `--bench` absent: keep that run to one small size.
     let full = args.iter().any(|a| a == "--bench");
-    let sizes: Vec<u32> = match args.iter().position(|a| a == "--res") {
-        Some(i) => args
-            .get(i + 1)
-            .map(|s| {
-                s.split(',')
-                    .map(str::parse)
-                    .collect::<Result<Vec<u32>, _>>()
-            })
-            .transpose()?
-            .ok_or_else(|| anyhow::anyhow!("--res needs a list, e.g. 64,128,256,512"))?,
+    let sizes = match common::list(&args, "--res", "64,128,256,512")? {
+        Some(sizes) => sizes,
         None if full => vec![64, 128, 256],
         None => vec![32],
     };
@@ -91,7 +58,13 @@ fn main() -> anyhow::Result<()> {
     // Per method: the previous size's side, total cost and binary μ.
     let mut prev: [Option<(u32, u64, Option<f64>)>; 2] = [None, None];
     for &res in &sizes {
-        let (dense, trace_s) = trace(res)?;
+        let settings = bake::BakeSettings {
+            width: res,
+            height: res,
+            cube: 8,
+            ..Default::default()
+        };
+        let (dense, _, trace_s) = common::trace(&settings)?;
         let active = dense.mask.iter().filter(|&&m| m).count();
         for (i, method) in [Method::Adaptive, Method::Blocks(8)]
             .into_iter()

@@ -12,6 +12,8 @@
 
 use std::time::Instant;
 
+mod common;
+
 use compress::accuracy::ProbeSet;
 use compress::probe_reference::ProbeReference;
 use compress::{CompressSettings, DenseSource, Method, Model};
@@ -27,35 +29,6 @@ const BASELINE_TOLERANCES: [f64; 4] = [0.002, 0.001, 5e-4, 2e-4];
 
 /// Frames timed per model; the fastest and the median are printed.
 const FRAMES: usize = 9;
-
-/// The uncompressed T, the baker (its cubemap and G-buffer) and the tracing time.
-fn trace(res: u32, cube: usize) -> anyhow::Result<(DenseSource, bake::Baker, f64)> {
-    let scene = bake::default_scene();
-    let settings = bake::BakeSettings {
-        width: res,
-        height: res,
-        cube,
-        bounces: bake::Bounces::AutoAbove(BOUNCES_ABOVE_PERMILLE),
-        ..Default::default()
-    };
-    let t = Instant::now();
-    let baker = bake::Baker::new(&scene, &settings)?;
-    let (pixels, lights) = ((res * res) as usize, baker.cubemap().lights());
-    let mut rows = vec![0f32; pixels * lights];
-    let all: Vec<u32> = (0..pixels as u32).collect();
-    for (chunk, out) in all.chunks(1024).zip(rows.chunks_mut(1024 * lights)) {
-        baker.rows(chunk, out)?;
-    }
-    let mask = baker.gbuffer().mask.iter().map(|&m| m != 0).collect();
-    let dense = DenseSource {
-        width: res as usize,
-        height: res as usize,
-        lights,
-        t: rows,
-        mask,
-    };
-    Ok((dense, baker, t.elapsed().as_secs_f64()))
-}
 
 /// One compressed model and what it measured.
 struct Point {
@@ -191,7 +164,14 @@ fn global_at_equal_error(
 }
 
 fn side(res: u32, cube: usize, gpu: &render::Gpu, tolerances: &[f64]) -> anyhow::Result<()> {
-    let (dense, baker, trace_s) = trace(res, cube)?;
+    let settings = bake::BakeSettings {
+        width: res,
+        height: res,
+        cube,
+        bounces: bake::Bounces::AutoAbove(BOUNCES_ABOVE_PERMILLE),
+        ..Default::default()
+    };
+    let (dense, baker, trace_s) = common::trace(&settings)?;
     let probes = render::probes::probe_set(
         baker.cubemap(),
         render::probes::ProbeKinds::ALL,
@@ -240,13 +220,8 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     // `cargo test --benches` runs this without `--bench`: one small side.
     let full = args.iter().any(|a| a == "--bench");
-    let sides: Vec<u32> = match args.iter().position(|a| a == "--res") {
-        Some(i) => args
-            .get(i + 1)
-            .ok_or_else(|| anyhow::anyhow!("--res needs a list, e.g. 256,512"))?
-            .split(',')
-            .map(str::parse)
-            .collect::<Result<_, _>>()?,
+    let sides = match common::list(&args, "--res", "256,512")? {
+        Some(sides) => sides,
         None if full => vec![256],
         None => vec![32],
     };

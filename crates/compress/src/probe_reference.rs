@@ -2,10 +2,11 @@
 //! same transport (a sweep of methods and tolerances) are measured against them without
 //! re-reading `T`, and a model's images under all probes at once as block matrix products.
 
-use faer::{Accum, Mat, MatRef, Par};
+use faer::Mat;
 use rayon::prelude::*;
 
 use crate::accuracy::{FLOOR, ProbeErrors, ProbeSet, image_error};
+use crate::dense::matmul;
 use crate::fetch::fetch_into;
 use crate::{CompressError, Model, TransportSource};
 
@@ -53,15 +54,10 @@ impl ProbeReference {
             let rows = &mut rows[..chunk.len() * l];
             fetch_into(t, chunk, rows)?;
             let r = Mat::<f64>::from_fn(chunk.len(), l, |i, j| rows[i * l + j] as f64);
-            let out = images.as_mut().subrows_mut(c * BATCH, chunk.len());
-            faer::linalg::matmul::matmul(
-                out,
-                Accum::Replace,
-                r.as_ref(),
-                lk.as_ref(),
-                1.0,
-                Par::rayon(0),
-            );
+            images
+                .as_mut()
+                .subrows_mut(c * BATCH, chunk.len())
+                .copy_from(matmul(r.as_ref(), lk.as_ref()));
         }
         Ok(Self {
             active,
@@ -128,57 +124,27 @@ pub fn model_images(model: &Model, probes: &ProbeSet) -> Mat<f64> {
     let n = model.n_global as usize;
     let lk = probe_matrix(probes);
     let lg: Mat<f64> = if model.lit.is_empty() {
-        let v = MatRef::from_row_major_slice(&model.basis, probes.lights, n);
-        let v = Mat::<f64>::from_fn(v.nrows(), n, |j, k| v[(j, k)] as f64);
-        let mut lg = Mat::<f64>::zeros(n, probes.len());
-        faer::linalg::matmul::matmul(
-            lg.as_mut(),
-            Accum::Replace,
-            v.transpose(),
-            lk.as_ref(),
-            1.0,
-            Par::rayon(0),
-        );
-        lg
+        let v = Mat::<f64>::from_fn(probes.lights, n, |j, k| model.basis[j * n + k] as f64);
+        matmul(v.transpose(), lk.as_ref())
     } else {
         Mat::from_fn(model.lit.len(), probes.len(), |i, k| {
             lk[(model.lit[i] as usize, k)]
         })
     };
-    let parts: Vec<(usize, Mat<f64>)> = model
+    let parts: Vec<Mat<f64>> = model
         .blocks
         .par_iter()
-        .enumerate()
-        .map(|(bi, b)| {
+        .map(|b| {
             let (p, nb) = (b.p as usize, b.n as usize);
             let w = &model.w[b.w_offset as usize..][..nb * n];
             let w = Mat::<f64>::from_fn(nb, n, |i, k| w[i * n + k] as f64);
             let u = &model.u[b.u_offset as usize..][..p * nb];
             let u = Mat::<f64>::from_fn(p, nb, |r, i| u[r * nb + i] as f64);
-            let mut c = Mat::<f64>::zeros(nb, probes.len());
-            faer::linalg::matmul::matmul(
-                c.as_mut(),
-                Accum::Replace,
-                w.as_ref(),
-                lg.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-            let mut out = Mat::<f64>::zeros(p, probes.len());
-            faer::linalg::matmul::matmul(
-                out.as_mut(),
-                Accum::Replace,
-                u.as_ref(),
-                c.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-            (bi, out)
+            matmul(u.as_ref(), matmul(w.as_ref(), lg.as_ref()).as_ref())
         })
         .collect();
     let mut images = Mat::<f64>::zeros(model.width as usize * model.height as usize, probes.len());
-    for (bi, out) in parts {
-        let b = &model.blocks[bi];
+    for (b, out) in model.blocks.iter().zip(parts) {
         for r in 0..b.p as usize {
             let px = model.pixels[b.pixel_offset as usize + r] as usize;
             for k in 0..probes.len() {
